@@ -1,0 +1,69 @@
+cmake_minimum_required(VERSION 3.20)
+project(premamba VERSION 0.1.0 LANGUAGES C CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)  # Python bindings later link libpremamba into a module
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+
+option(PREMAMBA_BUILD_TESTS "Build the GoogleTest suite" ON)
+option(PREMAMBA_BUILD_BENCH "Build the Google Benchmark programs" ON)
+option(PREMAMBA_FUZZ "Build libFuzzer targets (needs clang)" OFF)
+
+add_compile_options(-Wall -Wextra -Wno-unused-parameter)
+
+find_package(Torch REQUIRED)
+find_package(ZLIB REQUIRED)
+find_package(PNG REQUIRED)
+find_package(HDF5 REQUIRED COMPONENTS C)
+find_package(fmt REQUIRED)
+find_package(CLI11 REQUIRED)
+find_package(nlohmann_json REQUIRED)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(LZ4 REQUIRED IMPORTED_TARGET liblz4)
+pkg_check_modules(ZSTD REQUIRED IMPORTED_TARGET libzstd)
+find_program(FLATC flatc REQUIRED)
+
+# AEDAT 4 flatbuffer schema -> generated header in the build tree (our own schema, src/io/aedat4.fbs).
+set(FBS ${CMAKE_CURRENT_SOURCE_DIR}/src/io/aedat4.fbs)
+set(FBS_OUT ${CMAKE_CURRENT_BINARY_DIR}/generated)
+add_custom_command(
+  OUTPUT ${FBS_OUT}/aedat4_generated.h
+  COMMAND ${CMAKE_COMMAND} -E make_directory ${FBS_OUT}
+  COMMAND ${FLATC} --cpp -o ${FBS_OUT} ${FBS}
+  DEPENDS ${FBS}
+  COMMENT "flatc aedat4.fbs")
+add_custom_target(premamba_fbs DEPENDS ${FBS_OUT}/aedat4_generated.h)
+
+file(GLOB_RECURSE PREMAMBA_LIB_SOURCES CONFIGURE_DEPENDS
+     ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
+list(FILTER PREMAMBA_LIB_SOURCES EXCLUDE REGEX "/src/cli/")
+
+add_library(premamba ${PREMAMBA_LIB_SOURCES})
+add_dependencies(premamba premamba_fbs)
+target_include_directories(premamba
+  PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include
+  PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src ${FBS_OUT} ${HDF5_INCLUDE_DIRS})
+target_link_libraries(premamba
+  PUBLIC ${TORCH_LIBRARIES}
+  PRIVATE ZLIB::ZLIB PNG::PNG ${HDF5_C_LIBRARIES} PkgConfig::LZ4 PkgConfig::ZSTD fmt::fmt)
+target_compile_definitions(premamba PRIVATE ${HDF5_DEFINITIONS})
+
+file(GLOB PREMAMBA_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/cli/*.cpp)
+add_executable(premamba_cli ${PREMAMBA_CLI_SOURCES})
+set_target_properties(premamba_cli PROPERTIES OUTPUT_NAME premamba)
+target_include_directories(premamba_cli PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
+target_link_libraries(premamba_cli PRIVATE premamba fmt::fmt CLI11::CLI11)
+
+if(PREMAMBA_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(tests)
+endif()
+if(PREMAMBA_BUILD_BENCH)
+  add_subdirectory(bench)
+endif()
+add_subdirectory(fuzz)

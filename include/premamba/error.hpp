@@ -1,0 +1,33 @@
+// Error types carried across the API boundary. Messages are one line and name the input.
+#pragma once
+
+#include <cstdint>
+#include <stdexcept>
+#include <string>
+
+namespace premamba {
+
+/// Malformed input: names the file, where (byte offset, line or field) and what was expected.
+/// what() is "<file>: <where>: <message>".
+class FormatError : public std::runtime_error {
+ public:
+  FormatError(std::string file, std::string where, std::string message);
+  const std::string& file() const { return file_; }
+  const std::string& where() const { return where_; }
+  const std::string& message() const { return message_; }
+
+ private:
+  std::string file_, where_, message_;
+};
+
+/// Helpers for the common "where" forms.
+std::string at_byte(uint64_t offset);  // "byte 1234"
+std::string at_line(uint64_t line);    // "line 12"
+
+/// An I/O failure of the operating system (cannot open, read or write): names the file and errno.
+class IoError : public std::runtime_error {
+ public:
+  explicit IoError(const std::string& what) : std::runtime_error(what) {}
+};
+
+}  // namespace premamba

@@ -1,0 +1,122 @@
+// Event file formats behind one streaming interface. A reader yields chunks of events so that a
+// file larger than memory can be processed; `read_events` is the whole-file convenience call.
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "premamba/events.hpp"
+
+namespace premamba {
+
+enum class Format {
+  Auto,    // by extension, then by magic
+  Npz,     // EventRain-27K window: zip of x.npy, y.npy, t.npy, p.npy (+ label.npy)
+  Npy,     // structured array with fields t, x, y, p (+ label) as tonic / expelliarmus write
+  Text,    // "t x y p [label]" per line (CSV or whitespace)
+  Evt2,    // Prophesee RAW EVT 2.0
+  Evt3,    // Prophesee RAW EVT 3.0
+  Dat,     // Prophesee .dat CD events (version 2)
+  Aedat4,  // iniVation AEDAT 4.0
+  Hdf5,    // DSEC layout: events/{x,y,t,p}, t_offset, ms_to_idx
+};
+
+std::string format_name(Format f);  // "npz", "evt3", ...
+/// Parses a --format value ("evt2", "raw-evt3", "csv", "h5" ...); throws std::invalid_argument.
+Format parse_format(const std::string& name);
+/// Format from the file extension only (.raw is Evt3 for writing, sniffed for reading).
+Format format_from_extension(const std::string& path);
+/// Format of an existing file: extension, refined by the file's first bytes (RAW: `% evt` header).
+Format detect_format(const std::string& path);
+bool format_can_write(Format f);
+
+/// Unit of the time column of text files.
+enum class TimeUnit { Auto, Seconds, Milliseconds, Microseconds, Nanoseconds };
+TimeUnit parse_time_unit(const std::string& s);  // "auto", "s", "ms", "us", "ns"
+
+/// How EVT 3.0 TIME_HIGH / TIME_LOW words make timestamps.
+enum class Evt3TimeRule {
+  /// Prophesee's definition (OpenEB's decoder): t = loops << 24 | high << 12 | low; a 24-bit loop
+  /// is counted when TIME_HIGH falls by at least half its range; words before the first
+  /// TIME_HIGH are dropped.
+  OpenEB,
+  /// expelliarmus' decoder: a loop is counted whenever TIME_HIGH decreases, and every decrease
+  /// of TIME_LOW adds 4096 us on top (so each TIME_HIGH step is counted twice). Reproduces the
+  /// files that tool wrote (e.g. ../shared/data/real/evt3_*.npy) bit for bit.
+  Expelliarmus,
+};
+Evt3TimeRule parse_evt3_time_rule(const std::string& s);  // "openeb" | "expelliarmus"
+
+struct ReadOptions {
+  Format format = Format::Auto;
+  /// Overrides (or supplies) the geometry a file does not carry; events must fit it.
+  Geometry geometry;
+  TimeUnit text_time_unit = TimeUnit::Auto;
+  Evt3TimeRule evt3_time_rule = Evt3TimeRule::OpenEB;
+  /// Events per chunk requested from read_chunk by the convenience calls.
+  size_t chunk_events = size_t(1) << 20;
+};
+
+/// What a reader knows about the stream before decoding events.
+struct StreamInfo {
+  std::string path;
+  Format format = Format::Auto;
+  Geometry geometry;  // unknown (0x0) if the file does not say and no override was given
+  std::map<std::string, std::string> metadata;  // header fields (RAW `% key value`, AEDAT attrs)
+  bool has_labels = false;
+};
+
+/// Random-access bytes: a file (pread) or memory (tests, fuzzing).
+class ByteSource {
+ public:
+  virtual ~ByteSource() = default;
+  virtual const std::string& name() const = 0;
+  virtual uint64_t size() const = 0;
+  /// Reads up to n bytes at offset; returns the number read (short only at the end).
+  virtual size_t read_at(uint64_t offset, void* dst, size_t n) const = 0;
+  /// Reads exactly n bytes or throws FormatError("truncated ...") naming `what`.
+  void read_exact(uint64_t offset, void* dst, size_t n, const char* what) const;
+};
+std::unique_ptr<ByteSource> open_file_source(const std::string& path);
+std::unique_ptr<ByteSource> memory_source(std::string name, std::vector<uint8_t> bytes);
+
+class EventReader {
+ public:
+  virtual ~EventReader() = default;
+  virtual const StreamInfo& info() const = 0;
+  /// Replaces `out`'s events by the next at most `max_events` events (geometry set from info()).
+  /// Returns false once the stream is exhausted (and `out` is then empty).
+  virtual bool read_chunk(EventBuffer& out, size_t max_events) = 0;
+};
+
+/// Opens `path` for streaming. Throws FormatError / IoError.
+std::unique_ptr<EventReader> open_reader(const std::string& path, const ReadOptions& opt = {});
+/// Reader over any byte source (used by the fuzz targets); `format` must not be Auto for Hdf5.
+std::unique_ptr<EventReader> open_reader(std::unique_ptr<ByteSource> src, const ReadOptions& opt);
+/// Whole file in memory.
+EventBuffer read_events(const std::string& path, const ReadOptions& opt = {});
+
+struct WriteOptions {
+  Format format = Format::Auto;  // Auto: by extension
+  bool compress = true;          // npz: deflate (savez_compressed) vs stored (savez)
+  bool write_labels = true;      // write the label column where the format has one
+  TimeUnit text_time_unit = TimeUnit::Microseconds;  // text output: integer us or float seconds
+};
+
+/// Streams chunks to a temporary file next to `path`; `close()` renames it into place. Destroying
+/// a writer that was not closed (an exception on the way) deletes the temporary: a failed run
+/// never leaves a truncated output file.
+class EventWriter {
+ public:
+  virtual ~EventWriter() = default;
+  virtual void write(const EventBuffer& chunk) = 0;
+  virtual void close() = 0;
+};
+std::unique_ptr<EventWriter> open_writer(const std::string& path, const Geometry& geometry,
+                                         const WriteOptions& opt = {});
+void write_events(const std::string& path, const EventBuffer& events, const WriteOptions& opt = {});
+
+}  // namespace premamba

@@ -1,0 +1,25 @@
+// Samples as LibTorch tensors (the model's input). Separate from windows.hpp so that code which
+// only moves events does not compile torch headers.
+#pragma once
+
+#include <torch/torch.h>
+
+#include "premamba/windows.hpp"
+
+namespace premamba {
+
+/// pointcept's Collect(keys=(coord, segment, tn), feat_keys=(coord, strength, tn)) for one sample.
+struct SampleTensors {
+  torch::Tensor coord;    // [N, 3] float32: x, y (pixels), z (normalised time)
+  torch::Tensor feat;     // [N, 5] float32: x, y, z, p, tn
+  torch::Tensor tn;       // [N, 1] int64
+  torch::Tensor segment;  // [N] int64 labels, -1 where unknown
+  torch::Tensor offset;   // [1] int64: N (pointcept's batch offsets for a batch of one)
+};
+SampleTensors to_tensors(const Sample& s);
+
+/// Sets LibTorch's intra-op thread count: `requested` > 0, else $PREMAMBA_THREADS, else the
+/// number of cores. LibTorch here starts with one thread, so every entry point calls this.
+int configure_threads(int requested = 0);
+
+}  // namespace premamba

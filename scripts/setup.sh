@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Install everything premamba needs to build and test on Debian 12, then configure and build.
+# Idempotent: safe to run again; apt only installs what is missing, cmake only rebuilds what changed.
+# Usage: sudo bash scripts/setup.sh [--no-build]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PACKAGES=(
+  build-essential cmake ninja-build pkg-config git
+  libtorch-dev libopenblas0-openmp          # tensors + fast BLAS (without openmp BLAS matmul is ~30x slower)
+  libcli11-dev libfmt-dev nlohmann-json3-dev # CLI, formatting, JSON
+  zlib1g-dev                                 # .npz (deflate)
+  liblz4-dev libzstd-dev libflatbuffers-dev flatbuffers-compiler # AEDAT 4.0
+  libhdf5-dev hdf5-filter-plugin             # DSEC-style HDF5 (+ blosc/lz4 filters DSEC files use)
+  libpng-dev                                 # pictures
+  libgtest-dev libgmock-dev libbenchmark-dev # tests and benchmarks
+  clang-14 libfuzzer-14-dev                  # fuzz targets (scripts/fuzz.sh)
+)
+
+missing=()
+for p in "${PACKAGES[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if ((${#missing[@]})); then
+  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  export DEBIAN_FRONTEND=noninteractive
+  $SUDO apt-get update -qq
+  $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
+fi
+
+[ "${1:-}" = "--no-build" ] && exit 0
+cmake -S . -B build -G Ninja -DCMAKE_BUILD_TYPE=Release
+cmake --build build -j"$(nproc)"

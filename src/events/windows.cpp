@@ -1,0 +1,141 @@
+#include "premamba/windows.hpp"
+
+#include <algorithm>
+#include <stdexcept>
+#include <string>
+
+namespace premamba {
+
+Windower::Windower(int64_t window_us, std::optional<int64_t> origin_us)
+    : window_us_(window_us), origin_(origin_us) {
+  if (window_us <= 0)
+    throw std::invalid_argument("window length must be positive, got " + std::to_string(window_us) + " us");
+}
+
+void Windower::close_current() {
+  ready_.push_back(std::move(current_));
+  const int64_t k = ready_.back().index + 1;
+  current_ = Window{};
+  current_.index = k;
+  current_.t_begin = *origin_ + k * window_us_;
+  current_.t_end = current_.t_begin + window_us_;
+  current_.events.geometry = ready_.back().events.geometry;
+}
+
+void Windower::push(const EventBuffer& c) {
+  if (finished_) throw std::logic_error("Windower::push after finish()");
+  if (c.empty()) return;
+  if (!started_) {
+    if (!origin_) origin_ = c.t[0];
+    if (c.t[0] < *origin_)
+      throw std::invalid_argument("event at t = " + std::to_string(c.t[0]) +
+                                  " us before the window origin " + std::to_string(*origin_));
+    const int64_t k = (c.t[0] - *origin_) / window_us_;
+    current_.index = k;
+    current_.t_begin = *origin_ + k * window_us_;
+    current_.t_end = current_.t_begin + window_us_;
+    started_ = true;
+    last_t_ = c.t[0];
+  }
+  if (!current_.events.geometry.known()) current_.events.geometry = c.geometry;
+  size_t i = 0;
+  while (i < c.size()) {
+    if (c.t[i] < last_t_)
+      throw std::invalid_argument("events must be time-ordered to cut windows: t = " +
+                                  std::to_string(c.t[i]) + " us after " + std::to_string(last_t_) + " us");
+    while (c.t[i] >= current_.t_end) close_current();
+    // The run of events inside the current window.
+    size_t j = i;
+    while (j < c.size() && c.t[j] < current_.t_end && c.t[j] >= last_t_) last_t_ = c.t[j++];
+    current_.events.append(c, i, j);
+    i = j;
+  }
+}
+
+void Windower::finish() {
+  if (finished_) return;
+  finished_ = true;
+  if (started_) ready_.push_back(std::move(current_));
+}
+
+bool Windower::pop(Window& out) {
+  if (ready_.empty()) return false;
+  out = std::move(ready_.front());
+  ready_.pop_front();
+  return true;
+}
+
+std::vector<Window> split_windows(const EventBuffer& events, int64_t window_us,
+                                  std::optional<int64_t> origin_us) {
+  Windower w(window_us, origin_us);
+  w.push(events);
+  w.finish();
+  std::vector<Window> out;
+  Window win;
+  while (w.pop(win)) out.push_back(std::move(win));
+  return out;
+}
+
+Sample make_sample(const std::vector<const Window*>& ws) {
+  if (ws.empty()) throw std::invalid_argument("make_sample: no windows");
+  Sample s;
+  s.window_index = ws[0]->index;
+  s.geometry = ws[0]->events.geometry;
+  size_t total = 0;
+  for (const Window* w : ws) total += w->events.size();
+  s.x.reserve(total);
+  s.y.reserve(total);
+  s.z.reserve(total);
+  s.p.reserve(total);
+  s.tn.reserve(total);
+  s.label.reserve(total);
+  s.t.reserve(total);
+  s.offsets.push_back(0);
+  for (size_t i = 0; i < ws.size(); ++i) {
+    const EventBuffer& e = ws[i]->events;
+    s.source_window.push_back(ws[i]->index);
+    if (!e.empty()) {
+      const auto [lo, hi] = std::minmax_element(e.t.begin(), e.t.end());
+      const int64_t t_min = *lo, range = *hi - *lo;
+      // Double precision as the official float64 arithmetic, stored as float32 like the tensors.
+      const double inv = range > 0 ? 1.0 / double(range) : 0.0;
+      for (size_t j = 0; j < e.size(); ++j) {
+        s.x.push_back(float(e.x[j]));
+        s.y.push_back(float(e.y[j]));
+        s.z.push_back(float(double(e.t[j] - t_min) * inv));
+        s.p.push_back(e.p[j]);
+        s.tn.push_back(int32_t(i));
+        s.label.push_back(e.has_labels() ? e.label[j] : kLabelUnknown);
+        s.t.push_back(e.t[j]);
+      }
+    }
+    s.offsets.push_back(int64_t(s.x.size()));
+  }
+  return s;
+}
+
+SampleBuilder::SampleBuilder(int num_windows) : n_(num_windows) {
+  if (num_windows < 1)
+    throw std::invalid_argument("number of windows must be at least 1, got " + std::to_string(num_windows));
+}
+
+Sample SampleBuilder::push(Window w) {
+  if (!history_.empty() && w.index <= history_.front().index)
+    throw std::invalid_argument("SampleBuilder: window " + std::to_string(w.index) +
+                                " after window " + std::to_string(history_.front().index));
+  if (!first_) first_ = w;  // the clamp target: max(0, k - i) in the official loader
+  history_.push_front(std::move(w));
+  if (int(history_.size()) > n_) history_.pop_back();
+  std::vector<const Window*> ws;
+  const int64_t k = history_.front().index, k0 = first_->index;
+  for (int i = 0; i < n_; ++i) {
+    const int64_t want = std::max(k0, k - i);
+    const Window* found = &*first_;
+    for (const Window& h : history_)
+      if (h.index == want) found = &h;
+    ws.push_back(found);
+  }
+  return make_sample(ws);
+}
+
+}  // namespace premamba

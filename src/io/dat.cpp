@@ -1,0 +1,137 @@
+// Prophesee .dat CD events (version 2): "% " header lines, then one byte event type (0x00 Event2d
+// or 0x0C CD) and one byte event size (8), then 8-byte records: uint32 t (us), uint32 with
+// x = b13..0, y = b27..14, polarity = b28 (b31..29 unused, as Metavision's Python reader).
+// A file without header has no type/size bytes (as Metavision's dat_tools assumes).
+// The 32-bit time is unwrapped when it falls by more than 2^31 us (OpenEB keeps it wrapped).
+#include <algorithm>
+#include <cstring>
+#include <ctime>
+
+#include "prophesee_header.hpp"
+
+namespace premamba::io {
+namespace {
+
+class DatReader final : public EventReader {
+ public:
+  DatReader(std::unique_ptr<ByteSource> src, const ReadOptions& o) : src_(std::move(src)) {
+    const auto h = read_percent_header(*src_);
+    const auto hi = parse_prophesee_header(h, src_->name());
+    info_.path = src_->name();
+    info_.format = Format::Dat;
+    apply_geometry(info_, hi, o);
+    uint64_t start = h.end_offset;
+    if (!h.fields.empty()) {
+      uint8_t ts[2];
+      src_->read_exact(start, ts, 2, "the event type and size bytes after the header");
+      if (ts[0] != 0x00 && ts[0] != 0x0C)
+        throw FormatError(src_->name(), at_byte(start),
+                          "event type " + std::to_string(ts[0]) +
+                              " is not CD (expected 0 for Event2d or 12 for CD)");
+      if (ts[1] != 8)
+        throw FormatError(src_->name(), at_byte(start + 1),
+                          "event size " + std::to_string(ts[1]) + ", expected 8");
+      start += 2;
+    }
+    if ((src_->size() - start) % 8 != 0)
+      throw FormatError(src_->name(), at_byte(src_->size() - (src_->size() - start) % 8),
+                        "truncated .dat: " + std::to_string((src_->size() - start) % 8) +
+                            " trailing bytes (expected 8-byte events)");
+    cursor_ = std::make_unique<Cursor>(*src_, start);
+    w_ = info_.geometry.known() ? unsigned(info_.geometry.width) : 16384u;
+    h_ = info_.geometry.known() ? unsigned(info_.geometry.height) : 16384u;
+  }
+  const StreamInfo& info() const override { return info_; }
+
+  bool read_chunk(EventBuffer& out, size_t max_events) override {
+    out.clear();
+    out.geometry = info_.geometry;
+    max_events = std::max<size_t>(max_events, 1);
+    size_t n = 0;
+    while (n < max_events) {
+      const size_t avail = cursor_->fill(8);
+      if (avail < 8) break;  // a partial record was rejected in the constructor
+      const size_t k = std::min(avail / 8, max_events - n);
+      out.x.resize(n + k);
+      out.y.resize(n + k);
+      out.t.resize(n + k);
+      out.p.resize(n + k);
+      const uint8_t* b = cursor_->data();
+      for (size_t i = 0; i < k; ++i) {
+        uint32_t ts, d;
+        std::memcpy(&ts, b + 8 * i, 4);
+        std::memcpy(&d, b + 8 * i + 4, 4);
+        if (ts < last_ts_ && last_ts_ - ts > (1u << 31)) ++loops_;
+        last_ts_ = ts;
+        const unsigned x = d & 0x3FFF, y = (d >> 14) & 0x3FFF;
+        if (x >= w_ || y >= h_)
+          throw_outside_geometry(src_->name(), cursor_->offset() + 8 * i, x, y, {int(w_), int(h_)});
+        out.x[n + i] = uint16_t(x);
+        out.y[n + i] = uint16_t(y);
+        out.t[n + i] = (loops_ << 32) | ts;
+        out.p[n + i] = uint8_t((d >> 28) & 1);
+      }
+      cursor_->advance(8 * k);
+      n += k;
+    }
+    return n > 0;
+  }
+
+ private:
+  std::unique_ptr<ByteSource> src_;
+  StreamInfo info_;
+  std::unique_ptr<Cursor> cursor_;
+  unsigned w_ = 0, h_ = 0;
+  uint32_t last_ts_ = 0;
+  int64_t loops_ = 0;
+};
+
+class DatWriter final : public EventWriter {
+ public:
+  DatWriter(const std::string& path, const Geometry& g) : out_(path), g_(g) {
+    if (g.width > 16384 || g.height > 16384)
+      throw std::invalid_argument(path + ": .dat stores 14-bit coordinates; geometry too large");
+    char date[32];
+    const std::time_t now = std::time(nullptr);
+    std::strftime(date, sizeof date, "%Y-%m-%d %H:%M:%S", std::gmtime(&now));
+    std::string h = "% Data file containing CD events.\n% Version 2\n% Date " + std::string(date) + "\n";
+    if (g.known())
+      h += "% Height " + std::to_string(g.height) + "\n% Width " + std::to_string(g.width) + "\n";
+    out_.write(h);
+    const uint8_t type_size[2] = {0x0C, 8};
+    out_.write(type_size, 2);
+  }
+  void write(const EventBuffer& ev) override {
+    buf_.resize(ev.size() * 2);
+    for (size_t i = 0; i < ev.size(); ++i) {
+      if (ev.t[i] < 0)
+        throw std::invalid_argument(out_.path() + ": .dat cannot store negative time " +
+                                    std::to_string(ev.t[i]));
+      if (g_.known() && (ev.x[i] >= g_.width || ev.y[i] >= g_.height))
+        throw std::invalid_argument(out_.path() + ": event outside the geometry");
+      if (ev.x[i] >= 16384 || ev.y[i] >= 16384)
+        throw std::invalid_argument(out_.path() + ": coordinate above 16383 does not fit .dat");
+      buf_[2 * i] = uint32_t(ev.t[i]);  // wraps after 2^32 us, unwrapped on reading
+      buf_[2 * i + 1] = uint32_t(ev.x[i]) | (uint32_t(ev.y[i]) << 14) | (uint32_t(ev.p[i] & 1) << 28);
+    }
+    out_.write(buf_.data(), buf_.size() * 4);
+  }
+  void close() override { out_.commit(); }
+
+ private:
+  AtomicFile out_;
+  Geometry g_;
+  std::vector<uint32_t> buf_;
+};
+
+}  // namespace
+
+std::unique_ptr<EventReader> make_dat_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o) {
+  return std::make_unique<DatReader>(std::move(src), o);
+}
+std::unique_ptr<EventWriter> make_dat_writer(const std::string& path, const Geometry& g,
+                                             const WriteOptions&) {
+  return std::make_unique<DatWriter>(path, g);
+}
+
+}  // namespace premamba::io

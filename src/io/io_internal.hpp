@@ -1,0 +1,144 @@
+// Shared pieces of the format implementations (not public API).
+#pragma once
+
+#include <cstdint>
+#include <cstdio>
+#include <cstring>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "premamba/error.hpp"
+#include "premamba/io.hpp"
+
+namespace premamba::io {
+
+/// Output file written under a temporary name in the same directory and renamed over `path` by
+/// commit(); the destructor removes the temporary if commit() was never reached.
+class AtomicFile {
+ public:
+  explicit AtomicFile(std::string path);
+  ~AtomicFile();
+  AtomicFile(const AtomicFile&) = delete;
+  AtomicFile& operator=(const AtomicFile&) = delete;
+  void write(const void* data, size_t n);
+  void write(const std::string& s) { write(s.data(), s.size()); }
+  uint64_t tell() const { return written_; }
+  /// Overwrites bytes already written (for sizes known only at the end).
+  void pwrite(uint64_t offset, const void* data, size_t n);
+  void commit();
+  const std::string& path() const { return path_; }
+  const std::string& temp_path() const { return temp_; }
+
+ private:
+  std::string path_, temp_;
+  std::FILE* f_ = nullptr;
+  uint64_t written_ = 0;
+};
+
+/// Sequential, buffered view of a ByteSource; keeps the absolute offset for error messages.
+class Cursor {
+ public:
+  explicit Cursor(const ByteSource& src, uint64_t start = 0, size_t block = size_t(1) << 22);
+  /// Makes at least `n` bytes available (fewer only at end of source); returns how many are.
+  size_t fill(size_t n);
+  const uint8_t* data() const { return buf_.data() + pos_; }
+  size_t available() const { return end_ - pos_; }
+  void advance(size_t n) { pos_ += n; }
+  uint64_t offset() const { return base_ + pos_; }  // absolute offset of data()
+  bool at_end() const { return pos_ == end_ && base_ + end_ >= src_.size(); }
+  const std::string& name() const { return src_.name(); }
+
+ private:
+  const ByteSource& src_;
+  std::vector<uint8_t> buf_;
+  size_t pos_ = 0, end_ = 0;  // valid bytes are buf_[pos_, end_)
+  uint64_t base_;             // absolute offset of buf_[0]
+};
+
+template <typename T>
+inline T load_le(const uint8_t* p) {
+  T v;
+  std::memcpy(&v, p, sizeof(T));  // x86-64 and aarch64 are little-endian; see static_assert in io.cpp
+  return v;
+}
+template <typename T>
+inline void append_le(std::vector<uint8_t>& out, T v) {
+  const size_t n = out.size();
+  out.resize(n + sizeof(T));
+  std::memcpy(out.data() + n, &v, sizeof(T));
+}
+
+/// Prophesee-style text header: lines starting with "% " (RAW, DAT). Stops at "% end" (consumed)
+/// or at the first byte that does not begin a '%' line.
+struct PercentHeader {
+  std::vector<std::pair<std::string, std::string>> fields;  // "% key value..." split at first space
+  uint64_t end_offset = 0;                                   // first byte after the header
+  const std::string* find(const std::string& key) const;
+};
+PercentHeader read_percent_header(const ByteSource& src);
+
+/// Geometry checks shared by readers: throws FormatError at `offset` when (x, y) is outside.
+[[noreturn]] void throw_outside_geometry(const std::string& file, uint64_t offset, unsigned x,
+                                         unsigned y, const Geometry& g);
+
+// Format factories (one per src/io/<format>.cpp).
+std::unique_ptr<EventReader> make_evt2_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o);
+std::unique_ptr<EventReader> make_evt3_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o);
+std::unique_ptr<EventReader> make_dat_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o);
+std::unique_ptr<EventReader> make_npy_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o);
+std::unique_ptr<EventReader> make_npz_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o);
+std::unique_ptr<EventReader> make_text_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o);
+std::unique_ptr<EventReader> make_aedat4_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o);
+std::unique_ptr<EventReader> make_hdf5_reader(const std::string& path, const ReadOptions& o);
+
+std::unique_ptr<EventWriter> make_evt2_writer(const std::string& path, const Geometry& g, const WriteOptions& o);
+std::unique_ptr<EventWriter> make_evt3_writer(const std::string& path, const Geometry& g, const WriteOptions& o);
+std::unique_ptr<EventWriter> make_dat_writer(const std::string& path, const Geometry& g, const WriteOptions& o);
+std::unique_ptr<EventWriter> make_npy_writer(const std::string& path, const Geometry& g, const WriteOptions& o);
+std::unique_ptr<EventWriter> make_npz_writer(const std::string& path, const Geometry& g, const WriteOptions& o);
+std::unique_ptr<EventWriter> make_text_writer(const std::string& path, const Geometry& g, const WriteOptions& o);
+std::unique_ptr<EventWriter> make_aedat4_writer(const std::string& path, const Geometry& g, const WriteOptions& o);
+std::unique_ptr<EventWriter> make_hdf5_writer(const std::string& path, const Geometry& g, const WriteOptions& o);
+
+/// A reader whose whole content is decoded up front (small formats: npz windows, npy, text).
+class BufferedReader : public EventReader {
+ public:
+  BufferedReader(StreamInfo info, EventBuffer events);
+  const StreamInfo& info() const override { return info_; }
+  bool read_chunk(EventBuffer& out, size_t max_events) override;
+
+ private:
+  StreamInfo info_;
+  EventBuffer events_;
+  size_t next_ = 0;
+};
+
+/// A writer that collects every chunk and writes the file once in close() (formats whose layout
+/// needs the total count or per-column arrays: npz, npy, hdf5).
+class CollectingWriter : public EventWriter {
+ public:
+  explicit CollectingWriter(Geometry g) { events_.geometry = g; }
+  void write(const EventBuffer& chunk) override { events_.append(chunk); }
+  void close() override;
+
+ protected:
+  virtual void write_all(const EventBuffer& events) = 0;
+  EventBuffer events_;
+  bool closed_ = false;
+};
+
+}  // namespace premamba::io
+
+namespace premamba::io {
+/// For whole-array formats: throws FormatError naming the element when an event is outside
+/// a known geometry; with no geometry known, sets it to the events' extent.
+void settle_geometry(EventBuffer& ev, const std::string& file);
+/// Reads a whole source into memory (small formats).
+std::vector<uint8_t> slurp(const ByteSource& src);
+}  // namespace premamba::io
+
+namespace premamba::io {
+EventBuffer parse_npz_events(const ByteSource& src);      // npz.cpp
+std::vector<int8_t> parse_label_file(const ByteSource& src);  // npz.cpp: .npy or .npz
+}  // namespace premamba::io

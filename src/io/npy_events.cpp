@@ -1,0 +1,104 @@
+// .npy event files: one structured array with fields t, x, y, p (any order, any integer or float
+// dtype; optional `label` and `prob`), as tonic and expelliarmus write them. We write the
+// expelliarmus layout (t <i8, x <i2, y <i2, p |u1, packed) plus label |i1 / prob <f4 when present.
+#include <cstring>
+
+#include "io_internal.hpp"
+#include "npy.hpp"
+
+namespace premamba::io {
+namespace {
+
+EventBuffer events_from_array(const NpyArray& a, const std::string& file) {
+  if (!a.structured)
+    throw FormatError(file, "header", "expected a structured array with fields t, x, y, p, "
+                                      "found a plain array");
+  if (a.shape.size() != 1)
+    throw FormatError(file, "header", "expected a 1-d structured array, found " +
+                                          std::to_string(a.shape.size()) + " dimensions");
+  EventBuffer ev;
+  ev.t = a.column<int64_t>("t", file, "t (integer microseconds)");
+  ev.x = a.column<uint16_t>("x", file, "x (uint16)");
+  ev.y = a.column<uint16_t>("y", file, "y (uint16)");
+  // Polarity: 0/1 as written by OpenEB/expelliarmus; -1/+1 (tonic on some datasets) maps to 0/1.
+  const auto p = a.column<double>("p", file, "p");
+  ev.p.resize(p.size());
+  for (size_t i = 0; i < p.size(); ++i) {
+    if (p[i] == 1.0)
+      ev.p[i] = 1;
+    else if (p[i] == 0.0 || p[i] == -1.0)
+      ev.p[i] = 0;
+    else
+      throw FormatError(file, "element " + std::to_string(i) + " of field 'p'",
+                        "polarity " + std::to_string(p[i]) + ", expected 0/1 or -1/+1");
+  }
+  if (a.field("label")) {
+    ev.label = a.column<int8_t>("label", file, "label (-1, 0 or 1)");
+    for (size_t i = 0; i < ev.label.size(); ++i)
+      if (ev.label[i] < -1 || ev.label[i] > 1)
+        throw FormatError(file, "element " + std::to_string(i) + " of field 'label'",
+                          "label " + std::to_string(ev.label[i]) + ", expected -1, 0 or 1");
+  }
+  if (a.field("prob")) ev.prob = a.column<float>("prob", file, "prob");
+  return ev;
+}
+
+class NpyWriter final : public CollectingWriter {
+ public:
+  NpyWriter(std::string path, Geometry g, WriteOptions o)
+      : CollectingWriter(g), out_(std::move(path)), opt_(o) {}
+
+ private:
+  void write_all(const EventBuffer& ev) override {
+    const bool labels = opt_.write_labels && ev.has_labels();
+    const bool probs = ev.has_probability();
+    std::string descr = "[('t', '<i8'), ('x', '<i2'), ('y', '<i2'), ('p', '|u1')";
+    size_t rec = 13;
+    if (labels) descr += ", ('label', '|i1')", rec += 1;
+    if (probs) descr += ", ('prob', '<f4')", rec += 4;
+    descr += "]";
+    std::vector<uint8_t> data(ev.size() * rec);
+    for (size_t i = 0; i < ev.size(); ++i) {
+      uint8_t* r = data.data() + i * rec;
+      const int16_t xx = int16_t(ev.x[i]), yy = int16_t(ev.y[i]);
+      std::memcpy(r, &ev.t[i], 8);
+      std::memcpy(r + 8, &xx, 2);
+      std::memcpy(r + 10, &yy, 2);
+      r[12] = ev.p[i];
+      size_t o = 13;
+      if (labels) r[o++] = uint8_t(ev.label[i]);
+      if (probs) std::memcpy(r + o, &ev.prob[i], 4);
+    }
+    const auto bytes = make_npy(descr, {ev.size()}, data.data(), data.size());
+    out_.write(bytes.data(), bytes.size());
+    out_.commit();
+  }
+  AtomicFile out_;
+  WriteOptions opt_;
+};
+
+}  // namespace
+
+EventBuffer parse_npy_events(const std::vector<uint8_t>& bytes, const std::string& file) {
+  return events_from_array(parse_npy(bytes.data(), bytes.size(), file), file);
+}
+
+std::unique_ptr<EventReader> make_npy_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o) {
+  EventBuffer ev = parse_npy_events(slurp(*src), src->name());
+  ev.geometry = o.geometry;
+  settle_geometry(ev, src->name());
+  StreamInfo info;
+  info.path = src->name();
+  info.format = Format::Npy;
+  return std::make_unique<BufferedReader>(std::move(info), std::move(ev));
+}
+
+std::unique_ptr<EventWriter> make_npy_writer(const std::string& path, const Geometry& g,
+                                             const WriteOptions& o) {
+  for (int v : {g.width, g.height})
+    if (v > 32767)
+      throw std::invalid_argument(path + ": .npy events store x, y as int16; geometry too large");
+  return std::make_unique<NpyWriter>(path, g, o);
+}
+
+}  // namespace premamba::io

@@ -1,0 +1,203 @@
+// Text events: one event per line, "t x y p [label]", separated by spaces, tabs, commas or
+// semicolons. t is seconds (float) or microseconds (integer): detected from the first data line
+// (a '.', 'e' or 'E' in t means seconds) unless ReadOptions::text_time_unit says otherwise.
+// Lines before the first data line that do not parse are a header and skipped; '#' and '%'
+// lines are comments anywhere. Anything else that does not parse is an error naming the line.
+#include <charconv>
+#include <cmath>
+#include <cstring>
+
+#include "io_internal.hpp"
+
+namespace premamba::io {
+namespace {
+
+bool is_sep(char c) { return c == ' ' || c == '\t' || c == ',' || c == ';' || c == '\r'; }
+
+double unit_to_us(TimeUnit u) {
+  switch (u) {
+    case TimeUnit::Seconds: return 1e6;
+    case TimeUnit::Milliseconds: return 1e3;
+    case TimeUnit::Nanoseconds: return 1e-3;
+    default: return 1.0;
+  }
+}
+
+class TextReader final : public EventReader {
+ public:
+  TextReader(std::unique_ptr<ByteSource> src, const ReadOptions& o)
+      : src_(std::move(src)), cursor_(*src_, 0, size_t(1) << 20), unit_(o.text_time_unit) {
+    info_.path = src_->name();
+    info_.format = Format::Text;
+    info_.geometry = o.geometry;
+  }
+  const StreamInfo& info() const override { return info_; }
+
+  bool read_chunk(EventBuffer& out, size_t max_events) override {
+    out.clear();
+    out.geometry = info_.geometry;
+    max_events = std::max<size_t>(max_events, 1);
+    std::string_view line;
+    while (out.size() < max_events && next_line(line)) parse_line(line, out);
+    if (!out.empty() && out.has_labels()) info_.has_labels = true;
+    return !out.empty();
+  }
+
+ private:
+  bool next_line(std::string_view& line) {
+    for (;;) {
+      const uint8_t* d = cursor_.data();
+      const size_t a = cursor_.available();
+      const void* nl = a ? std::memchr(d, '\n', a) : nullptr;
+      if (nl) {
+        const size_t len = size_t(static_cast<const uint8_t*>(nl) - d);
+        line_buf_.assign(reinterpret_cast<const char*>(d), len);
+        cursor_.advance(len + 1);
+        ++line_no_;
+        line = line_buf_;
+        return true;
+      }
+      if (cursor_.at_end()) {
+        if (a == 0) return false;
+        line_buf_.assign(reinterpret_cast<const char*>(d), a);
+        cursor_.advance(a);
+        ++line_no_;
+        line = line_buf_;
+        return true;
+      }
+      if (a > (size_t(1) << 20))
+        throw FormatError(src_->name(), at_line(line_no_ + 1), "line longer than 1 MiB");
+      cursor_.fill(a + (size_t(1) << 16));
+    }
+  }
+
+  [[noreturn]] void fail(const std::string& msg) const {
+    throw FormatError(src_->name(), at_line(line_no_), msg);
+  }
+
+  void parse_line(std::string_view s, EventBuffer& out) {
+    size_t i = 0;
+    while (i < s.size() && is_sep(s[i])) ++i;
+    if (i == s.size() || s[i] == '#' || s[i] == '%') return;  // blank or comment
+    std::string_view tok[6];
+    int n = 0;
+    while (i < s.size() && n < 6) {
+      const size_t b = i;
+      while (i < s.size() && !is_sep(s[i])) ++i;
+      tok[n++] = s.substr(b, i - b);
+      while (i < s.size() && is_sep(s[i])) ++i;
+    }
+    const bool numeric = !tok[0].empty() && (std::isdigit(static_cast<unsigned char>(tok[0][0])) ||
+                                             tok[0][0] == '-' || tok[0][0] == '+' || tok[0][0] == '.');
+    if (!seen_data_ && !numeric) return;  // header line
+    if (n < 4 || n > 5 || i < s.size())
+      fail("expected 4 or 5 columns 't x y p [label]', found " + std::to_string(i < s.size() ? 6 : n));
+    if (unit_ == TimeUnit::Auto)
+      unit_ = tok[0].find_first_of(".eE") != std::string_view::npos ? TimeUnit::Seconds
+                                                                    : TimeUnit::Microseconds;
+    seen_data_ = true;
+    int64_t t;
+    if (unit_ == TimeUnit::Microseconds && parse_int(tok[0], t)) {
+    } else {
+      double v;
+      if (!parse_double(tok[0], v) || !std::isfinite(v))
+        fail("timestamp '" + std::string(tok[0]) + "' is not a finite number");
+      const double us = v * unit_to_us(unit_);
+      if (std::fabs(us) > 9e18) fail("timestamp '" + std::string(tok[0]) + "' out of range");
+      t = std::llround(us);
+    }
+    int64_t x, y, p;
+    if (!parse_int(tok[1], x) || x < 0 || x > 65535)
+      fail("x '" + std::string(tok[1]) + "' is not an integer in [0, 65535]");
+    if (!parse_int(tok[2], y) || y < 0 || y > 65535)
+      fail("y '" + std::string(tok[2]) + "' is not an integer in [0, 65535]");
+    if (!parse_int(tok[3], p) || (p != 0 && p != 1 && p != -1))
+      fail("polarity '" + std::string(tok[3]) + "' is not 0/1 or -1/+1");
+    const Geometry& g = info_.geometry;
+    if (g.known() && (x >= g.width || y >= g.height))
+      fail("(x, y) = (" + std::to_string(x) + ", " + std::to_string(y) + ") outside the " +
+           std::to_string(g.width) + "x" + std::to_string(g.height) + " geometry");
+    out.push_back(uint16_t(x), uint16_t(y), t, uint8_t(p > 0));
+    if (n == 5) {
+      int64_t l;
+      if (!parse_int(tok[4], l) || l < -1 || l > 1)
+        fail("label '" + std::string(tok[4]) + "' is not -1, 0 or 1");
+      if (out.label.size() + 1 < out.size()) out.label.resize(out.size() - 1, kLabelUnknown);
+      out.label.push_back(int8_t(l));
+    } else if (out.has_labels()) {
+      out.label.push_back(kLabelUnknown);
+    }
+  }
+
+  static bool parse_int(std::string_view s, int64_t& v) {
+    if (!s.empty() && s[0] == '+') s.remove_prefix(1);
+    const auto r = std::from_chars(s.data(), s.data() + s.size(), v);
+    return r.ec == std::errc() && r.ptr == s.data() + s.size();
+  }
+  static bool parse_double(std::string_view s, double& v) {
+    if (!s.empty() && s[0] == '+') s.remove_prefix(1);
+    const auto r = std::from_chars(s.data(), s.data() + s.size(), v);
+    return r.ec == std::errc() && r.ptr == s.data() + s.size();
+  }
+
+  std::unique_ptr<ByteSource> src_;
+  StreamInfo info_;
+  Cursor cursor_;
+  TimeUnit unit_;
+  std::string line_buf_;
+  uint64_t line_no_ = 0;
+  bool seen_data_ = false;
+};
+
+class TextWriter final : public EventWriter {
+ public:
+  TextWriter(const std::string& path, const WriteOptions& o) : out_(path), opt_(o) {
+    if (o.text_time_unit != TimeUnit::Microseconds && o.text_time_unit != TimeUnit::Seconds)
+      throw std::invalid_argument(path + ": text output writes t in us or s");
+  }
+  void write(const EventBuffer& ev) override {
+    const bool labels = opt_.write_labels && ev.has_labels();
+    if (!header_done_) {
+      out_.write(opt_.text_time_unit == TimeUnit::Seconds ? std::string("# t[s] x y p")
+                                                           : std::string("# t[us] x y p"));
+      out_.write(labels ? " label\n" : "\n");
+      header_done_ = true;
+    }
+    std::string s;
+    s.reserve(ev.size() * 24);
+    char buf[96];
+    for (size_t i = 0; i < ev.size(); ++i) {
+      int k;
+      if (opt_.text_time_unit == TimeUnit::Seconds) {
+        const int64_t t = ev.t[i];
+        const int64_t sec = t >= 0 ? t / 1000000 : -((-t + 999999) / 1000000);
+        k = std::snprintf(buf, sizeof buf, "%lld.%06lld %u %u %u", (long long)sec,
+                          (long long)(t - sec * 1000000), ev.x[i], ev.y[i], ev.p[i]);
+      } else {
+        k = std::snprintf(buf, sizeof buf, "%lld %u %u %u", (long long)ev.t[i], ev.x[i], ev.y[i], ev.p[i]);
+      }
+      s.append(buf, size_t(k));
+      if (labels) s += " " + std::to_string(int(ev.label[i]));
+      s.push_back('\n');
+    }
+    out_.write(s);
+  }
+  void close() override { out_.commit(); }
+
+ private:
+  AtomicFile out_;
+  WriteOptions opt_;
+  bool header_done_ = false;
+};
+
+}  // namespace
+
+std::unique_ptr<EventReader> make_text_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o) {
+  return std::make_unique<TextReader>(std::move(src), o);
+}
+std::unique_ptr<EventWriter> make_text_writer(const std::string& path, const Geometry&,
+                                              const WriteOptions& o) {
+  return std::make_unique<TextWriter>(path, o);
+}
+
+}  // namespace premamba::io

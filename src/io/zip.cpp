@@ -1,0 +1,222 @@
+#include "zip.hpp"
+
+#include <zlib.h>
+
+#include <algorithm>
+#include <cstring>
+
+#include "io_internal.hpp"
+
+namespace premamba::io {
+namespace {
+
+constexpr uint32_t kLocalSig = 0x04034b50, kCentralSig = 0x02014b50, kEndSig = 0x06054b50,
+                   kZip64EndSig = 0x06064b50, kZip64LocatorSig = 0x07064b50;
+
+uint16_t u16(const uint8_t* p) { return load_le<uint16_t>(p); }
+uint32_t u32(const uint8_t* p) { return load_le<uint32_t>(p); }
+uint64_t u64(const uint8_t* p) { return load_le<uint64_t>(p); }
+
+}  // namespace
+
+std::vector<ZipEntry> zip_list(const ByteSource& src) {
+  const std::string& file = src.name();
+  const uint64_t size = src.size();
+  if (size < 22) throw FormatError(file, at_byte(0), "not a zip archive (too short for the end record)");
+  // End of central directory: last 22 bytes unless a comment follows (up to 64 KiB).
+  const uint64_t tail_len = std::min<uint64_t>(size, 22 + 65535);
+  std::vector<uint8_t> tail(tail_len);
+  src.read_exact(size - tail_len, tail.data(), tail_len, "the zip end record");
+  int64_t eocd = -1;
+  for (int64_t i = int64_t(tail_len) - 22; i >= 0; --i)
+    if (u32(&tail[size_t(i)]) == kEndSig) {
+      eocd = i;
+      break;
+    }
+  if (eocd < 0)
+    throw FormatError(file, at_byte(size), "not a zip archive: end of central directory record "
+                                           "missing (truncated or not an .npz)");
+  const uint8_t* e = &tail[size_t(eocd)];
+  uint64_t count = u16(e + 10), cd_size = u32(e + 12), cd_offset = u32(e + 16);
+  const uint64_t eocd_abs = size - tail_len + uint64_t(eocd);
+  if (cd_offset == 0xFFFFFFFFu || count == 0xFFFF) {
+    uint8_t loc[20];
+    if (eocd_abs < 20) throw FormatError(file, at_byte(eocd_abs), "zip64 locator missing");
+    src.read_exact(eocd_abs - 20, loc, 20, "the zip64 locator");
+    if (u32(loc) != kZip64LocatorSig) throw FormatError(file, at_byte(eocd_abs - 20), "zip64 locator missing");
+    const uint64_t z64 = u64(loc + 8);
+    uint8_t rec[56];
+    src.read_exact(z64, rec, 56, "the zip64 end record");
+    if (u32(rec) != kZip64EndSig) throw FormatError(file, at_byte(z64), "bad zip64 end record signature");
+    count = u64(rec + 32);
+    cd_size = u64(rec + 40);
+    cd_offset = u64(rec + 48);
+  }
+  if (cd_offset > size || cd_size > size - cd_offset)
+    throw FormatError(file, at_byte(eocd_abs), "central directory (offset " + std::to_string(cd_offset) +
+                                                   ", " + std::to_string(cd_size) +
+                                                   " bytes) lies outside the file: truncated archive");
+  std::vector<uint8_t> cd(cd_size);
+  src.read_exact(cd_offset, cd.data(), cd_size, "the zip central directory");
+  std::vector<ZipEntry> entries;
+  size_t pos = 0;
+  for (uint64_t k = 0; k < count; ++k) {
+    if (pos + 46 > cd.size() || u32(&cd[pos]) != kCentralSig)
+      throw FormatError(file, at_byte(cd_offset + pos), "bad central directory entry " + std::to_string(k));
+    const uint8_t* c = &cd[pos];
+    ZipEntry z;
+    z.method = u16(c + 10);
+    z.crc32 = u32(c + 16);
+    z.compressed_size = u32(c + 20);
+    z.size = u32(c + 24);
+    const size_t name_len = u16(c + 28), extra_len = u16(c + 30), comment_len = u16(c + 32);
+    z.local_header_offset = u32(c + 42);
+    if (pos + 46 + name_len + extra_len + comment_len > cd.size())
+      throw FormatError(file, at_byte(cd_offset + pos), "central directory entry runs past its end");
+    z.name.assign(reinterpret_cast<const char*>(c + 46), name_len);
+    // zip64 extra field (id 1): the 0xFFFFFFFF fields in order size, compressed, offset.
+    const uint8_t* x = c + 46 + name_len;
+    for (size_t q = 0; q + 4 <= extra_len;) {
+      const uint16_t id = u16(x + q), len = u16(x + q + 2);
+      if (q + 4 + len > extra_len) break;
+      if (id == 1) {
+        size_t r = q + 4;
+        auto next = [&](uint64_t& field) {
+          if (field == 0xFFFFFFFFu && r + 8 <= q + 4 + len) {
+            field = u64(x + r);
+            r += 8;
+          }
+        };
+        next(z.size);
+        next(z.compressed_size);
+        next(z.local_header_offset);
+      }
+      q += 4 + len;
+    }
+    entries.push_back(z);
+    pos += 46 + name_len + extra_len + comment_len;
+  }
+  return entries;
+}
+
+std::vector<uint8_t> zip_read(const ByteSource& src, const ZipEntry& z) {
+  const std::string where = src.name() + ":" + z.name;
+  uint8_t lh[30];
+  src.read_exact(z.local_header_offset, lh, 30, "a zip local header");
+  if (u32(lh) != kLocalSig)
+    throw FormatError(where, at_byte(z.local_header_offset), "bad zip local header signature");
+  const uint64_t data_off = z.local_header_offset + 30 + u16(lh + 26) + u16(lh + 28);
+  if (data_off > src.size() || z.compressed_size > src.size() - data_off)
+    throw FormatError(where, at_byte(data_off), "member data (" + std::to_string(z.compressed_size) +
+                                                    " bytes) runs past the end of the file: truncated");
+  if (z.size > (uint64_t(1) << 36))
+    throw FormatError(where, at_byte(z.local_header_offset), "member too large (" + std::to_string(z.size) + " bytes)");
+  std::vector<uint8_t> comp(z.compressed_size);
+  src.read_exact(data_off, comp.data(), comp.size(), "zip member data");
+  std::vector<uint8_t> out;
+  if (z.method == 0) {
+    if (z.compressed_size != z.size)
+      throw FormatError(where, at_byte(data_off), "stored member with differing sizes");
+    out = std::move(comp);
+  } else if (z.method == 8) {
+    out.resize(z.size);
+    z_stream s{};
+    if (inflateInit2(&s, -MAX_WBITS) != Z_OK) throw FormatError(where, "", "zlib init failed");
+    s.next_in = comp.data();
+    s.avail_in = uInt(comp.size());
+    s.next_out = out.data();
+    s.avail_out = uInt(out.size());
+    const int r = inflate(&s, Z_FINISH);
+    const uint64_t produced = s.total_out;
+    inflateEnd(&s);
+    if (r != Z_STREAM_END || produced != z.size)
+      throw FormatError(where, at_byte(data_off + s.total_in),
+                        "unreadable deflate data (zlib: " + std::string(s.msg ? s.msg : std::to_string(r)) +
+                            "; expected " + std::to_string(z.size) + " bytes)");
+  } else {
+    throw FormatError(where, at_byte(z.local_header_offset + 8),
+                      "compression method " + std::to_string(z.method) + " (expected 0 stored or 8 deflate)");
+  }
+  const uint32_t crc = uint32_t(crc32(0L, out.data(), uInt(out.size())));
+  if (crc != z.crc32)
+    throw FormatError(where, at_byte(data_off), "CRC mismatch: member is corrupt");
+  return out;
+}
+
+void ZipBuilder::add(const std::string& name, const std::vector<uint8_t>& data, bool compress) {
+  ZipEntry z;
+  z.name = name;
+  z.size = data.size();
+  z.crc32 = uint32_t(crc32(0L, data.data(), uInt(data.size())));
+  z.local_header_offset = out_.size();
+  std::vector<uint8_t> comp;
+  if (compress) {
+    z_stream s{};
+    deflateInit2(&s, Z_DEFAULT_COMPRESSION, Z_DEFLATED, -MAX_WBITS, 8, Z_DEFAULT_STRATEGY);
+    comp.resize(deflateBound(&s, uLong(data.size())));
+    s.next_in = const_cast<uint8_t*>(data.data());
+    s.avail_in = uInt(data.size());
+    s.next_out = comp.data();
+    s.avail_out = uInt(comp.size());
+    deflate(&s, Z_FINISH);
+    comp.resize(s.total_out);
+    deflateEnd(&s);
+    z.method = 8;
+  } else {
+    comp = data;
+    z.method = 0;
+  }
+  z.compressed_size = comp.size();
+  if (z.compressed_size >= 0xFFFFFFFFu || z.local_header_offset >= 0xFFFFFFFFu)
+    throw std::length_error(name + ": zip members above 4 GiB are not supported for writing");
+  append_le<uint32_t>(out_, kLocalSig);
+  append_le<uint16_t>(out_, 20);  // version needed
+  append_le<uint16_t>(out_, 0);   // flags
+  append_le<uint16_t>(out_, z.method);
+  append_le<uint16_t>(out_, 0);       // time
+  append_le<uint16_t>(out_, 0x21);    // date 1980-01-01
+  append_le<uint32_t>(out_, z.crc32);
+  append_le<uint32_t>(out_, uint32_t(z.compressed_size));
+  append_le<uint32_t>(out_, uint32_t(z.size));
+  append_le<uint16_t>(out_, uint16_t(name.size()));
+  append_le<uint16_t>(out_, 0);
+  out_.insert(out_.end(), name.begin(), name.end());
+  out_.insert(out_.end(), comp.begin(), comp.end());
+  entries_.push_back(z);
+}
+
+std::vector<uint8_t> ZipBuilder::finish() {
+  const uint64_t cd_start = out_.size();
+  for (const auto& z : entries_) {
+    append_le<uint32_t>(out_, kCentralSig);
+    append_le<uint16_t>(out_, 20);
+    append_le<uint16_t>(out_, 20);
+    append_le<uint16_t>(out_, 0);
+    append_le<uint16_t>(out_, z.method);
+    append_le<uint16_t>(out_, 0);
+    append_le<uint16_t>(out_, 0x21);
+    append_le<uint32_t>(out_, z.crc32);
+    append_le<uint32_t>(out_, uint32_t(z.compressed_size));
+    append_le<uint32_t>(out_, uint32_t(z.size));
+    append_le<uint16_t>(out_, uint16_t(z.name.size()));
+    append_le<uint16_t>(out_, 0);  // extra
+    append_le<uint16_t>(out_, 0);  // comment
+    append_le<uint16_t>(out_, 0);  // disk
+    append_le<uint16_t>(out_, 0);  // internal attrs
+    append_le<uint32_t>(out_, 0);  // external attrs
+    append_le<uint32_t>(out_, uint32_t(z.local_header_offset));
+    out_.insert(out_.end(), z.name.begin(), z.name.end());
+  }
+  const uint64_t cd_size = out_.size() - cd_start;
+  append_le<uint32_t>(out_, kEndSig);
+  append_le<uint16_t>(out_, 0);
+  append_le<uint16_t>(out_, 0);
+  append_le<uint16_t>(out_, uint16_t(entries_.size()));
+  append_le<uint16_t>(out_, uint16_t(entries_.size()));
+  append_le<uint32_t>(out_, uint32_t(cd_size));
+  append_le<uint32_t>(out_, uint32_t(cd_start));
+  append_le<uint16_t>(out_, 0);
+  return std::move(out_);
+}
+
+}  // namespace premamba::io

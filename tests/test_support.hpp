@@ -1,0 +1,78 @@
+// Helpers shared by the tests: paths to ../shared data, temporary directories, generated events.
+#pragma once
+
+#include <gtest/gtest.h>
+
+#include <cstdlib>
+#include <filesystem>
+#include <random>
+#include <string>
+
+#include "premamba/events.hpp"
+
+namespace premamba::testing {
+
+inline std::string source_dir() { return PREMAMBA_SOURCE_DIR; }
+/// ../shared next to the checkout (read-only data: recordings, golden, weights).
+inline std::string shared_dir() {
+  if (const char* d = std::getenv("PREMAMBA_SHARED_DIR")) return d;
+  return source_dir() + "/../shared";
+}
+inline std::string real_data(const std::string& name) { return shared_dir() + "/data/real/" + name; }
+
+/// A fresh empty directory under the build's temp area, removed at destruction.
+class TempDir {
+ public:
+  TempDir() {
+    static int counter = 0;
+    const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
+    std::string name = std::string("premamba-") + (info ? info->test_suite_name() : "t") + "-" +
+                       (info ? info->name() : "x") + "-" + std::to_string(::getpid()) + "-" +
+                       std::to_string(counter++);
+    path_ = std::filesystem::temp_directory_path() / name;
+    std::filesystem::remove_all(path_);
+    std::filesystem::create_directories(path_);
+  }
+  ~TempDir() { std::filesystem::remove_all(path_); }
+  std::string file(const std::string& name) const { return (path_ / name).string(); }
+  const std::filesystem::path& path() const { return path_; }
+
+ private:
+  std::filesystem::path path_;
+};
+
+/// Random time-ordered events on a width x height sensor (deterministic for a seed), with
+/// bursts of equal timestamps and neighbouring x (to exercise vector encodings).
+inline EventBuffer random_events(size_t n, int width, int height, uint64_t seed,
+                                 bool labels = false) {
+  std::mt19937_64 rng(seed);
+  EventBuffer ev;
+  ev.geometry = {width, height};
+  int64_t t = 1000 + int64_t(rng() % 5000);
+  while (ev.size() < n) {
+    t += int64_t(rng() % 50);
+    const uint16_t y = uint16_t(rng() % height);
+    uint16_t x = uint16_t(rng() % width);
+    const uint8_t p = uint8_t(rng() & 1);
+    const int burst = 1 + int(rng() % 6);
+    for (int k = 0; k < burst && ev.size() < n; ++k) {
+      ev.push_back(x, y, t, p);
+      if (labels) ev.label.push_back(int8_t(rng() % 3) - 1);
+      x = uint16_t((x + 1 + rng() % 3) % width);
+    }
+  }
+  return ev;
+}
+
+inline void expect_same_events(const EventBuffer& a, const EventBuffer& b, bool labels = false) {
+  ASSERT_EQ(a.size(), b.size());
+  for (size_t i = 0; i < a.size(); ++i) {
+    ASSERT_EQ(a.t[i], b.t[i]) << "event " << i;
+    ASSERT_EQ(a.x[i], b.x[i]) << "event " << i;
+    ASSERT_EQ(a.y[i], b.y[i]) << "event " << i;
+    ASSERT_EQ(a.p[i], b.p[i]) << "event " << i;
+    if (labels) ASSERT_EQ(a.label[i], b.label[i]) << "event " << i;
+  }
+}
+
+}  // namespace premamba::testing
