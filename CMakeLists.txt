@@ -67,3 +67,6 @@ if(PREMAMBA_BUILD_BENCH)
   add_subdirectory(bench)
 endif()
 add_subdirectory(fuzz)
+
+add_executable(premamba_make_sample tools/make_sample.cpp)
+target_link_libraries(premamba_make_sample PRIVATE premamba)

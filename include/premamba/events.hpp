@@ -19,7 +19,7 @@ struct Geometry {
 };
 
 /// Per-event label values (the official `segment`): -1 unknown / ignored, 0 background, 1 rain.
-enum : int8_t { kLabelUnknown = -1, kLabelBackground = 0, kLabelRain = 1 };
+constexpr int8_t kLabelUnknown = -1, kLabelBackground = 0, kLabelRain = 1;
 
 /// Events as parallel arrays (structure of arrays), time-ordered by convention (readers keep file
 /// order; `is_time_sorted` tells). Optional columns are empty when absent, else of size().

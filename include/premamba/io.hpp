@@ -90,6 +90,8 @@ class EventReader {
   /// Replaces `out`'s events by the next at most `max_events` events (geometry set from info()).
   /// Returns false once the stream is exhausted (and `out` is then empty).
   virtual bool read_chunk(EventBuffer& out, size_t max_events) = 0;
+  /// Share of the input consumed so far in [0, 1] (for progress bars), or -1 when unknown.
+  virtual double progress() const { return -1.0; }
 };
 
 /// Opens `path` for streaming. Throws FormatError / IoError.

@@ -1,1 +1,31 @@
-int main() { return 0; }
+// premamba: command-line entry point. One file per subcommand registers its flags.
+#include <fmt/format.h>
+
+#include "cli/common.hpp"
+#include "premamba/error.hpp"
+#include "premamba/tensors.hpp"
+
+int main(int argc, char** argv) {
+  using namespace premamba::cli;
+  CLI::App app{"premamba: rain and snow removal for event-camera streams (PRE-Mamba in C++)"};
+  app.require_subcommand(1);
+  int threads = 0;
+  app.add_option("--threads", threads, "worker threads (default: $PREMAMBA_THREADS, else all cores)");
+  app.set_version_flag("--version", "premamba 0.1.0");
+  Command run;
+  register_info(app, run);
+  register_convert(app, run);
+  register_render(app, run);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e);
+  }
+  try {
+    premamba::configure_threads(threads);
+    return run();
+  } catch (const std::exception& e) {
+    fmt::print(stderr, "premamba: error: {}\n", e.what());
+    return 1;
+  }
+}

@@ -30,6 +30,7 @@ class Evt2Reader final : public EventReader {
     h_ = info_.geometry.known() ? unsigned(info_.geometry.height) : 2048u;
   }
   const StreamInfo& info() const override { return info_; }
+  double progress() const override { return cursor_->progress(); }
 
   bool read_chunk(EventBuffer& out, size_t max_events) override {
     out.clear();

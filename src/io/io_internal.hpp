@@ -47,6 +47,7 @@ class Cursor {
   void advance(size_t n) { pos_ += n; }
   uint64_t offset() const { return base_ + pos_; }  // absolute offset of data()
   bool at_end() const { return pos_ == end_ && base_ + end_ >= src_.size(); }
+  double progress() const { return src_.size() ? double(offset()) / double(src_.size()) : 1.0; }
   const std::string& name() const { return src_.name(); }
 
  private:
@@ -107,6 +108,9 @@ class BufferedReader : public EventReader {
   BufferedReader(StreamInfo info, EventBuffer events);
   const StreamInfo& info() const override { return info_; }
   bool read_chunk(EventBuffer& out, size_t max_events) override;
+  double progress() const override {
+    return events_.empty() ? 1.0 : double(next_) / double(events_.size());
+  }
 
  private:
   StreamInfo info_;

@@ -32,6 +32,7 @@ class TextReader final : public EventReader {
     info_.geometry = o.geometry;
   }
   const StreamInfo& info() const override { return info_; }
+  double progress() const override { return cursor_.progress(); }
 
   bool read_chunk(EventBuffer& out, size_t max_events) override {
     out.clear();

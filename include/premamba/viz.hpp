@@ -1,0 +1,62 @@
+// Event frames as pictures: accumulate a time slice into an RGB image, tile several, write PNG.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "premamba/events.hpp"
+
+namespace premamba {
+
+struct Rgb {
+  uint8_t r = 0, g = 0, b = 0;
+  bool operator==(const Rgb& o) const { return r == o.r && g == o.g && b == o.b; }
+};
+
+struct Image {
+  int width = 0, height = 0;
+  std::vector<uint8_t> rgb;  // [height, width, 3] row-major
+  Image() = default;
+  Image(int w, int h, Rgb fill);
+  Rgb at(int x, int y) const {
+    const size_t i = 3 * (size_t(y) * size_t(width) + size_t(x));
+    return {rgb[i], rgb[i + 1], rgb[i + 2]};
+  }
+  void set(int x, int y, Rgb c) {
+    const size_t i = 3 * (size_t(y) * size_t(width) + size_t(x));
+    rgb[i] = c.r;
+    rgb[i + 1] = c.g;
+    rgb[i + 2] = c.b;
+  }
+};
+
+enum class Palette {
+  Polarity,  // ON / OFF in two colours (the last event at a pixel wins, as jAER / dv show it)
+  Label,     // rain / background / unknown (rain drawn over background)
+};
+
+struct RenderOptions {
+  Palette palette = Palette::Polarity;
+  bool dark = false;  // black background instead of white
+  int scale = 1;      // integer upscaling for small sensors
+};
+
+/// The colours a palette uses (documented in the README, asserted by tests).
+struct PaletteColours {
+  Rgb background, on, off, rain, clean, unknown;
+};
+PaletteColours palette_colours(bool dark);
+
+/// Frame of events [begin, end) of `ev` on a `g` sensor.
+Image render_frame(const EventBuffer& ev, size_t begin, size_t end, const Geometry& g,
+                   const RenderOptions& opt = {});
+/// Tiles images (same size) in rows of `columns`, separated by `gap` pixels of `gap_colour`.
+Image tile_images(const std::vector<Image>& images, int columns, int gap = 4,
+                  Rgb gap_colour = {128, 128, 128});
+/// Writes an 8-bit RGB PNG via a temporary file renamed into place. Throws IoError.
+void write_png(const std::string& path, const Image& img);
+/// Reads an 8-bit RGB/RGBA/gray PNG (tests and later tools).
+Image read_png(const std::string& path);
+
+}  // namespace premamba

@@ -1,0 +1,64 @@
+// premamba convert IN OUT: any readable format to any writable one, streaming chunk by chunk.
+#include <fmt/format.h>
+
+#include "cli/common.hpp"
+
+namespace premamba::cli {
+
+void register_convert(CLI::App& app, Command& run) {
+  auto* cmd = app.add_subcommand("convert", "convert between event formats (chosen by extension or --to)");
+  auto in = std::make_shared<InputFlags>();
+  auto src = std::make_shared<std::string>();
+  auto dst = std::make_shared<std::string>();
+  auto to = std::make_shared<std::string>("auto");
+  auto stored = std::make_shared<bool>(false);
+  auto no_labels = std::make_shared<bool>(false);
+  auto text_time = std::make_shared<std::string>("us");
+  auto quiet = std::make_shared<bool>(false);
+  cmd->add_option("IN", *src, "input event file")->required();
+  cmd->add_option("OUT", *dst, "output event file")->required();
+  in->add_to(*cmd);
+  cmd->add_option("--to", *to, "output format (default: by OUT's extension; .raw = EVT3)")->capture_default_str();
+  cmd->add_flag("--stored", *stored, "npz: no compression (numpy savez instead of savez_compressed)");
+  cmd->add_flag("--no-labels", *no_labels, "drop the label column");
+  cmd->add_option("--text-time", *text_time, "text output time unit: us (integer) or s (float)")->capture_default_str();
+  cmd->add_flag("-q,--quiet", *quiet, "no progress line");
+  cmd->callback([=, &run] {
+    run = [=] {
+      const ReadOptions ro = in->options();
+      auto reader = open_reader(*src, ro);
+      WriteOptions wo;
+      wo.format = parse_format(*to);
+      wo.compress = !*stored;
+      wo.write_labels = !*no_labels;
+      wo.text_time_unit = parse_time_unit(*text_time);
+      EventBuffer chunk;
+      uint64_t n = 0;
+      Progress prog("converting", stderr_is_terminal() && !*quiet);
+      // Geometry: the input's, else the first chunk's extent is not enough for a stream, so
+      // formats that need it (RAW, AEDAT) ask for --geometry.
+      Geometry g = reader->info().geometry;
+      std::unique_ptr<EventWriter> writer;
+      while (reader->read_chunk(chunk, size_t(1) << 20)) {
+        if (!writer) {
+          if (!g.known() && !reader->info().geometry.known()) {
+            // Whole-array formats know every event already; streaming ones take the extent of
+            // what is read (documented: pass --geometry for exact sensor size).
+            g = chunk.geometry_or_extent();
+          }
+          writer = open_writer(*dst, g, wo);
+        }
+        writer->write(chunk);
+        n += chunk.size();
+        prog.update(n, reader->progress());
+      }
+      if (!writer) writer = open_writer(*dst, g.known() ? g : Geometry{1, 1}, wo);
+      writer->close();
+      prog.done(n);
+      if (!*quiet) fmt::print("{} events -> {}\n", n, *dst);
+      return 0;
+    };
+  });
+}
+
+}  // namespace premamba::cli

@@ -1,0 +1,49 @@
+// Flags and helpers shared by the subcommands (thin layer: parse, call the library, report).
+#pragma once
+
+#include <CLI/CLI.hpp>
+
+#include <chrono>
+#include <cstdint>
+#include <string>
+
+#include "premamba/io.hpp"
+
+namespace premamba::cli {
+
+/// Input flags every command that reads events takes.
+struct InputFlags {
+  std::string format = "auto";
+  std::string geometry;  // "WxH"
+  std::string time_unit = "auto";
+  std::string evt3_time = "openeb";
+  void add_to(CLI::App& app);
+  ReadOptions options() const;
+};
+
+/// "100ms", "0.5s", "2500us", "3min"; a bare number is microseconds. Throws std::invalid_argument.
+int64_t parse_duration_us(const std::string& s);
+Geometry parse_geometry(const std::string& s);  // "1280x720"
+std::string human_count(double n);               // 1.23 M
+std::string human_duration(double seconds);      // 1 h 02 min, 3.2 s, 850 ms
+
+/// Progress on stderr (only when stderr is a terminal, or forced): events, events/s, ETA.
+class Progress {
+ public:
+  explicit Progress(std::string what, bool enabled);
+  void update(uint64_t events, double fraction);  // fraction in [0, 1] or < 0 if unknown
+  void done(uint64_t events);
+
+ private:
+  std::string what_;
+  bool enabled_;
+  std::chrono::steady_clock::time_point start_, last_;
+};
+bool stderr_is_terminal();
+
+using Command = std::function<int()>;
+void register_info(CLI::App& app, Command& run);
+void register_convert(CLI::App& app, Command& run);
+void register_render(CLI::App& app, Command& run);
+
+}  // namespace premamba::cli

@@ -1,0 +1,122 @@
+// Windows and 4D multi-window samples: boundaries, clamping at the stream start as the official
+// loader does, z normalisation, and the defined behaviour for empty / single-timestamp windows.
+#include <cmath>
+
+#include "premamba/tensors.hpp"
+#include "premamba/windows.hpp"
+#include "test_support.hpp"
+
+using namespace premamba;
+using namespace premamba::testing;
+
+namespace {
+EventBuffer events_at(std::initializer_list<int64_t> ts) {
+  EventBuffer e;
+  e.geometry = {10, 10};
+  uint16_t i = 0;
+  for (int64_t t : ts) e.push_back(i % 10, (i / 10) % 10, t, i & 1), ++i;
+  return e;
+}
+}  // namespace
+
+TEST(Windows, BoundariesAreHalfOpenAndGapsGiveEmptyWindows) {
+  const auto ws = split_windows(events_at({1000, 1099, 1100, 1350, 1399}), 100);
+  ASSERT_EQ(ws.size(), 4u);  // [1000,1100) [1100,1200) [1200,1300) empty, [1300,1400)
+  EXPECT_EQ(ws[0].events.size(), 2u);
+  EXPECT_EQ(ws[1].events.size(), 1u);
+  EXPECT_EQ(ws[2].events.size(), 0u);
+  EXPECT_EQ(ws[3].events.size(), 2u);
+  for (size_t k = 0; k < ws.size(); ++k) {
+    EXPECT_EQ(ws[k].index, int64_t(k));
+    EXPECT_EQ(ws[k].t_begin, 1000 + 100 * int64_t(k));
+    EXPECT_EQ(ws[k].t_end, ws[k].t_begin + 100);
+  }
+}
+
+TEST(Windows, StreamingInChunksEqualsWhole) {
+  const EventBuffer ev = random_events(20000, 64, 48, 11);
+  const auto whole = split_windows(ev, 5000);
+  Windower w(5000);
+  for (size_t i = 0; i < ev.size(); i += 333) w.push(ev.slice(i, std::min(ev.size(), i + 333)));
+  w.finish();
+  Window win;
+  size_t k = 0;
+  while (w.pop(win)) {
+    ASSERT_LT(k, whole.size());
+    EXPECT_EQ(win.index, whole[k].index);
+    expect_same_events(win.events, whole[k].events);
+    ++k;
+  }
+  EXPECT_EQ(k, whole.size());
+}
+
+TEST(Windows, OutOfOrderEventsAreRejected) {
+  Windower w(100);
+  EXPECT_THROW(w.push(events_at({10, 50, 20})), std::invalid_argument);
+}
+
+TEST(Samples, ClampAtFirstWindowAndTnOrder) {
+  // 3 windows of 100 us; sample of window 1 with n = 5 gathers windows 1, 0, 0, 0, 0.
+  const auto ws = split_windows(events_at({0, 50, 99, 100, 150, 200}), 100);
+  ASSERT_EQ(ws.size(), 3u);
+  SampleBuilder b(5);
+  const Sample s0 = b.push(ws[0]);
+  const Sample s1 = b.push(ws[1]);
+  const Sample s2 = b.push(ws[2]);
+  EXPECT_EQ(s1.source_window, (std::vector<int64_t>{1, 0, 0, 0, 0}));
+  EXPECT_EQ(s2.source_window, (std::vector<int64_t>{2, 1, 0, 0, 0}));
+  EXPECT_EQ(s0.source_window, (std::vector<int64_t>{0, 0, 0, 0, 0}));
+  ASSERT_EQ(s1.size(), 2u + 4 * 3u);
+  EXPECT_EQ(s1.current_size(), 2u);
+  EXPECT_EQ(s1.offsets, (std::vector<int64_t>{0, 2, 5, 8, 11, 14}));
+  for (size_t i = 0; i < s1.size(); ++i) {
+    const int32_t want = i < 2 ? 0 : int32_t(1 + (i - 2) / 3);
+    EXPECT_EQ(s1.tn[i], want) << i;
+  }
+  // z per window: window 0 has t = 0, 50, 99 -> 0, 50/99, 1; window 1 has 100, 150 -> 0, 1.
+  EXPECT_FLOAT_EQ(s1.z[0], 0.0f);
+  EXPECT_FLOAT_EQ(s1.z[1], 1.0f);
+  EXPECT_FLOAT_EQ(s1.z[2], 0.0f);
+  EXPECT_FLOAT_EQ(s1.z[3], float(50.0 / 99.0));
+  EXPECT_FLOAT_EQ(s1.z[4], 1.0f);
+}
+
+TEST(Samples, SingleTimestampAndEmptyWindowsGiveNoNaN) {
+  // window 0: one timestamp twice; window 1: empty; window 2: normal.
+  const auto ws = split_windows(events_at({5, 5, 250, 260}), 100);
+  ASSERT_EQ(ws.size(), 3u);
+  ASSERT_TRUE(ws[1].events.empty());
+  SampleBuilder b(3);
+  b.push(ws[0]);
+  b.push(ws[1]);
+  const Sample s = b.push(ws[2]);
+  EXPECT_EQ(s.offsets, (std::vector<int64_t>{0, 2, 2, 4}));  // tn = 1 is empty
+  for (float z : s.z) EXPECT_FALSE(std::isnan(z));
+  EXPECT_EQ(s.z[2], 0.0f);  // single timestamp -> z = 0
+  EXPECT_EQ(s.z[3], 0.0f);
+  EXPECT_EQ(s.tn[2], 2);  // the window after the empty one keeps tn = i
+  const Sample empty = SampleBuilder(2).push(ws[1]);
+  EXPECT_EQ(empty.size(), 0u);
+}
+
+TEST(Samples, TensorsFollowTheOfficialCollectLayout) {
+  EventBuffer e = events_at({0, 10, 20, 30});
+  e.label = {0, 1, -1, 1};
+  const auto ws = split_windows(e, 100);
+  const Sample s = SampleBuilder(2).push(ws[0]);
+  const SampleTensors t = to_tensors(s);
+  ASSERT_EQ(t.feat.sizes(), (std::vector<int64_t>{8, 5}));
+  ASSERT_EQ(t.coord.sizes(), (std::vector<int64_t>{8, 3}));
+  EXPECT_EQ(t.feat[1][3].item<float>(), 1.0f);   // p
+  EXPECT_EQ(t.feat[5][4].item<float>(), 1.0f);   // tn of the repeated window
+  EXPECT_FLOAT_EQ(t.feat[3][2].item<float>(), 1.0f);  // z
+  EXPECT_EQ(t.segment[1].item<int64_t>(), 1);
+  EXPECT_EQ(t.segment[2].item<int64_t>(), -1);
+  EXPECT_EQ(t.offset[0].item<int64_t>(), 8);
+}
+
+TEST(Threads, ConfigureSetsTheRequestedCount) {
+  EXPECT_EQ(configure_threads(2), 2);
+  EXPECT_EQ(at::get_num_threads(), 2);
+  EXPECT_GE(configure_threads(0), 1);
+}

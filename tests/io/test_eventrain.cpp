@@ -1,0 +1,106 @@
+// EventRain-27K layouts (synthetic and EVK4) built in a temporary folder by our writers.
+#include <filesystem>
+
+#include "io/npy.hpp"
+#include "premamba/eventrain.hpp"
+#include "premamba/io.hpp"
+#include "test_support.hpp"
+
+using namespace premamba;
+using namespace premamba::testing;
+namespace fs = std::filesystem;
+
+namespace {
+std::string idx(int i) {
+  char b[16];
+  std::snprintf(b, sizeof b, "%010d", i);
+  return b;
+}
+// Window i: clean events (background) plus a few rain events at other timestamps.
+void make_window(int i, EventBuffer& clean, EventBuffer& merged) {
+  clean = random_events(200, 460, 352, 100 + uint64_t(i));
+  for (auto& t : clean.t) t += int64_t(i) * 100000;
+  merged = clean;
+  merged.label.clear();
+  for (int k = 0; k < 50; ++k) merged.push_back(uint16_t(k), uint16_t(2 * k), clean.t[0] + 7 + k, 1);
+}
+}  // namespace
+
+TEST(EventRain, SyntheticLayoutLabelsByMembership) {
+  TempDir dir;
+  const fs::path syn = dir.path() / "sythetic";
+  fs::create_directories(syn / "merge_data" / "5mm");
+  fs::create_directories(syn / "merge_data" / "50mm");
+  fs::create_directories(syn / "raw_data");
+  for (int i = 0; i < 3; ++i) {
+    EventBuffer clean, merged;
+    make_window(i, clean, merged);
+    write_events((syn / "raw_data" / (idx(i) + ".npz")).string(), clean);
+    write_events((syn / "merge_data" / "5mm" / (idx(i) + ".npz")).string(), merged);
+    write_events((syn / "merge_data" / "50mm" / (idx(i) + ".npz")).string(), merged);
+  }
+  EventRainDataset test(dir.path().string(), "test");  // official test split = 5 mm
+  EXPECT_EQ(test.layout(), EventRainLayout::Synthetic);
+  ASSERT_EQ(test.size(), 3u);
+  EXPECT_EQ(test.ref(0).group, "5mm");
+  EXPECT_EQ(EventRainDataset(dir.path().string(), "all").size(), 6u);
+  EXPECT_EQ(EventRainDataset(dir.path().string(), "50mm").size(), 3u);
+
+  const EventBuffer w = test.load_window(1);
+  ASSERT_EQ(w.size(), 250u);
+  size_t rain = 0;
+  for (size_t i = 0; i < w.size(); ++i) {
+    EXPECT_EQ(w.label[i], i < 200 ? kLabelBackground : kLabelRain) << i;
+    rain += w.label[i] == kLabelRain;
+  }
+  EXPECT_EQ(rain, 50u);
+
+  // Sample of window 1 with 5 windows: files 1, 0, 0, 0, 0 (clamped), tn 0..4.
+  const Sample s = test.load_sample(1, 5);
+  EXPECT_EQ(s.size(), 5u * 250u);
+  EXPECT_EQ(s.current_size(), 250u);
+  EXPECT_EQ(s.tn.front(), 0);
+  EXPECT_EQ(s.tn.back(), 4);
+}
+
+TEST(EventRain, MembershipIsExactOnXyt) {
+  EventBuffer clean, merged;
+  clean.push_back(1, 2, 100, 1);
+  merged.push_back(1, 2, 100, 0);  // same x, y, t: background whatever the polarity
+  merged.push_back(1, 2, 101, 1);  // t differs
+  merged.push_back(2, 2, 100, 1);  // x differs
+  merged.push_back(1, 3, 100, 1);  // y differs
+  EXPECT_EQ(label_by_membership(merged, clean), (std::vector<int8_t>{0, 1, 1, 1}));
+}
+
+TEST(EventRain, Evk4LayoutReadsLabelFilesAndSkipsMissingWindows) {
+  TempDir dir;
+  const fs::path scene = dir.path() / "scene2";
+  fs::create_directories(scene / "merge_data" / "rain_4");
+  fs::create_directories(scene / "labels" / "labels_4");
+  for (int i : {0, 1, 3}) {  // window 2 missing
+    EventBuffer clean, merged;
+    make_window(i, clean, merged);
+    write_events((scene / "merge_data" / "rain_4" / (idx(i) + ".npz")).string(), merged);
+    std::vector<int8_t> l(merged.size(), 0);
+    for (size_t k = 200; k < l.size(); ++k) l[k] = 1;
+    const auto bytes = io::make_npy_column(l);
+    std::FILE* f = std::fopen((scene / "labels" / "labels_4" / ("labels_" + idx(i) + ".npy")).c_str(), "wb");
+    std::fwrite(bytes.data(), 1, bytes.size(), f);
+    std::fclose(f);
+  }
+  EventRainDataset val(dir.path().string(), "val");  // scene2 val = rain_4, rain_6
+  EXPECT_EQ(val.layout(), EventRainLayout::Evk4);
+  ASSERT_EQ(val.size(), 3u);
+  EXPECT_EQ(val.ref(0).group, "scene2/rain_4");
+  const EventBuffer w = val.load_window(0);
+  EXPECT_EQ(w.label[0], 0);
+  EXPECT_EQ(w.label[249], 1);
+  // Sample of window 3: indices 3, 2 (missing: skipped), 1, 0, 0 -> tn 0, 2, 3, 4.
+  const Sample s = val.load_sample(2, 5);
+  ASSERT_EQ(s.source_window, (std::vector<int64_t>{3, 1, 0, 0}));
+  EXPECT_EQ(s.tn[0], 0);
+  EXPECT_EQ(s.tn[size_t(s.offsets[1])], 2);
+  EXPECT_EQ(s.tn.back(), 4);
+  EXPECT_THROW(EventRainDataset(dir.path().string() + "/nowhere"), std::invalid_argument);
+}
