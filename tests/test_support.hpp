@@ -71,7 +71,9 @@ inline void expect_same_events(const EventBuffer& a, const EventBuffer& b, bool 
     ASSERT_EQ(a.x[i], b.x[i]) << "event " << i;
     ASSERT_EQ(a.y[i], b.y[i]) << "event " << i;
     ASSERT_EQ(a.p[i], b.p[i]) << "event " << i;
-    if (labels) ASSERT_EQ(a.label[i], b.label[i]) << "event " << i;
+    if (labels) {
+      ASSERT_EQ(a.label[i], b.label[i]) << "event " << i;
+    }
   }
 }
 

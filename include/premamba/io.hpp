@@ -82,6 +82,8 @@ class ByteSource {
 };
 std::unique_ptr<ByteSource> open_file_source(const std::string& path);
 std::unique_ptr<ByteSource> memory_source(std::string name, std::vector<uint8_t> bytes);
+/// Non-owning view of bytes that outlive the source (benchmarks, fuzzing: no copy).
+std::unique_ptr<ByteSource> memory_view_source(std::string name, const uint8_t* data, size_t size);
 
 class EventReader {
  public:
@@ -103,7 +105,9 @@ EventBuffer read_events(const std::string& path, const ReadOptions& opt = {});
 
 struct WriteOptions {
   Format format = Format::Auto;  // Auto: by extension
-  bool compress = true;          // npz: deflate (savez_compressed) vs stored (savez)
+  bool compress = true;  // npz: deflate (savez_compressed) vs stored (savez); hdf5: shuffle+gzip
+  /// AEDAT 4 packet compression, the IOHeader enum: 0 none, 1 LZ4, 2 LZ4 high, 3 Zstd, 4 Zstd high.
+  int aedat4_compression = 1;
   bool write_labels = true;      // write the label column where the format has one
   TimeUnit text_time_unit = TimeUnit::Microseconds;  // text output: integer us or float seconds
 };

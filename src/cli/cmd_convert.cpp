@@ -15,6 +15,7 @@ void register_convert(CLI::App& app, Command& run) {
   auto no_labels = std::make_shared<bool>(false);
   auto text_time = std::make_shared<std::string>("us");
   auto quiet = std::make_shared<bool>(false);
+  auto aedat = std::make_shared<std::string>("lz4");
   cmd->add_option("IN", *src, "input event file")->required();
   cmd->add_option("OUT", *dst, "output event file")->required();
   in->add_to(*cmd);
@@ -22,6 +23,8 @@ void register_convert(CLI::App& app, Command& run) {
   cmd->add_flag("--stored", *stored, "npz: no compression (numpy savez instead of savez_compressed)");
   cmd->add_flag("--no-labels", *no_labels, "drop the label column");
   cmd->add_option("--text-time", *text_time, "text output time unit: us (integer) or s (float)")->capture_default_str();
+  cmd->add_option("--aedat-compression", *aedat, "AEDAT 4 output: none, lz4, lz4-high, zstd, zstd-high")
+      ->capture_default_str();
   cmd->add_flag("-q,--quiet", *quiet, "no progress line");
   cmd->callback([=, &run] {
     run = [=] {
@@ -32,6 +35,12 @@ void register_convert(CLI::App& app, Command& run) {
       wo.compress = !*stored;
       wo.write_labels = !*no_labels;
       wo.text_time_unit = parse_time_unit(*text_time);
+      static const char* kAedat[] = {"none", "lz4", "lz4-high", "zstd", "zstd-high"};
+      wo.aedat4_compression = -1;
+      for (int k = 0; k < 5; ++k)
+        if (*aedat == kAedat[k]) wo.aedat4_compression = k;
+      if (wo.aedat4_compression < 0)
+        throw std::invalid_argument("--aedat-compression '" + *aedat + "' (expected none, lz4, lz4-high, zstd or zstd-high)");
       EventBuffer chunk;
       uint64_t n = 0;
       Progress prog("converting", stderr_is_terminal() && !*quiet);

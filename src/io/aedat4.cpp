@@ -630,9 +630,15 @@ class Aedat4Reader final : public EventReader {
                               std::to_string(end_));
       pos_ = next;
       if (sid != stream_id_) continue;  // IMUS, TRIG, FRME, other event streams ...
-      comp_.resize(size_t(size));
-      src_->read_exact(body, comp_.data(), comp_.size(), "packet body");
-      const size_t len = dec_.run(compression_, comp_.data(), comp_.size(), raw_, file, body);
+      size_t len = size_t(size);
+      if (compression_ == fb::CompressionType_NONE) {
+        if (raw_.size() < len) raw_.resize(len);
+        src_->read_exact(body, raw_.data(), len, "packet body");
+      } else {
+        comp_.resize(len);
+        src_->read_exact(body, comp_.data(), len, "packet body");
+        len = dec_.run(compression_, comp_.data(), len, raw_, file, body);
+      }
       const fb::EventPacket* pk =
           verified_root<fb::EventPacket>(raw_.data(), len, "EVTS", "event packet", file, body);
       body_at_ = body;
@@ -688,13 +694,14 @@ class Aedat4Writer final : public EventWriter {
     const size_t n = ev.size();
     if (ev.x.size() != n || ev.y.size() != n || ev.p.size() != n)
       throw std::invalid_argument(out_.path() + ": event columns of different sizes");
-    for (size_t i = 0; i < n; ++i) {
+    for (size_t i = 0; i < n; ++i)  // the whole chunk first: a rejected chunk writes nothing
       if (ev.x[i] >= g_.width || ev.y[i] >= g_.height)
         throw std::invalid_argument(out_.path() + ": event " + std::to_string(written_ + i) +
                                     " at (" + std::to_string(ev.x[i]) + ", " +
                                     std::to_string(ev.y[i]) + ") outside the " +
                                     std::to_string(g_.width) + "x" + std::to_string(g_.height) +
                                     " geometry");
+    for (size_t i = 0; i < n; ++i) {
       pending_.emplace_back(ev.t[i], int16_t(ev.x[i]), int16_t(ev.y[i]), ev.p[i] != 0);
       if (pending_.size() == kPacketEvents) flush();
     }
@@ -855,16 +862,18 @@ std::unique_ptr<EventReader> make_aedat4_reader(std::unique_ptr<ByteSource> src,
   return std::make_unique<Aedat4Reader>(std::move(src), o);
 }
 
-/// Writer with an explicit compression (0 NONE, 1 LZ4, 2 LZ4_HIGH, 3 ZSTD, 4 ZSTD_HIGH); the
-/// public factory uses LZ4 since WriteOptions has no field for it. Declared where used (tests).
+/// Writer with an explicit compression (0 NONE, 1 LZ4, 2 LZ4_HIGH, 3 ZSTD, 4 ZSTD_HIGH).
 std::unique_ptr<EventWriter> make_aedat4_writer_with_compression(const std::string& path,
                                                                  const Geometry& g, int compression) {
   return std::make_unique<Aedat4Writer>(path, g, compression);
 }
 
 std::unique_ptr<EventWriter> make_aedat4_writer(const std::string& path, const Geometry& g,
-                                                const WriteOptions&) {
-  return std::make_unique<Aedat4Writer>(path, g, fb::CompressionType_LZ4);
+                                                const WriteOptions& o) {
+  if (o.aedat4_compression < 0 || o.aedat4_compression > 4)
+    throw std::invalid_argument(path + ": AEDAT 4 compression " + std::to_string(o.aedat4_compression) +
+                                " (expected 0 none, 1 lz4, 2 lz4-high, 3 zstd, 4 zstd-high)");
+  return make_aedat4_writer_with_compression(path, g, o.aedat4_compression);
 }
 
 }  // namespace premamba::io

@@ -69,19 +69,23 @@ class FileSource final : public ByteSource {
 class MemorySource final : public ByteSource {
  public:
   MemorySource(std::string name, std::vector<uint8_t> bytes)
-      : name_(std::move(name)), bytes_(std::move(bytes)) {}
+      : name_(std::move(name)), bytes_(std::move(bytes)), data_(bytes_.data()), size_(bytes_.size()) {}
+  MemorySource(std::string name, const uint8_t* data, size_t size)
+      : name_(std::move(name)), data_(data), size_(size) {}
   const std::string& name() const override { return name_; }
-  uint64_t size() const override { return bytes_.size(); }
+  uint64_t size() const override { return size_; }
   size_t read_at(uint64_t offset, void* dst, size_t n) const override {
-    if (offset >= bytes_.size()) return 0;
-    const size_t k = size_t(std::min<uint64_t>(n, bytes_.size() - offset));
-    std::memcpy(dst, bytes_.data() + offset, k);
+    if (offset >= size_) return 0;
+    const size_t k = size_t(std::min<uint64_t>(n, size_ - offset));
+    std::memcpy(dst, data_ + offset, k);
     return k;
   }
 
  private:
   std::string name_;
-  std::vector<uint8_t> bytes_;
+  std::vector<uint8_t> bytes_;  // owned bytes, or empty for a view
+  const uint8_t* data_;
+  size_t size_;
 };
 
 }  // namespace
@@ -98,6 +102,9 @@ std::unique_ptr<ByteSource> open_file_source(const std::string& path) {
 }
 std::unique_ptr<ByteSource> memory_source(std::string name, std::vector<uint8_t> bytes) {
   return std::make_unique<MemorySource>(std::move(name), std::move(bytes));
+}
+std::unique_ptr<ByteSource> memory_view_source(std::string name, const uint8_t* data, size_t size) {
+  return std::make_unique<MemorySource>(std::move(name), data, size);
 }
 
 std::string format_name(Format f) {

@@ -58,17 +58,16 @@ class TextReader final : public EventReader {
         line = line_buf_;
         return true;
       }
-      if (cursor_.at_end()) {
-        if (a == 0) return false;
-        line_buf_.assign(reinterpret_cast<const char*>(d), a);
-        cursor_.advance(a);
-        ++line_no_;
-        line = line_buf_;
-        return true;
-      }
       if (a > (size_t(1) << 20))
         throw FormatError(src_->name(), at_line(line_no_ + 1), "line longer than 1 MiB");
-      cursor_.fill(a + (size_t(1) << 16));
+      if (cursor_.fill(a + (size_t(1) << 16)) > a) continue;
+      // End of the input: the last line has no newline.
+      if (a == 0) return false;
+      line_buf_.assign(reinterpret_cast<const char*>(cursor_.data()), a);  // fill() may move data
+      cursor_.advance(a);
+      ++line_no_;
+      line = line_buf_;
+      return true;
     }
   }
 

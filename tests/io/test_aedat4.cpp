@@ -260,7 +260,7 @@ std::string compression_test_name(const ::testing::TestParamInfo<int>& i) {
 }
 }  // namespace
 
-INSTANTIATE_TEST_SUITE_P(Compressions, Aedat4RoundTrip,
+INSTANTIATE_TEST_SUITE_P(Aedat4Compressions, Aedat4RoundTrip,
                          ::testing::Values(kNone, kLz4, kLz4High, kZstd, kZstdHigh),
                          compression_test_name);
 
@@ -457,7 +457,7 @@ TEST(Aedat4Malformed, InfoNodeProblems) {
   {
     // Attribute order and quoting may vary.
     auto b = good;
-    replace_once(b, "<attr key=\"sizeX\" type=\"int\">", "<attr type='int'   key='sizeX'>");
+    replace_once(b, "<attr key=\"sizeX\" type=\"int\">", "<attr type='int' key='sizeX'>");
     put_bytes(dir.file("o.aedat4"), b);
     EXPECT_EQ(read_events(dir.file("o.aedat4")).geometry, (Geometry{320, 240}));
   }

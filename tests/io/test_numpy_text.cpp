@@ -149,6 +149,14 @@ TEST(Text, SecondsAndMicrosecondsAutoDetectedWithHeaderAndLabels) {
   EXPECT_EQ(read_events(dir.file("us.csv"), ms).t, (std::vector<int64_t>{10000, 20000}));
 }
 
+TEST(Text, LastLineWithoutNewlineAndEmptyFile) {
+  TempDir dir;
+  put(dir.file("n.txt"), "1 2 3 1\n2 3 4 0");
+  EXPECT_EQ(read_events(dir.file("n.txt")).t, (std::vector<int64_t>{1, 2}));
+  put(dir.file("e.txt"), "");
+  EXPECT_EQ(read_events(dir.file("e.txt")).size(), 0u);
+}
+
 TEST(Text, GarbageAndNaNNameTheLine) {
   TempDir dir;
   put(dir.file("nan.txt"), "0.1 1 2 1\nnan 1 2 1\n");

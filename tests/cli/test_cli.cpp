@@ -1,0 +1,103 @@
+// End-to-end: the premamba program as a user runs it (exit codes, output, files left behind).
+#include <sys/wait.h>
+
+#include <array>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+
+#include "premamba/io.hpp"
+#include "premamba/viz.hpp"
+#include "test_support.hpp"
+
+using namespace premamba;
+using namespace premamba::testing;
+
+namespace {
+struct CmdResult {
+  int code;
+  std::string out;
+};
+CmdResult run(const std::string& args) {
+  const std::string cmd = std::string(PREMAMBA_CLI) + " " + args + " 2>&1";
+  std::FILE* p = ::popen(cmd.c_str(), "r");
+  std::string out;
+  std::array<char, 4096> buf;
+  size_t n;
+  while ((n = std::fread(buf.data(), 1, buf.size(), p)) > 0) out.append(buf.data(), n);
+  const int st = ::pclose(p);
+  return {WIFEXITED(st) ? WEXITSTATUS(st) : -1, out};
+}
+const std::string kSample = source_dir() + "/samples/rainy_street.raw";
+}  // namespace
+
+TEST(Cli, InfoOnTheShippedSample) {
+  const CmdResult r = run("info " + kSample);
+  ASSERT_EQ(r.code, 0) << r.out;
+  const EventBuffer ev = read_events(kSample);
+  EXPECT_NE(r.out.find("format    evt3"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("geometry  346x260"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("events    " + std::to_string(ev.size())), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("polarity  ON"), std::string::npos);
+  const CmdResult j = run("info --json " + real_data("evt3_pedestrians.raw"));
+  ASSERT_EQ(j.code, 0) << j.out;
+  EXPECT_NE(j.out.find("\"events\": 5000"), std::string::npos) << j.out;
+  EXPECT_NE(j.out.find("\"width\": 1280"), std::string::npos);
+}
+
+TEST(Cli, ConvertEveryWritableFormatAndBack) {
+  TempDir dir;
+  const EventBuffer ref = read_events(source_dir() + "/samples/rainy_street_labelled.npz");
+  std::string prev = source_dir() + "/samples/rainy_street_labelled.npz";
+  for (const char* ext : {".npy", ".txt", ".dat", ".raw", ".h5", ".aedat4", ".npz"}) {
+    const std::string out = dir.file(std::string("c") + ext);
+    const CmdResult r = run("convert -q --geometry 346x260 " + prev + " " + out);
+    ASSERT_EQ(r.code, 0) << ext << ": " << r.out;
+    const EventBuffer back = read_events(out, {Format::Auto, {346, 260}});
+    expect_same_events(back, ref);
+    prev = out;
+  }
+  // EVT2 by flag.
+  const CmdResult r = run("convert -q --to evt2 " + kSample + " " + dir.file("e2.raw"));
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_EQ(detect_format(dir.file("e2.raw")), Format::Evt2);
+  expect_same_events(read_events(dir.file("e2.raw")), read_events(kSample));
+}
+
+TEST(Cli, BadInputExitsNonZeroAndLeavesNoOutput) {
+  TempDir dir;
+  {
+    std::ofstream f(dir.file("bad.txt"));
+    f << "0.1 1 2 1\n0.2 1 2 1\nnan 3 4 1\n";
+  }
+  const CmdResult r = run("convert " + dir.file("bad.txt") + " " + dir.file("out.npz"));
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.out.find("bad.txt: line 3"), std::string::npos) << r.out;
+  EXPECT_FALSE(std::filesystem::exists(dir.file("out.npz")));
+  size_t files = 0;
+  for (auto& e : std::filesystem::directory_iterator(dir.path())) files += e.is_regular_file();
+  EXPECT_EQ(files, 1u) << "a temporary output was left behind";
+  const CmdResult missing = run("info " + dir.file("nope.raw"));
+  EXPECT_NE(missing.code, 0);
+  EXPECT_NE(missing.out.find("nope.raw"), std::string::npos);
+  EXPECT_NE(run("render " + kSample + " " + dir.file("x.png") + " --duration 0").code, 0);
+}
+
+TEST(Cli, RenderGridOfLabelledSample) {
+  TempDir dir;
+  const CmdResult r = run("render " + source_dir() + "/samples/rainy_street_labelled.npz " + dir.file("g.png") +
+                    " --grid 4 --duration 20ms --from 100ms");
+  ASSERT_EQ(r.code, 0) << r.out;
+  const Image im = read_png(dir.file("g.png"));
+  EXPECT_EQ(im.width, 2 * 346 + 4);
+  EXPECT_EQ(im.height, 2 * 260 + 4);
+  const auto c = palette_colours(false);
+  size_t rain = 0, clean = 0;
+  for (int y = 0; y < im.height; ++y)
+    for (int x = 0; x < im.width; ++x) {
+      rain += im.at(x, y) == c.rain;
+      clean += im.at(x, y) == c.clean;
+    }
+  EXPECT_GT(rain, 100u);
+  EXPECT_GT(clean, 100u);
+}

@@ -1,0 +1,62 @@
+// Event frames: colours by polarity and label, tiling, PNG round trip.
+#include "premamba/viz.hpp"
+#include "test_support.hpp"
+
+using namespace premamba;
+using namespace premamba::testing;
+
+TEST(Render, PolarityColoursLastEventWins) {
+  EventBuffer e;
+  e.geometry = {4, 3};
+  e.push_back(0, 0, 1, 1);
+  e.push_back(1, 2, 2, 0);
+  e.push_back(3, 1, 3, 1);
+  e.push_back(3, 1, 4, 0);  // same pixel, later OFF
+  const auto c = palette_colours(false);
+  const Image im = render_frame(e, 0, e.size(), e.geometry);
+  ASSERT_EQ(im.width, 4);
+  ASSERT_EQ(im.height, 3);
+  EXPECT_EQ(im.at(0, 0), c.on);
+  EXPECT_EQ(im.at(1, 2), c.off);
+  EXPECT_EQ(im.at(3, 1), c.off);
+  EXPECT_EQ(im.at(2, 2), c.background);
+  RenderOptions dark;
+  dark.dark = true;
+  dark.scale = 2;
+  const Image d = render_frame(e, 0, 1, e.geometry, dark);
+  EXPECT_EQ(d.width, 8);
+  EXPECT_EQ(d.at(1, 1), palette_colours(true).on);
+  EXPECT_EQ(d.at(2, 0), Rgb{});
+}
+
+TEST(Render, LabelPaletteDrawsRainOnTop) {
+  EventBuffer e;
+  e.geometry = {2, 2};
+  e.push_back(0, 0, 1, 1);
+  e.push_back(0, 0, 2, 1);  // background after rain at the same pixel: rain still shows
+  e.push_back(1, 1, 3, 0);
+  e.label = {kLabelRain, kLabelBackground, kLabelUnknown};
+  RenderOptions o;
+  o.palette = Palette::Label;
+  const Image im = render_frame(e, 0, e.size(), e.geometry, o);
+  const auto c = palette_colours(false);
+  EXPECT_EQ(im.at(0, 0), c.rain);
+  EXPECT_EQ(im.at(1, 1), c.unknown);
+}
+
+TEST(Render, TileAndPngRoundTrip) {
+  TempDir dir;
+  const EventBuffer e = random_events(500, 32, 24, 3);
+  std::vector<Image> tiles;
+  for (int k = 0; k < 3; ++k) tiles.push_back(render_frame(e, size_t(k) * 100, size_t(k + 1) * 100, e.geometry));
+  const Image t = tile_images(tiles, 2, 4);
+  EXPECT_EQ(t.width, 2 * 32 + 4);
+  EXPECT_EQ(t.height, 2 * 24 + 4);
+  EXPECT_EQ(t.at(0, 0), tiles[0].at(0, 0));
+  EXPECT_EQ(t.at(36 + 5, 7), tiles[1].at(5, 7));
+  EXPECT_EQ(t.at(33, 0), (Rgb{128, 128, 128}));
+  write_png(dir.file("t.png"), t);
+  const Image back = read_png(dir.file("t.png"));
+  EXPECT_EQ(back.width, t.width);
+  EXPECT_EQ(back.rgb, t.rgb);
+}
