@@ -38,7 +38,9 @@ EventBuffer synthetic_stream(size_t n, uint64_t seed) {
 }
 
 std::vector<uint8_t> encode(const EventBuffer& ev, Format f) {
-  const std::string path = (std::filesystem::temp_directory_path() / ("premamba_bench_" + format_name(f) + ".bin")).string();
+  const std::string path =
+      (std::filesystem::temp_directory_path() / ("premamba_bench_" + format_name(f) + ".bin"))
+          .string();
   WriteOptions wo;
   wo.format = f;
   write_events(path, ev, wo);
@@ -48,7 +50,8 @@ std::vector<uint8_t> encode(const EventBuffer& ev, Format f) {
   return bytes;
 }
 
-void decode(benchmark::State& state, const std::vector<uint8_t>& bytes, Format f, ReadOptions ro = {}) {
+void decode(benchmark::State& state, const std::vector<uint8_t>& bytes, Format f,
+            ReadOptions ro = {}) {
   ro.format = f;
   size_t events = 0;
   EventBuffer chunk;
@@ -81,7 +84,8 @@ void BM_DecodeDatSynthetic(benchmark::State& s) {
   decode(s, bytes, Format::Dat);
 }
 void BM_DecodeEvt3RealRecording(benchmark::State& s) {
-  const std::string path = std::string(PREMAMBA_SOURCE_DIR) + "/../shared/data/real/evt3_1280x720.raw";
+  const std::string path =
+      std::string(PREMAMBA_SOURCE_DIR) + "/../shared/data/real/evt3_1280x720.raw";
   std::ifstream in(path, std::ios::binary);
   if (!in) {
     s.SkipWithError(("missing " + path).c_str());

@@ -29,7 +29,8 @@ std::vector<uint8_t> file_bytes(const std::string& p) {
 std::vector<std::vector<uint8_t>> make_seeds(const std::string& fmt) {
   namespace fs = std::filesystem;
   std::vector<std::vector<uint8_t>> seeds;
-  const fs::path tmp = fs::temp_directory_path() / ("premamba-fuzz-seed-" + fmt + "-" + std::to_string(::getpid()));
+  const fs::path tmp =
+      fs::temp_directory_path() / ("premamba-fuzz-seed-" + fmt + "-" + std::to_string(::getpid()));
   premamba::WriteOptions wo;
   wo.format = premamba::parse_format(fmt);
   for (int k = 0; k < 3; ++k) {
@@ -54,7 +55,8 @@ std::vector<std::vector<uint8_t>> make_seeds(const std::string& fmt) {
   return seeds;
 }
 
-void mutate(std::vector<uint8_t>& b, std::mt19937_64& rng, const std::vector<std::vector<uint8_t>>& seeds) {
+void mutate(std::vector<uint8_t>& b, std::mt19937_64& rng,
+            const std::vector<std::vector<uint8_t>>& seeds) {
   const int ops = 1 + int(rng() % 8);
   for (int k = 0; k < ops; ++k) {
     const size_t n = b.size();
@@ -82,7 +84,8 @@ void mutate(std::vector<uint8_t>& b, std::mt19937_64& rng, const std::vector<std
       case 6: {  // splice with another seed
         const auto& o = seeds[rng() % seeds.size()];
         if (!o.empty() && n) {
-          const size_t at = rng() % n, from = rng() % o.size(), len = std::min(o.size() - from, size_t(rng() % 64));
+          const size_t at = rng() % n, from = rng() % o.size(),
+                       len = std::min(o.size() - from, size_t(rng() % 64));
           b.insert(b.begin() + long(at), o.begin() + long(from), o.begin() + long(from + len));
         }
         break;
@@ -114,7 +117,8 @@ int main(int argc, char** argv) {
   const auto start = std::chrono::steady_clock::now();
   size_t runs = 0;
   for (const auto& s : seeds) LLVMFuzzerTestOneInput(s.data(), s.size()), ++runs;
-  while (std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() < seconds) {
+  while (std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() <
+         seconds) {
     std::vector<uint8_t> b = seeds[rng() % seeds.size()];
     mutate(b, rng, seeds);
     LLVMFuzzerTestOneInput(b.data(), b.size());

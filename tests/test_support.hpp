@@ -12,13 +12,17 @@
 
 namespace premamba::testing {
 
-inline std::string source_dir() { return PREMAMBA_SOURCE_DIR; }
+inline std::string source_dir() {
+  return PREMAMBA_SOURCE_DIR;
+}
 /// ../shared next to the checkout (read-only data: recordings, golden, weights).
 inline std::string shared_dir() {
   if (const char* d = std::getenv("PREMAMBA_SHARED_DIR")) return d;
   return source_dir() + "/../shared";
 }
-inline std::string real_data(const std::string& name) { return shared_dir() + "/data/real/" + name; }
+inline std::string real_data(const std::string& name) {
+  return shared_dir() + "/data/real/" + name;
+}
 
 /// A fresh empty directory under the build's temp area, removed at destruction.
 class TempDir {

@@ -12,6 +12,7 @@ int main(int argc, char** argv) {
   const premamba::EventBuffer ev = premamba::toy_rain_scene(o);
   premamba::write_events(dir + "/rainy_street.raw", ev);  // EVT 3.0, as Prophesee cameras write
   premamba::write_events(dir + "/rainy_street_labelled.npz", ev);  // with the rain labels
-  std::printf("%zu events -> %s/rainy_street.raw, %s/rainy_street_labelled.npz\n", ev.size(), dir.c_str(), dir.c_str());
+  std::printf("%zu events -> %s/rainy_street.raw, %s/rainy_street_labelled.npz\n", ev.size(),
+              dir.c_str(), dir.c_str());
   return 0;
 }

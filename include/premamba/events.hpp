@@ -24,10 +24,10 @@ constexpr int8_t kLabelUnknown = -1, kLabelBackground = 0, kLabelRain = 1;
 /// Events as parallel arrays (structure of arrays), time-ordered by convention (readers keep file
 /// order; `is_time_sorted` tells). Optional columns are empty when absent, else of size().
 struct EventBuffer {
-  std::vector<uint16_t> x;  // [N] column, 0 <= x < width
-  std::vector<uint16_t> y;  // [N] row, 0 <= y < height
-  std::vector<int64_t> t;   // [N] microseconds
-  std::vector<uint8_t> p;   // [N] polarity: 1 = ON (brighter), 0 = OFF
+  std::vector<uint16_t> x;    // [N] column, 0 <= x < width
+  std::vector<uint16_t> y;    // [N] row, 0 <= y < height
+  std::vector<int64_t> t;     // [N] microseconds
+  std::vector<uint8_t> p;     // [N] polarity: 1 = ON (brighter), 0 = OFF
   std::vector<int8_t> label;  // [N] or empty: kLabelUnknown / kLabelBackground / kLabelRain
   std::vector<float> prob;    // [N] or empty: rain probability in [0, 1]
   Geometry geometry;

@@ -108,7 +108,7 @@ struct WriteOptions {
   bool compress = true;  // npz: deflate (savez_compressed) vs stored (savez); hdf5: shuffle+gzip
   /// AEDAT 4 packet compression, the IOHeader enum: 0 none, 1 LZ4, 2 LZ4 high, 3 Zstd, 4 Zstd high.
   int aedat4_compression = 1;
-  bool write_labels = true;      // write the label column where the format has one
+  bool write_labels = true;  // write the label column where the format has one
   TimeUnit text_time_unit = TimeUnit::Microseconds;  // text output: integer us or float seconds
 };
 

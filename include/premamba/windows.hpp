@@ -60,12 +60,12 @@ std::vector<Window> split_windows(const EventBuffer& events, int64_t window_us =
 
 /// One 4D sample: points of n windows, current window first. Columns are [N] unless noted.
 struct Sample {
-  int64_t window_index = 0;       // k, the current window
-  std::vector<float> x, y, z;     // pixel coordinates and normalised time in [0, 1]
-  std::vector<uint8_t> p;         // polarity 0/1 (the official `strength`)
-  std::vector<int32_t> tn;        // 0 = current window, i = i-th previous
-  std::vector<int8_t> label;      // -1 unknown, 0 background, 1 rain (the official `segment`)
-  std::vector<int64_t> t;         // original timestamps, us
+  int64_t window_index = 0;            // k, the current window
+  std::vector<float> x, y, z;          // pixel coordinates and normalised time in [0, 1]
+  std::vector<uint8_t> p;              // polarity 0/1 (the official `strength`)
+  std::vector<int32_t> tn;             // 0 = current window, i = i-th previous
+  std::vector<int8_t> label;           // -1 unknown, 0 background, 1 rain (the official `segment`)
+  std::vector<int64_t> t;              // original timestamps, us
   std::vector<int64_t> source_window;  // [n] window index gathered for tn = i (max(0, k - i))
   std::vector<int64_t> offsets;        // [n + 1] points of tn = i are [offsets[i], offsets[i+1])
   Geometry geometry;

@@ -6,7 +6,8 @@
 namespace premamba::cli {
 
 void register_convert(CLI::App& app, Command& run) {
-  auto* cmd = app.add_subcommand("convert", "convert between event formats (chosen by extension or --to)");
+  auto* cmd =
+      app.add_subcommand("convert", "convert between event formats (chosen by extension or --to)");
   auto in = std::make_shared<InputFlags>();
   auto src = std::make_shared<std::string>();
   auto dst = std::make_shared<std::string>();
@@ -19,11 +20,15 @@ void register_convert(CLI::App& app, Command& run) {
   cmd->add_option("IN", *src, "input event file")->required();
   cmd->add_option("OUT", *dst, "output event file")->required();
   in->add_to(*cmd);
-  cmd->add_option("--to", *to, "output format (default: by OUT's extension; .raw = EVT3)")->capture_default_str();
-  cmd->add_flag("--stored", *stored, "npz: no compression (numpy savez instead of savez_compressed)");
+  cmd->add_option("--to", *to, "output format (default: by OUT's extension; .raw = EVT3)")
+      ->capture_default_str();
+  cmd->add_flag("--stored", *stored,
+                "npz: no compression (numpy savez instead of savez_compressed)");
   cmd->add_flag("--no-labels", *no_labels, "drop the label column");
-  cmd->add_option("--text-time", *text_time, "text output time unit: us (integer) or s (float)")->capture_default_str();
-  cmd->add_option("--aedat-compression", *aedat, "AEDAT 4 output: none, lz4, lz4-high, zstd, zstd-high")
+  cmd->add_option("--text-time", *text_time, "text output time unit: us (integer) or s (float)")
+      ->capture_default_str();
+  cmd->add_option("--aedat-compression", *aedat,
+                  "AEDAT 4 output: none, lz4, lz4-high, zstd, zstd-high")
       ->capture_default_str();
   cmd->add_flag("-q,--quiet", *quiet, "no progress line");
   cmd->callback([=, &run] {
@@ -40,7 +45,8 @@ void register_convert(CLI::App& app, Command& run) {
       for (int k = 0; k < 5; ++k)
         if (*aedat == kAedat[k]) wo.aedat4_compression = k;
       if (wo.aedat4_compression < 0)
-        throw std::invalid_argument("--aedat-compression '" + *aedat + "' (expected none, lz4, lz4-high, zstd or zstd-high)");
+        throw std::invalid_argument("--aedat-compression '" + *aedat +
+                                    "' (expected none, lz4, lz4-high, zstd or zstd-high)");
       EventBuffer chunk;
       uint64_t n = 0;
       Progress prog("converting", stderr_is_terminal() && !*quiet);

@@ -58,10 +58,12 @@ void register_info(CLI::App& app, Command& run) {
       }
       fmt::print("file      {}\n", *path);
       fmt::print("format    {}\n", format_name(o.format));
-      fmt::print("geometry  {}x{}{}\n", g.width, g.height, from_extent ? " (from the events' extent; the file has none)" : "");
+      fmt::print("geometry  {}x{}{}\n", g.width, g.height,
+                 from_extent ? " (from the events' extent; the file has none)" : "");
       fmt::print("events    {}\n", st.count);
       if (st.count) {
-        fmt::print("time      {} us .. {} us ({})\n", st.t_min, st.t_max, human_duration(st.duration_s()));
+        fmt::print("time      {} us .. {} us ({})\n", st.t_min, st.t_max,
+                   human_duration(st.duration_s()));
         fmt::print("rate      {}ev/s\n", human_count(st.rate_eps()));
         fmt::print("polarity  ON {} ({:.1f} %), OFF {} ({:.1f} %)\n", st.on, 100 * on_share, st.off,
                    100 * (1 - on_share));

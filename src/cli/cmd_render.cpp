@@ -23,14 +23,16 @@ void register_render(CLI::App& app, Command& run) {
   cmd->add_option("IN", *src, "input event file")->required();
   cmd->add_option("OUT", *dst, "output PNG")->required();
   in->add_to(*cmd);
-  cmd->add_option("--from", *from, "slice start after the first event (e.g. 250ms; bare numbers are us)")
+  cmd->add_option("--from", *from,
+                  "slice start after the first event (e.g. 250ms; bare numbers are us)")
       ->capture_default_str();
   cmd->add_option("--duration", *duration, "slice length (e.g. 33ms, 0.1s)")->capture_default_str();
   cmd->add_option("--grid", *grid, "number of consecutive slices, tiled")->capture_default_str();
   cmd->add_option("--columns", *columns, "tiles per row (default: about square)");
   cmd->add_option("--scale", *scale, "integer upscaling")->capture_default_str();
   cmd->add_flag("--dark", *dark, "black background (default white)");
-  cmd->add_option("--colour,--color", *colour, "polarity, label, or auto (label when the file has labels)")
+  cmd->add_option("--colour,--color", *colour,
+                  "polarity, label, or auto (label when the file has labels)")
       ->capture_default_str();
   cmd->callback([=, &run] {
     run = [=] {
@@ -60,7 +62,8 @@ void register_render(CLI::App& app, Command& run) {
       if (*colour == "label" || (*colour == "auto" && sel.has_labels()))
         ro.palette = Palette::Label;
       else if (*colour != "polarity" && *colour != "auto")
-        throw std::invalid_argument("--colour '" + *colour + "' (expected polarity, label or auto)");
+        throw std::invalid_argument("--colour '" + *colour +
+                                    "' (expected polarity, label or auto)");
       std::vector<Image> tiles;
       size_t i = 0;
       for (int k = 0; k < *grid; ++k) {

@@ -10,13 +10,16 @@ namespace premamba::cli {
 
 void InputFlags::add_to(CLI::App& app) {
   app.add_option("--format", format,
-                 "input format: auto (extension, then magic), npz, npy, text, evt2, evt3, dat, aedat4, hdf5")
+                 "input format: auto (extension, then magic), npz, npy, text, evt2, evt3, dat, "
+                 "aedat4, hdf5")
       ->capture_default_str();
-  app.add_option("--geometry", geometry, "sensor size WxH when the file has none (or to override it)");
+  app.add_option("--geometry", geometry,
+                 "sensor size WxH when the file has none (or to override it)");
   app.add_option("--time-unit", time_unit, "text input time column: auto, s, ms, us, ns")
       ->capture_default_str();
   app.add_option("--evt3-time", evt3_time,
-                 "EVT3 timestamp rule: openeb (Prophesee's definition) or expelliarmus (that tool's output)")
+                 "EVT3 timestamp rule: openeb (Prophesee's definition) or expelliarmus (that "
+                 "tool's output)")
       ->capture_default_str();
 }
 
@@ -33,12 +36,14 @@ int64_t parse_duration_us(const std::string& s) {
   static const std::regex re(R"(\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(us|ms|s|min|h)?\s*)");
   std::smatch m;
   if (!std::regex_match(s, m, re))
-    throw std::invalid_argument("duration '" + s + "' (expected a number with us, ms, s, min or h)");
+    throw std::invalid_argument("duration '" + s +
+                                "' (expected a number with us, ms, s, min or h)");
   const double v = std::stod(m[1]);
   const std::string u = m[2];
   const double scale = u == "ms" ? 1e3 : u == "s" ? 1e6 : u == "min" ? 6e7 : u == "h" ? 3.6e9 : 1.0;
   const double us = v * scale;
-  if (!std::isfinite(us) || us > 9e18) throw std::invalid_argument("duration '" + s + "' out of range");
+  if (!std::isfinite(us) || us > 9e18)
+    throw std::invalid_argument("duration '" + s + "' out of range");
   return int64_t(std::llround(us));
 }
 
@@ -67,10 +72,15 @@ std::string human_duration(double s) {
   return fmt::format("{:.3f} ms", s * 1e3);
 }
 
-bool stderr_is_terminal() { return ::isatty(2) == 1; }
+bool stderr_is_terminal() {
+  return ::isatty(2) == 1;
+}
 
 Progress::Progress(std::string what, bool enabled)
-    : what_(std::move(what)), enabled_(enabled), start_(std::chrono::steady_clock::now()), last_(start_) {}
+    : what_(std::move(what)),
+      enabled_(enabled),
+      start_(std::chrono::steady_clock::now()),
+      last_(start_) {}
 
 void Progress::update(uint64_t events, double fraction) {
   if (!enabled_) return;
@@ -81,14 +91,16 @@ void Progress::update(uint64_t events, double fraction) {
   std::string line = fmt::format("\r{} {}events  {}ev/s", what_, human_count(double(events)),
                                  human_count(el > 0 ? double(events) / el : 0));
   if (fraction > 0 && fraction <= 1)
-    line += fmt::format("  {:3.0f}%  ETA {}", 100 * fraction, human_duration(el * (1 - fraction) / fraction));
+    line += fmt::format("  {:3.0f}%  ETA {}", 100 * fraction,
+                        human_duration(el * (1 - fraction) / fraction));
   fmt::print(stderr, "{}   ", line);
   std::fflush(stderr);
 }
 
 void Progress::done(uint64_t events) {
   if (!enabled_) return;
-  const double el = std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
+  const double el =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
   fmt::print(stderr, "\r{} {}events in {} ({}ev/s)          \n", what_, human_count(double(events)),
              human_duration(el), human_count(el > 0 ? double(events) / el : 0));
 }

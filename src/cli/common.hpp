@@ -24,8 +24,8 @@ struct InputFlags {
 /// "100ms", "0.5s", "2500us", "3min"; a bare number is microseconds. Throws std::invalid_argument.
 int64_t parse_duration_us(const std::string& s);
 Geometry parse_geometry(const std::string& s);  // "1280x720"
-std::string human_count(double n);               // 1.23 M
-std::string human_duration(double seconds);      // 1 h 02 min, 3.2 s, 850 ms
+std::string human_count(double n);              // 1.23 M
+std::string human_duration(double seconds);     // 1 h 02 min, 3.2 s, 850 ms
 
 /// Progress on stderr (only when stderr is a terminal, or forced): events, events/s, ETA.
 class Progress {

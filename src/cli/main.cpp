@@ -10,7 +10,8 @@ int main(int argc, char** argv) {
   CLI::App app{"premamba: rain and snow removal for event-camera streams (PRE-Mamba in C++)"};
   app.require_subcommand(1);
   int threads = 0;
-  app.add_option("--threads", threads, "worker threads (default: $PREMAMBA_THREADS, else all cores)");
+  app.add_option("--threads", threads,
+                 "worker threads (default: $PREMAMBA_THREADS, else all cores)");
   app.set_version_flag("--version", "premamba 0.1.0");
   Command run;
   register_info(app, run);

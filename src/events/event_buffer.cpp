@@ -22,7 +22,9 @@ void EventBuffer::reserve(size_t n) {
   p.reserve(n);
 }
 
-void EventBuffer::append(const EventBuffer& other) { append(other, 0, other.size()); }
+void EventBuffer::append(const EventBuffer& other) {
+  append(other, 0, other.size());
+}
 
 void EventBuffer::append(const EventBuffer& other, size_t begin, size_t end) {
   if (begin > end || end > other.size())
@@ -74,7 +76,9 @@ EventBuffer EventBuffer::select(const std::vector<uint8_t>& mask) const {
   return out;
 }
 
-bool EventBuffer::is_time_sorted() const { return std::is_sorted(t.begin(), t.end()); }
+bool EventBuffer::is_time_sorted() const {
+  return std::is_sorted(t.begin(), t.end());
+}
 
 void EventBuffer::validate() const {
   const size_t n = size();

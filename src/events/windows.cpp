@@ -9,7 +9,8 @@ namespace premamba {
 Windower::Windower(int64_t window_us, std::optional<int64_t> origin_us)
     : window_us_(window_us), origin_(origin_us) {
   if (window_us <= 0)
-    throw std::invalid_argument("window length must be positive, got " + std::to_string(window_us) + " us");
+    throw std::invalid_argument("window length must be positive, got " + std::to_string(window_us) +
+                                " us");
 }
 
 void Windower::close_current() {
@@ -41,8 +42,9 @@ void Windower::push(const EventBuffer& c) {
   size_t i = 0;
   while (i < c.size()) {
     if (c.t[i] < last_t_)
-      throw std::invalid_argument("events must be time-ordered to cut windows: t = " +
-                                  std::to_string(c.t[i]) + " us after " + std::to_string(last_t_) + " us");
+      throw std::invalid_argument(
+          "events must be time-ordered to cut windows: t = " + std::to_string(c.t[i]) +
+          " us after " + std::to_string(last_t_) + " us");
     while (c.t[i] >= current_.t_end) close_current();
     // The run of events inside the current window.
     size_t j = i;
@@ -116,7 +118,8 @@ Sample make_sample(const std::vector<const Window*>& ws) {
 
 SampleBuilder::SampleBuilder(int num_windows) : n_(num_windows) {
   if (num_windows < 1)
-    throw std::invalid_argument("number of windows must be at least 1, got " + std::to_string(num_windows));
+    throw std::invalid_argument("number of windows must be at least 1, got " +
+                                std::to_string(num_windows));
 }
 
 Sample SampleBuilder::push(Window w) {

@@ -34,9 +34,9 @@ namespace fb = premamba::aedat4;
 
 constexpr char kMagic[] = "#!AER-DAT4.0\r\n";
 constexpr size_t kMagicLen = 14;
-constexpr uint64_t kHeaderStart = kMagicLen;  // the IOHeader's size prefix
+constexpr uint64_t kHeaderStart = kMagicLen;           // the IOHeader's size prefix
 constexpr size_t kMaxBuffer = size_t(0x7FFFFFFF) - 8;  // below flatbuffers' 2 GiB limit
-constexpr size_t kPacketEvents = 16384;               // events per written packet
+constexpr size_t kPacketEvents = 16384;                // events per written packet
 
 const char* compression_name(int c) {
   switch (c) {
@@ -113,10 +113,14 @@ class XmlParser {
   void skip_misc() {
     for (;;) {
       skip_ws();
-      if (starts("<!--")) skip_past("-->", "comment");
-      else if (starts("<?")) skip_past("?>", "processing instruction");
-      else if (starts("<!")) skip_past(">", "declaration");
-      else return;
+      if (starts("<!--"))
+        skip_past("-->", "comment");
+      else if (starts("<?"))
+        skip_past("?>", "processing instruction");
+      else if (starts("<!"))
+        skip_past(">", "declaration");
+      else
+        return;
     }
   }
   static bool name_char(char c) {
@@ -161,11 +165,16 @@ class XmlParser {
       const size_t semi = s_.find(';', i_);
       if (semi == std::string::npos || semi - i_ > 12) fail("unterminated entity reference");
       const std::string ent = s_.substr(i_ + 1, semi - i_ - 1);
-      if (ent == "lt") out += '<';
-      else if (ent == "gt") out += '>';
-      else if (ent == "amp") out += '&';
-      else if (ent == "quot") out += '"';
-      else if (ent == "apos") out += '\'';
+      if (ent == "lt")
+        out += '<';
+      else if (ent == "gt")
+        out += '>';
+      else if (ent == "amp")
+        out += '&';
+      else if (ent == "quot")
+        out += '"';
+      else if (ent == "apos")
+        out += '\'';
       else if (ent.size() > 1 && ent[0] == '#') {
         const bool hex = ent[1] == 'x' || ent[1] == 'X';
         const std::string digits = ent.substr(hex ? 2 : 1);
@@ -361,8 +370,9 @@ class Decompressor {
   static void grow(std::vector<uint8_t>& out, size_t need, const std::string& file,
                    uint64_t offset) {
     if (need > kMaxBuffer)
-      throw FormatError(file, at_byte(offset),
-                        "packet decompresses to more than 2 GiB (expected a flatbuffer below 2 GiB)");
+      throw FormatError(
+          file, at_byte(offset),
+          "packet decompresses to more than 2 GiB (expected a flatbuffer below 2 GiB)");
     if (out.size() < need) out.resize(std::max(need, std::min(kMaxBuffer, out.size() * 2)));
   }
 
@@ -412,7 +422,8 @@ class Decompressor {
                         "ZSTD decompression failed (not a zstd frame: bad magic or frame header)");
     // One frame of known, moderate size: in one call. Several frames, unknown or large sizes:
     // streaming below.
-    if (cs != ZSTD_CONTENTSIZE_UNKNOWN && cs <= (64u << 20) && ZSTD_findFrameCompressedSize(src, n) == n) {
+    if (cs != ZSTD_CONTENTSIZE_UNKNOWN && cs <= (64u << 20) &&
+        ZSTD_findFrameCompressedSize(src, n) == n) {
       grow(out, std::max<size_t>(size_t(cs), 1), file, offset);
       const size_t r = ZSTD_decompressDCtx(zstd_, out.data(), size_t(cs), src, n);
       if (ZSTD_isError(r))
@@ -530,7 +541,8 @@ class Aedat4Reader final : public EventReader {
     if (!ev)
       throw FormatError(file, at_byte(xml_at),
                         "no event stream: the infoNode names no stream with typeIdentifier EVTS"
-                        " (streams: " + (list.empty() ? std::string("none") : list) + ")");
+                        " (streams: " +
+                            (list.empty() ? std::string("none") : list) + ")");
     stream_id_ = ev->id;
 
     info_.path = file;
@@ -557,6 +569,7 @@ class Aedat4Reader final : public EventReader {
   }
 
   const StreamInfo& info() const override { return info_; }
+  double progress() const override { return end_ ? double(pos_) / double(end_) : 1.0; }
 
   bool read_chunk(EventBuffer& out, size_t max_events) override {
     out.clear();
@@ -593,9 +606,9 @@ class Aedat4Reader final : public EventReader {
   [[noreturn]] void outside(const fb::Event& e, size_t index) const {
     if (e.x() < 0 || e.y() < 0)
       throw FormatError(src_->name(), at_byte(body_at_),
-                        "event " + std::to_string(index) + " of the packet has negative (x, y) = (" +
-                            std::to_string(e.x()) + ", " + std::to_string(e.y()) +
-                            "), expected 0 <= x, y");
+                        "event " + std::to_string(index) +
+                            " of the packet has negative (x, y) = (" + std::to_string(e.x()) +
+                            ", " + std::to_string(e.y()) + "), expected 0 <= x, y");
     throw_outside_geometry(src_->name(), body_at_, unsigned(e.x()), unsigned(e.y()),
                            {int(w_), int(h_)});
   }
@@ -608,9 +621,10 @@ class Aedat4Reader final : public EventReader {
     while (pos_ < end_) {
       uint8_t ph[8];
       if (src_->read_at(pos_, ph, 8) != 8)
-        throw FormatError(file, at_byte(pos_),
-                          "truncated file: expected an 8-byte packet header, the file ends at byte " +
-                              std::to_string(file_size_));
+        throw FormatError(
+            file, at_byte(pos_),
+            "truncated file: expected an 8-byte packet header, the file ends at byte " +
+                std::to_string(file_size_));
       const int32_t sid = load_le<int32_t>(ph);
       const int32_t size = load_le<int32_t>(ph + 4);
       if (size < 0)
@@ -696,11 +710,10 @@ class Aedat4Writer final : public EventWriter {
       throw std::invalid_argument(out_.path() + ": event columns of different sizes");
     for (size_t i = 0; i < n; ++i)  // the whole chunk first: a rejected chunk writes nothing
       if (ev.x[i] >= g_.width || ev.y[i] >= g_.height)
-        throw std::invalid_argument(out_.path() + ": event " + std::to_string(written_ + i) +
-                                    " at (" + std::to_string(ev.x[i]) + ", " +
-                                    std::to_string(ev.y[i]) + ") outside the " +
-                                    std::to_string(g_.width) + "x" + std::to_string(g_.height) +
-                                    " geometry");
+        throw std::invalid_argument(
+            out_.path() + ": event " + std::to_string(written_ + i) + " at (" +
+            std::to_string(ev.x[i]) + ", " + std::to_string(ev.y[i]) + ") outside the " +
+            std::to_string(g_.width) + "x" + std::to_string(g_.height) + " geometry");
     for (size_t i = 0; i < n; ++i) {
       pending_.emplace_back(ev.t[i], int16_t(ev.x[i]), int16_t(ev.y[i]), ev.p[i] != 0);
       if (pending_.size() == kPacketEvents) flush();
@@ -719,8 +732,8 @@ class Aedat4Writer final : public EventWriter {
     defs.reserve(table_.size());
     for (const auto& t : table_) {
       const fb::PacketHeader ph(t.stream_id, t.size);
-      defs.push_back(fb::CreateFileDataDefinition(fbb_, t.body_offset, &ph, t.count, t.t_first,
-                                                  t.t_last));
+      defs.push_back(
+          fb::CreateFileDataDefinition(fbb_, t.body_offset, &ph, t.count, t.t_first, t.t_last));
     }
     fbb_.FinishSizePrefixed(fb::CreateFileDataTable(fbb_, fbb_.CreateVector(defs)), "FTAB");
     const auto& tab = compress(fbb_.GetBufferPointer(), fbb_.GetSize());
@@ -742,9 +755,10 @@ class Aedat4Writer final : public EventWriter {
 
   static Geometry check_geometry(const std::string& path, const Geometry& g) {
     if (!g.known() || g.width > 32768 || g.height > 32768)
-      throw std::invalid_argument(path + ": AEDAT 4 needs a known geometry of at most 32768x32768"
-                                  " (int16 coordinates), got " + std::to_string(g.width) + "x" +
-                                  std::to_string(g.height));
+      throw std::invalid_argument(path +
+                                  ": AEDAT 4 needs a known geometry of at most 32768x32768"
+                                  " (int16 coordinates), got " +
+                                  std::to_string(g.width) + "x" + std::to_string(g.height));
     return g;
   }
 
@@ -761,8 +775,10 @@ class Aedat4Writer final : public EventWriter {
          "ON/OFF).</attr>\n";
     s += "            <attr key=\"typeIdentifier\" type=\"string\">EVTS</attr>\n";
     s += "            <node name=\"info\" path=\"/mainloop/Recorder/outInfo/0/info/\">\n";
-    s += "                <attr key=\"sizeX\" type=\"int\">" + std::to_string(g_.width) + "</attr>\n";
-    s += "                <attr key=\"sizeY\" type=\"int\">" + std::to_string(g_.height) + "</attr>\n";
+    s += "                <attr key=\"sizeX\" type=\"int\">" + std::to_string(g_.width) +
+         "</attr>\n";
+    s += "                <attr key=\"sizeY\" type=\"int\">" + std::to_string(g_.height) +
+         "</attr>\n";
     s += "                <attr key=\"source\" type=\"string\">premamba</attr>\n";
     s += "                <attr key=\"tsOffset\" type=\"long\">0</attr>\n";
     s += "            </node>\n";
@@ -776,8 +792,8 @@ class Aedat4Writer final : public EventWriter {
     flatbuffers::FlatBufferBuilder b(4096);
     b.ForceDefaults(true);  // always store dataTablePosition: same size before and after patching
     const auto xml = b.CreateString(xml_);
-    b.FinishSizePrefixed(
-        fb::CreateIOHeader(b, fb::CompressionType(compression_), dtp, xml), "IOHE");
+    b.FinishSizePrefixed(fb::CreateIOHeader(b, fb::CompressionType(compression_), dtp, xml),
+                         "IOHE");
     return {b.GetBufferPointer(), b.GetBufferPointer() + b.GetSize()};
   }
 
@@ -805,21 +821,20 @@ class Aedat4Writer final : public EventWriter {
   /// Compressed copy of [src, src + n) in the file's compression.
   const std::vector<uint8_t>& compress(const uint8_t* src, size_t n) {
     switch (compression_) {
-      case fb::CompressionType_NONE:
-        cbuf_.assign(src, src + n);
-        break;
+      case fb::CompressionType_NONE: cbuf_.assign(src, src + n); break;
       case fb::CompressionType_LZ4:
       case fb::CompressionType_LZ4_HIGH: {
         LZ4F_preferences_t prefs;
         std::memset(&prefs, 0, sizeof prefs);
         prefs.frameInfo.contentSize = n;
         prefs.frameInfo.contentChecksumFlag = LZ4F_contentChecksumEnabled;
-        prefs.compressionLevel = compression_ == fb::CompressionType_LZ4_HIGH ? LZ4HC_CLEVEL_DEFAULT : 0;
+        prefs.compressionLevel =
+            compression_ == fb::CompressionType_LZ4_HIGH ? LZ4HC_CLEVEL_DEFAULT : 0;
         cbuf_.resize(LZ4F_compressFrameBound(n, &prefs));
         const size_t r = LZ4F_compressFrame(cbuf_.data(), cbuf_.size(), src, n, &prefs);
         if (LZ4F_isError(r))
-          throw std::runtime_error(out_.path() + ": LZ4 compression failed: " +
-                                   LZ4F_getErrorName(r));
+          throw std::runtime_error(out_.path() +
+                                   ": LZ4 compression failed: " + LZ4F_getErrorName(r));
         cbuf_.resize(r);
         break;
       }
@@ -833,8 +848,8 @@ class Aedat4Writer final : public EventWriter {
         ZSTD_CCtx_setParameter(zstd_, ZSTD_c_checksumFlag, 1);  // corruption is detected
         const size_t r = ZSTD_compress2(zstd_, cbuf_.data(), cbuf_.size(), src, n);
         if (ZSTD_isError(r))
-          throw std::runtime_error(out_.path() + ": ZSTD compression failed: " +
-                                   ZSTD_getErrorName(r));
+          throw std::runtime_error(out_.path() +
+                                   ": ZSTD compression failed: " + ZSTD_getErrorName(r));
         cbuf_.resize(r);
         break;
       }
@@ -858,20 +873,23 @@ class Aedat4Writer final : public EventWriter {
 
 }  // namespace
 
-std::unique_ptr<EventReader> make_aedat4_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o) {
+std::unique_ptr<EventReader> make_aedat4_reader(std::unique_ptr<ByteSource> src,
+                                                const ReadOptions& o) {
   return std::make_unique<Aedat4Reader>(std::move(src), o);
 }
 
 /// Writer with an explicit compression (0 NONE, 1 LZ4, 2 LZ4_HIGH, 3 ZSTD, 4 ZSTD_HIGH).
 std::unique_ptr<EventWriter> make_aedat4_writer_with_compression(const std::string& path,
-                                                                 const Geometry& g, int compression) {
+                                                                 const Geometry& g,
+                                                                 int compression) {
   return std::make_unique<Aedat4Writer>(path, g, compression);
 }
 
 std::unique_ptr<EventWriter> make_aedat4_writer(const std::string& path, const Geometry& g,
                                                 const WriteOptions& o) {
   if (o.aedat4_compression < 0 || o.aedat4_compression > 4)
-    throw std::invalid_argument(path + ": AEDAT 4 compression " + std::to_string(o.aedat4_compression) +
+    throw std::invalid_argument(path + ": AEDAT 4 compression " +
+                                std::to_string(o.aedat4_compression) +
                                 " (expected 0 none, 1 lz4, 2 lz4-high, 3 zstd, 4 zstd-high)");
   return make_aedat4_writer_with_compression(path, g, o.aedat4_compression);
 }

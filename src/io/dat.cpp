@@ -95,7 +95,8 @@ class DatWriter final : public EventWriter {
     char date[32];
     const std::time_t now = std::time(nullptr);
     std::strftime(date, sizeof date, "%Y-%m-%d %H:%M:%S", std::gmtime(&now));
-    std::string h = "% Data file containing CD events.\n% Version 2\n% Date " + std::string(date) + "\n";
+    std::string h =
+        "% Data file containing CD events.\n% Version 2\n% Date " + std::string(date) + "\n";
     if (g.known())
       h += "% Height " + std::to_string(g.height) + "\n% Width " + std::to_string(g.width) + "\n";
     out_.write(h);
@@ -113,7 +114,8 @@ class DatWriter final : public EventWriter {
       if (ev.x[i] >= 16384 || ev.y[i] >= 16384)
         throw std::invalid_argument(out_.path() + ": coordinate above 16383 does not fit .dat");
       buf_[2 * i] = uint32_t(ev.t[i]);  // wraps after 2^32 us, unwrapped on reading
-      buf_[2 * i + 1] = uint32_t(ev.x[i]) | (uint32_t(ev.y[i]) << 14) | (uint32_t(ev.p[i] & 1) << 28);
+      buf_[2 * i + 1] =
+          uint32_t(ev.x[i]) | (uint32_t(ev.y[i]) << 14) | (uint32_t(ev.p[i] & 1) << 28);
     }
     out_.write(buf_.data(), buf_.size() * 4);
   }
@@ -127,7 +129,8 @@ class DatWriter final : public EventWriter {
 
 }  // namespace
 
-std::unique_ptr<EventReader> make_dat_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o) {
+std::unique_ptr<EventReader> make_dat_reader(std::unique_ptr<ByteSource> src,
+                                             const ReadOptions& o) {
   return std::make_unique<DatReader>(std::move(src), o);
 }
 std::unique_ptr<EventWriter> make_dat_writer(const std::string& path, const Geometry& g,

@@ -8,7 +8,11 @@ FormatError::FormatError(std::string file, std::string where, std::string messag
       where_(std::move(where)),
       message_(std::move(message)) {}
 
-std::string at_byte(uint64_t offset) { return "byte " + std::to_string(offset); }
-std::string at_line(uint64_t line) { return "line " + std::to_string(line); }
+std::string at_byte(uint64_t offset) {
+  return "byte " + std::to_string(offset);
+}
+std::string at_line(uint64_t line) {
+  return "line " + std::to_string(line);
+}
 
 }  // namespace premamba

@@ -54,7 +54,8 @@ std::vector<std::pair<int64_t, fs::path>> indexed_npz(const fs::path& dir) {
   for (const auto& e : fs::directory_iterator(dir)) {
     std::smatch m;
     const std::string name = e.path().filename().string();
-    if (e.is_regular_file() && std::regex_match(name, m, kName)) out.emplace_back(std::stoll(m[1]), e.path());
+    if (e.is_regular_file() && std::regex_match(name, m, kName))
+      out.emplace_back(std::stoll(m[1]), e.path());
   }
   std::sort(out.begin(), out.end());
   return out;
@@ -105,12 +106,15 @@ EventRainDataset::EventRainDataset(const std::string& root, const std::string& s
   std::sort(scenes.begin(), scenes.end());
   if (layout_ == EventRainLayout::Auto)
     layout_ = !syn.empty() ? EventRainLayout::Synthetic
-              : !scenes.empty() ? EventRainLayout::Evk4
-                                : throw std::invalid_argument(
-                                      root + ": no EventRain-27K layout found (expected "
-                                             "sythetic/merge_data/<R>mm/ or scene<S>/merge_data/rain_<N>/)");
+              : !scenes.empty()
+                  ? EventRainLayout::Evk4
+                  : throw std::invalid_argument(
+                        root +
+                        ": no EventRain-27K layout found (expected "
+                        "sythetic/merge_data/<R>mm/ or scene<S>/merge_data/rain_<N>/)");
   const bool named_split = split == "train" || split == "val" || split == "test" || split == "all";
-  const std::vector<std::string> wanted = named_split ? std::vector<std::string>{} : split_list(split);
+  const std::vector<std::string> wanted =
+      named_split ? std::vector<std::string>{} : split_list(split);
 
   if (layout_ == EventRainLayout::Synthetic) {
     if (syn.empty()) throw std::invalid_argument(root + ": no sythetic/merge_data directory");
@@ -133,7 +137,8 @@ EventRainDataset::EventRainDataset(const std::string& root, const std::string& s
         throw std::invalid_argument(dir.string() + ": no such intensity folder");
       }
       for (const auto& [idx, path] : indexed_npz(dir))
-        refs_.push_back({path.string(), (syn / "raw_data" / (index_name(idx) + ".npz")).string(), g, idx});
+        refs_.push_back(
+            {path.string(), (syn / "raw_data" / (index_name(idx) + ".npz")).string(), g, idx});
     }
   } else {
     for (const auto& scene : scenes) {
@@ -152,7 +157,8 @@ EventRainDataset::EventRainDataset(const std::string& root, const std::string& s
       std::sort(seqs.begin(), seqs.end());
       for (int seq : seqs) {
         const std::string group = sname + "/rain_" + std::to_string(seq);
-        if (!named_split && std::find(wanted.begin(), wanted.end(), group) == wanted.end()) continue;
+        if (!named_split && std::find(wanted.begin(), wanted.end(), group) == wanted.end())
+          continue;
         const fs::path dir = scene / "merge_data" / ("rain_" + std::to_string(seq));
         if (!fs::is_directory(dir)) continue;
         for (const auto& [idx, path] : indexed_npz(dir))
@@ -164,8 +170,7 @@ EventRainDataset::EventRainDataset(const std::string& root, const std::string& s
       }
     }
   }
-  if (refs_.empty())
-    throw std::invalid_argument(root + ": no windows for split '" + split + "'");
+  if (refs_.empty()) throw std::invalid_argument(root + ": no windows for split '" + split + "'");
 }
 
 EventBuffer EventRainDataset::load_file(const std::string& events_path,
@@ -180,8 +185,9 @@ EventBuffer EventRainDataset::load_file(const std::string& events_path,
   } else {
     auto l = read_label_file(label_path);
     if (l.size() != ev.size())
-      throw FormatError(label_path, "", "has " + std::to_string(l.size()) + " labels, " +
-                                            events_path + " has " + std::to_string(ev.size()) + " events");
+      throw FormatError(label_path, "",
+                        "has " + std::to_string(l.size()) + " labels, " + events_path + " has " +
+                            std::to_string(ev.size()) + " events");
     ev.label = std::move(l);
   }
   return ev;

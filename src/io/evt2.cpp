@@ -13,8 +13,15 @@
 namespace premamba::io {
 namespace {
 
-enum : uint32_t { kCdOff = 0x0, kCdOn = 0x1, kTimeHigh = 0x8, kExtTrigger = 0xA, kImu = 0xD,
-                  kOthers = 0xE, kContinued = 0xF };
+enum : uint32_t {
+  kCdOff = 0x0,
+  kCdOn = 0x1,
+  kTimeHigh = 0x8,
+  kExtTrigger = 0xA,
+  kImu = 0xD,
+  kOthers = 0xE,
+  kContinued = 0xF
+};
 constexpr uint32_t kHighMask = (1u << 28) - 1;
 
 class Evt2Reader final : public EventReader {
@@ -87,8 +94,7 @@ class Evt2Reader final : public EventReader {
           case kExtTrigger:
           case kImu:
           case kOthers:
-          case kContinued:
-            break;
+          case kContinued: break;
           default: {
             char buf[80];
             std::snprintf(buf, sizeof buf, "unknown EVT2 word type 0x%X (word 0x%08X)", type, w);
@@ -122,7 +128,8 @@ class Evt2Writer final : public EventWriter {
  public:
   Evt2Writer(const std::string& path, const Geometry& g) : out_(path), g_(g) {
     if (!g.known() || g.width > 2048 || g.height > 2048)
-      throw std::invalid_argument(path + ": EVT2 needs a known geometry of at most 2048x2048, got " +
+      throw std::invalid_argument(path +
+                                  ": EVT2 needs a known geometry of at most 2048x2048, got " +
                                   std::to_string(g.width) + "x" + std::to_string(g.height));
     out_.write(prophesee_raw_header("2.0", "EVT2", g));
   }
@@ -133,7 +140,8 @@ class Evt2Writer final : public EventWriter {
       const int64_t t = ev.t[i];
       if (t < 0)
         throw std::invalid_argument(out_.path() + ": EVT2 cannot store negative time " +
-                                    std::to_string(t) + " (event " + std::to_string(written_ + i) + ")");
+                                    std::to_string(t) + " (event " + std::to_string(written_ + i) +
+                                    ")");
       if (ev.x[i] >= g_.width || ev.y[i] >= g_.height)
         throw std::invalid_argument(out_.path() + ": event " + std::to_string(written_ + i) +
                                     " outside the geometry");
@@ -173,7 +181,8 @@ class Evt2Writer final : public EventWriter {
 
 }  // namespace
 
-std::unique_ptr<EventReader> make_evt2_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o) {
+std::unique_ptr<EventReader> make_evt2_reader(std::unique_ptr<ByteSource> src,
+                                              const ReadOptions& o) {
   return std::make_unique<Evt2Reader>(std::move(src), o);
 }
 std::unique_ptr<EventWriter> make_evt2_writer(const std::string& path, const Geometry& g,

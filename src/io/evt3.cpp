@@ -171,10 +171,8 @@ class Evt3Reader final : public EventReader {
           case kExtTrigger:
           case kImu:
           case kOthers:
-          case kContinued12:
-            break;
-          default:
-            bad_word(cursor_->offset() + 2 * i, w);
+          case kContinued12: break;
+          default: bad_word(cursor_->offset() + 2 * i, w);
         }
       }
       cursor_->advance(2 * i);
@@ -225,7 +223,8 @@ class Evt3Writer final : public EventWriter {
  public:
   Evt3Writer(const std::string& path, const Geometry& g) : out_(path), g_(g) {
     if (!g.known() || g.width > 2048 || g.height > 2048)
-      throw std::invalid_argument(path + ": EVT3 needs a known geometry of at most 2048x2048, got " +
+      throw std::invalid_argument(path +
+                                  ": EVT3 needs a known geometry of at most 2048x2048, got " +
                                   std::to_string(g.width) + "x" + std::to_string(g.height));
     out_.write(prophesee_raw_header("3.0", "EVT3", g));
   }
@@ -237,7 +236,8 @@ class Evt3Writer final : public EventWriter {
     for (size_t i = 0; i < n;) {
       const int64_t t = ev.t[i];
       if (t < 0 || t < last_t_)
-        throw std::invalid_argument(out_.path() + ": EVT3 needs non-negative, time-ordered events; event " +
+        throw std::invalid_argument(out_.path() +
+                                    ": EVT3 needs non-negative, time-ordered events; event " +
                                     std::to_string(written_ + i) + " has t = " + std::to_string(t) +
                                     " after " + std::to_string(last_t_));
       if (ev.x[i] >= g_.width || ev.y[i] >= g_.height)
@@ -319,7 +319,8 @@ class Evt3Writer final : public EventWriter {
 
 }  // namespace
 
-std::unique_ptr<EventReader> make_evt3_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o) {
+std::unique_ptr<EventReader> make_evt3_reader(std::unique_ptr<ByteSource> src,
+                                              const ReadOptions& o) {
   return std::make_unique<Evt3Reader>(std::move(src), o);
 }
 std::unique_ptr<EventWriter> make_evt3_writer(const std::string& path, const Geometry& g,

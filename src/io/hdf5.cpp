@@ -135,7 +135,8 @@ std::string filter_label(H5Z_filter_t id, const char* stored_name) {
   return "filter " + std::to_string(id) + (name.empty() ? "" : " (" + name + ")");
 }
 
-// --- reader ---------------------------------------------------------------------------------------
+// --- reader
+// ---------------------------------------------------------------------------------------
 
 /// One 1-d integer dataset read by hyperslabs.
 struct Column {
@@ -143,8 +144,8 @@ struct Column {
   H5Handle ds;
   hsize_t length = 0;
   bool is_signed = false;
-  size_t bytes = 0;                 // size of the stored integer
-  std::string missing_filter;       // non-empty: a filter of the pipeline cannot be loaded
+  size_t bytes = 0;            // size of the stored integer
+  std::string missing_filter;  // non-empty: a filter of the pipeline cannot be loaded
 };
 
 class Hdf5Reader final : public EventReader {
@@ -152,15 +153,15 @@ class Hdf5Reader final : public EventReader {
   Hdf5Reader(const std::string& path, const ReadOptions& o) : path_(path) {
     silence_hdf5_errors();
     struct stat st {};
-    if (::stat(path.c_str(), &st) != 0) throw IoError(path + ": cannot open: " + std::strerror(errno));
+    if (::stat(path.c_str(), &st) != 0)
+      throw IoError(path + ": cannot open: " + std::strerror(errno));
     if (S_ISDIR(st.st_mode)) throw IoError(path + ": not a regular file");
     if (::access(path.c_str(), R_OK) != 0)
       throw IoError(path + ": cannot open: " + std::strerror(errno));
 
     const H5Handle fapl = make_fapl();
     file_ = H5Handle(H5Fopen(path.c_str(), H5F_ACC_RDONLY, fapl.get()), H5Fclose);
-    if (!file_.valid())
-      throw FormatError(path, "", with_reason("not a readable HDF5 file"));
+    if (!file_.valid()) throw FormatError(path, "", with_reason("not a readable HDF5 file"));
 
     info_.path = path;
     info_.format = Format::Hdf5;
@@ -214,8 +215,9 @@ class Hdf5Reader final : public EventReader {
       read(t_, H5T_NATIVE_UINT64, k, u.data());
       for (size_t i = 0; i < n; ++i) {
         if (u[i] > uint64_t(INT64_MAX))
-          throw FormatError(path_, element(t_, i), "time " + std::to_string(u[i]) +
-                                                       " does not fit a signed 64-bit microsecond");
+          throw FormatError(
+              path_, element(t_, i),
+              "time " + std::to_string(u[i]) + " does not fit a signed 64-bit microsecond");
         out.t[i] = int64_t(u[i]);
       }
     } else {
@@ -262,9 +264,9 @@ class Hdf5Reader final : public EventReader {
       for (size_t i = 0; i < n; ++i)
         if (out.x[i] >= g.width || out.y[i] >= g.height)
           throw FormatError(path_, "event " + std::to_string(pos_ + i),
-                            "(x, y) = (" + std::to_string(out.x[i]) + ", " + std::to_string(out.y[i]) +
-                                ") outside the " + std::to_string(g.width) + "x" +
-                                std::to_string(g.height) +
+                            "(x, y) = (" + std::to_string(out.x[i]) + ", " +
+                                std::to_string(out.y[i]) + ") outside the " +
+                                std::to_string(g.width) + "x" + std::to_string(g.height) +
                                 " geometry (expected x < width, y < height; override with "
                                 "--geometry WxH)");
     }
@@ -336,8 +338,8 @@ class Hdf5Reader final : public EventReader {
       unsigned flags = 0, config = 0;
       size_t nelem = 0;
       char fname[128] = {};
-      const H5Z_filter_t id =
-          H5Pget_filter2(dcpl.get(), unsigned(i), &flags, &nelem, nullptr, sizeof fname, fname, &config);
+      const H5Z_filter_t id = H5Pget_filter2(dcpl.get(), unsigned(i), &flags, &nelem, nullptr,
+                                             sizeof fname, fname, &config);
       if (id < 0) continue;
       const htri_t avail = H5Zfilter_avail(id);
       if (avail <= 0) {
@@ -404,7 +406,8 @@ class Hdf5Reader final : public EventReader {
       read(c, H5T_NATIVE_UINT64, k, u.data());
       for (size_t i = 0; i < u.size(); ++i) {
         if (u[i] > uint64_t(INT64_MAX))
-          throw FormatError(path_, element(c, i), "value " + std::to_string(u[i]) + " out of range");
+          throw FormatError(path_, element(c, i),
+                            "value " + std::to_string(u[i]) + " out of range");
         v[i] = int64_t(u[i]);
       }
     } else {
@@ -476,7 +479,8 @@ class Hdf5Reader final : public EventReader {
   int64_t t_offset_ = 0;
 };
 
-// --- writer ---------------------------------------------------------------------------------------
+// --- writer
+// ---------------------------------------------------------------------------------------
 
 class Hdf5Writer final : public EventWriter {
  public:
@@ -577,7 +581,8 @@ class Hdf5Writer final : public EventWriter {
                                    H5P_DEFAULT, H5P_DEFAULT),
                         H5Dclose);
       const int64_t off = have_first_ ? t_offset_ : 0;
-      if (!ds.valid() || H5Dwrite(ds.get(), H5T_NATIVE_INT64, H5S_ALL, H5S_ALL, H5P_DEFAULT, &off) < 0)
+      if (!ds.valid() ||
+          H5Dwrite(ds.get(), H5T_NATIVE_INT64, H5S_ALL, H5S_ALL, H5P_DEFAULT, &off) < 0)
         fail("cannot write t_offset");
     }
     // ms_to_idx: uint64 at the root, length floor(t_last / 1000) + 1 (0 for no events).
@@ -590,8 +595,8 @@ class Hdf5Writer final : public EventWriter {
         H5Pset_chunk(dcpl.get(), 1, &chunk);
         add_filters(dcpl.get());
       }
-      const H5Handle ds(H5Dcreate2(file_.get(), "ms_to_idx", H5T_STD_U64LE, space.get(), H5P_DEFAULT,
-                                   dcpl.get(), H5P_DEFAULT),
+      const H5Handle ds(H5Dcreate2(file_.get(), "ms_to_idx", H5T_STD_U64LE, space.get(),
+                                   H5P_DEFAULT, dcpl.get(), H5P_DEFAULT),
                         H5Dclose);
       if (!ds.valid() || (len > 0 && H5Dwrite(ds.get(), H5T_NATIVE_UINT64, H5S_ALL, H5S_ALL,
                                               H5P_DEFAULT, ms_to_idx_.data()) < 0))
@@ -679,8 +684,9 @@ class Hdf5Writer final : public EventWriter {
 
   void write_int_attribute(const char* name, int value) {
     const H5Handle space(H5Screate(H5S_SCALAR), H5Sclose);
-    const H5Handle a(H5Acreate2(file_.get(), name, H5T_STD_I32LE, space.get(), H5P_DEFAULT, H5P_DEFAULT),
-                     H5Aclose);
+    const H5Handle a(
+        H5Acreate2(file_.get(), name, H5T_STD_I32LE, space.get(), H5P_DEFAULT, H5P_DEFAULT),
+        H5Aclose);
     if (!a.valid() || H5Awrite(a.get(), H5T_NATIVE_INT, &value) < 0)
       fail(std::string("cannot write attribute ") + name);
   }

@@ -48,7 +48,8 @@ class FileSource final : public ByteSource {
   size_t read_at(uint64_t offset, void* dst, size_t n) const override {
     size_t done = 0;
     while (done < n) {
-      const ssize_t r = ::pread(fd_, static_cast<char*>(dst) + done, n - done, off_t(offset + done));
+      const ssize_t r =
+          ::pread(fd_, static_cast<char*>(dst) + done, n - done, off_t(offset + done));
       if (r < 0) {
         if (errno == EINTR) continue;
         throw IoError(path_ + ": read failed at byte " + std::to_string(offset + done) + ": " +
@@ -69,7 +70,10 @@ class FileSource final : public ByteSource {
 class MemorySource final : public ByteSource {
  public:
   MemorySource(std::string name, std::vector<uint8_t> bytes)
-      : name_(std::move(name)), bytes_(std::move(bytes)), data_(bytes_.data()), size_(bytes_.size()) {}
+      : name_(std::move(name)),
+        bytes_(std::move(bytes)),
+        data_(bytes_.data()),
+        size_(bytes_.size()) {}
   MemorySource(std::string name, const uint8_t* data, size_t size)
       : name_(std::move(name)), data_(data), size_(size) {}
   const std::string& name() const override { return name_; }
@@ -93,8 +97,8 @@ class MemorySource final : public ByteSource {
 void ByteSource::read_exact(uint64_t offset, void* dst, size_t n, const char* what) const {
   if (read_at(offset, dst, n) != n)
     throw FormatError(name(), at_byte(offset),
-                      std::string("truncated file: expected ") + std::to_string(n) +
-                          " bytes of " + what + ", file has " + std::to_string(size()) + " bytes");
+                      std::string("truncated file: expected ") + std::to_string(n) + " bytes of " +
+                          what + ", file has " + std::to_string(size()) + " bytes");
 }
 
 std::unique_ptr<ByteSource> open_file_source(const std::string& path) {
@@ -173,12 +177,15 @@ Format detect_format(const std::string& path) {
     if (f == Format::Auto && h.find("Version")) return Format::Dat;
   }
   if (f == Format::Auto)
-    throw FormatError(path, "", "cannot tell the event format from the extension or the first bytes"
-                                " (use --format)");
+    throw FormatError(path, "",
+                      "cannot tell the event format from the extension or the first bytes"
+                      " (use --format)");
   return f;
 }
 
-bool format_can_write(Format f) { return f != Format::Auto; }
+bool format_can_write(Format f) {
+  return f != Format::Auto;
+}
 
 TimeUnit parse_time_unit(const std::string& s) {
   const std::string u = lower(s);
@@ -194,7 +201,8 @@ Evt3TimeRule parse_evt3_time_rule(const std::string& s) {
   const std::string r = lower(s);
   if (r == "openeb" || r == "prophesee") return Evt3TimeRule::OpenEB;
   if (r == "expelliarmus") return Evt3TimeRule::Expelliarmus;
-  throw std::invalid_argument("unknown EVT3 time rule '" + s + "' (expected openeb or expelliarmus)");
+  throw std::invalid_argument("unknown EVT3 time rule '" + s +
+                              "' (expected openeb or expelliarmus)");
 }
 
 std::unique_ptr<EventReader> open_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o) {
@@ -223,9 +231,18 @@ std::unique_ptr<EventReader> open_reader(const std::string& path, const ReadOpti
 EventBuffer read_events(const std::string& path, const ReadOptions& opt) {
   auto reader = open_reader(path, opt);
   EventBuffer all, chunk;
-  all.geometry = reader->info().geometry;
+  reader->read_chunk(all, opt.chunk_events);
+  // Fresh memory is expensive here (page faults dominate a whole-file read), so size the result
+  // once from the share of the input the first chunk consumed, then decode into one reused chunk.
+  const double done = reader->progress();
+  if (done > 0 && done < 1) {
+    const size_t estimate = size_t(double(all.size()) / done * 1.02) + 16;
+    all.reserve(estimate);
+    if (all.has_labels()) all.label.reserve(estimate);
+    if (all.has_probability()) all.prob.reserve(estimate);
+  }
   while (reader->read_chunk(chunk, opt.chunk_events)) all.append(chunk);
-  if (!all.geometry.known()) all.geometry = reader->info().geometry;
+  all.geometry = reader->info().geometry;
   if (!all.geometry.known()) all.geometry = all.geometry_or_extent();  // formats without geometry
   return all;
 }
@@ -244,7 +261,8 @@ std::unique_ptr<EventWriter> open_writer(const std::string& path, const Geometry
     case Format::Hdf5: return io::make_hdf5_writer(path, g, opt);
     case Format::Auto: break;
   }
-  throw std::invalid_argument(path + ": cannot tell the output format from the extension "
+  throw std::invalid_argument(path +
+                              ": cannot tell the output format from the extension "
                               "(use .npz .npy .txt .csv .raw .dat .aedat4 .h5 or --format)");
 }
 
@@ -297,7 +315,11 @@ void AtomicFile::commit() {
 }
 
 Cursor::Cursor(const ByteSource& src, uint64_t start, size_t block)
-    : src_(src), buf_(block), base_(start) {}
+    : src_(src),
+      // No larger than what is left of the source: small inputs (fuzzing, tiny files) stay cheap.
+      buf_(size_t(std::min<uint64_t>(block, std::max<uint64_t>(
+                                                src.size() > start ? src.size() - start : 0, 64)))),
+      base_(start) {}
 
 size_t Cursor::fill(size_t n) {
   if (available() >= n) return available();
@@ -356,7 +378,8 @@ void throw_outside_geometry(const std::string& file, uint64_t offset, unsigned x
                             const Geometry& g) {
   throw FormatError(file, at_byte(offset),
                     "event at (x, y) = (" + std::to_string(x) + ", " + std::to_string(y) +
-                        ") outside the " + std::to_string(g.width) + "x" + std::to_string(g.height) +
+                        ") outside the " + std::to_string(g.width) + "x" +
+                        std::to_string(g.height) +
                         " geometry of the header (expected x < width, y < height; override with "
                         "--geometry WxH)");
 }

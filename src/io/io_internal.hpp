@@ -60,7 +60,8 @@ class Cursor {
 template <typename T>
 inline T load_le(const uint8_t* p) {
   T v;
-  std::memcpy(&v, p, sizeof(T));  // x86-64 and aarch64 are little-endian; see static_assert in io.cpp
+  std::memcpy(&v, p,
+              sizeof(T));  // x86-64 and aarch64 are little-endian; see static_assert in io.cpp
   return v;
 }
 template <typename T>
@@ -74,7 +75,7 @@ inline void append_le(std::vector<uint8_t>& out, T v) {
 /// or at the first byte that does not begin a '%' line.
 struct PercentHeader {
   std::vector<std::pair<std::string, std::string>> fields;  // "% key value..." split at first space
-  uint64_t end_offset = 0;                                   // first byte after the header
+  uint64_t end_offset = 0;                                  // first byte after the header
   const std::string* find(const std::string& key) const;
 };
 PercentHeader read_percent_header(const ByteSource& src);
@@ -84,23 +85,35 @@ PercentHeader read_percent_header(const ByteSource& src);
                                          unsigned y, const Geometry& g);
 
 // Format factories (one per src/io/<format>.cpp).
-std::unique_ptr<EventReader> make_evt2_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o);
-std::unique_ptr<EventReader> make_evt3_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o);
+std::unique_ptr<EventReader> make_evt2_reader(std::unique_ptr<ByteSource> src,
+                                              const ReadOptions& o);
+std::unique_ptr<EventReader> make_evt3_reader(std::unique_ptr<ByteSource> src,
+                                              const ReadOptions& o);
 std::unique_ptr<EventReader> make_dat_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o);
 std::unique_ptr<EventReader> make_npy_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o);
 std::unique_ptr<EventReader> make_npz_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o);
-std::unique_ptr<EventReader> make_text_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o);
-std::unique_ptr<EventReader> make_aedat4_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o);
+std::unique_ptr<EventReader> make_text_reader(std::unique_ptr<ByteSource> src,
+                                              const ReadOptions& o);
+std::unique_ptr<EventReader> make_aedat4_reader(std::unique_ptr<ByteSource> src,
+                                                const ReadOptions& o);
 std::unique_ptr<EventReader> make_hdf5_reader(const std::string& path, const ReadOptions& o);
 
-std::unique_ptr<EventWriter> make_evt2_writer(const std::string& path, const Geometry& g, const WriteOptions& o);
-std::unique_ptr<EventWriter> make_evt3_writer(const std::string& path, const Geometry& g, const WriteOptions& o);
-std::unique_ptr<EventWriter> make_dat_writer(const std::string& path, const Geometry& g, const WriteOptions& o);
-std::unique_ptr<EventWriter> make_npy_writer(const std::string& path, const Geometry& g, const WriteOptions& o);
-std::unique_ptr<EventWriter> make_npz_writer(const std::string& path, const Geometry& g, const WriteOptions& o);
-std::unique_ptr<EventWriter> make_text_writer(const std::string& path, const Geometry& g, const WriteOptions& o);
-std::unique_ptr<EventWriter> make_aedat4_writer(const std::string& path, const Geometry& g, const WriteOptions& o);
-std::unique_ptr<EventWriter> make_hdf5_writer(const std::string& path, const Geometry& g, const WriteOptions& o);
+std::unique_ptr<EventWriter> make_evt2_writer(const std::string& path, const Geometry& g,
+                                              const WriteOptions& o);
+std::unique_ptr<EventWriter> make_evt3_writer(const std::string& path, const Geometry& g,
+                                              const WriteOptions& o);
+std::unique_ptr<EventWriter> make_dat_writer(const std::string& path, const Geometry& g,
+                                             const WriteOptions& o);
+std::unique_ptr<EventWriter> make_npy_writer(const std::string& path, const Geometry& g,
+                                             const WriteOptions& o);
+std::unique_ptr<EventWriter> make_npz_writer(const std::string& path, const Geometry& g,
+                                             const WriteOptions& o);
+std::unique_ptr<EventWriter> make_text_writer(const std::string& path, const Geometry& g,
+                                              const WriteOptions& o);
+std::unique_ptr<EventWriter> make_aedat4_writer(const std::string& path, const Geometry& g,
+                                                const WriteOptions& o);
+std::unique_ptr<EventWriter> make_hdf5_writer(const std::string& path, const Geometry& g,
+                                              const WriteOptions& o);
 
 /// A reader whose whole content is decoded up front (small formats: npz windows, npy, text).
 class BufferedReader : public EventReader {
@@ -143,6 +156,6 @@ std::vector<uint8_t> slurp(const ByteSource& src);
 }  // namespace premamba::io
 
 namespace premamba::io {
-EventBuffer parse_npz_events(const ByteSource& src);      // npz.cpp
+EventBuffer parse_npz_events(const ByteSource& src);          // npz.cpp
 std::vector<int8_t> parse_label_file(const ByteSource& src);  // npz.cpp: .npy or .npz
 }  // namespace premamba::io

@@ -98,9 +98,9 @@ NpyScalar parse_scalar(const std::string& d, Literal& lit) {
   } catch (...) {
     lit.fail("a dtype like '<i8', got '" + d + "'");
   }
-  const bool ok_kind = t.kind == 'i' || t.kind == 'u' || t.kind == 'f' || t.kind == 'b' ||
-                       t.kind == 'V';
-  const bool ok_size = t.kind == 'V' ? t.size > 0
+  const bool ok_kind =
+      t.kind == 'i' || t.kind == 'u' || t.kind == 'f' || t.kind == 'b' || t.kind == 'V';
+  const bool ok_size = t.kind == 'V'   ? t.size > 0
                        : t.kind == 'f' ? (t.size == 4 || t.size == 8)
                        : t.kind == 'b' ? t.size == 1
                                        : (t.size == 1 || t.size == 2 || t.size == 4 || t.size == 8);
@@ -192,20 +192,29 @@ std::vector<T> NpyArray::column(const std::string& name, const std::string& file
       // Report the offending value.
       double v = 0;
       convert_element(base + i * record_size, f->type, v);
-      throw FormatError(file, "element " + std::to_string(i) + " of " + (name.empty() ? "the array" : "field '" + name + "'"),
+      throw FormatError(file,
+                        "element " + std::to_string(i) + " of " +
+                            (name.empty() ? "the array" : "field '" + name + "'"),
                         "value " + std::to_string(v) + " does not fit " + what);
     }
   }
   return out;
 }
 
-template std::vector<uint16_t> NpyArray::column(const std::string&, const std::string&, const std::string&) const;
-template std::vector<int64_t> NpyArray::column(const std::string&, const std::string&, const std::string&) const;
-template std::vector<uint8_t> NpyArray::column(const std::string&, const std::string&, const std::string&) const;
-template std::vector<int8_t> NpyArray::column(const std::string&, const std::string&, const std::string&) const;
-template std::vector<int32_t> NpyArray::column(const std::string&, const std::string&, const std::string&) const;
-template std::vector<float> NpyArray::column(const std::string&, const std::string&, const std::string&) const;
-template std::vector<double> NpyArray::column(const std::string&, const std::string&, const std::string&) const;
+template std::vector<uint16_t> NpyArray::column(const std::string&, const std::string&,
+                                                const std::string&) const;
+template std::vector<int64_t> NpyArray::column(const std::string&, const std::string&,
+                                               const std::string&) const;
+template std::vector<uint8_t> NpyArray::column(const std::string&, const std::string&,
+                                               const std::string&) const;
+template std::vector<int8_t> NpyArray::column(const std::string&, const std::string&,
+                                              const std::string&) const;
+template std::vector<int32_t> NpyArray::column(const std::string&, const std::string&,
+                                               const std::string&) const;
+template std::vector<float> NpyArray::column(const std::string&, const std::string&,
+                                             const std::string&) const;
+template std::vector<double> NpyArray::column(const std::string&, const std::string&,
+                                              const std::string&) const;
 
 NpyArray parse_npy(const uint8_t* b, size_t n, const std::string& file) {
   static const uint8_t kMagic[6] = {0x93, 'N', 'U', 'M', 'P', 'Y'};
@@ -223,8 +232,9 @@ NpyArray parse_npy(const uint8_t* b, size_t n, const std::string& file) {
     header_len = l;
     header_start = 12;
   } else {
-    throw FormatError(file, at_byte(6), "unsupported .npy version " + std::to_string(major) +
-                                            " (expected 1, 2 or 3)");
+    throw FormatError(
+        file, at_byte(6),
+        "unsupported .npy version " + std::to_string(major) + " (expected 1, 2 or 3)");
   }
   if (header_start + header_len > n)
     throw FormatError(file, at_byte(header_start),
@@ -290,7 +300,8 @@ NpyArray parse_npy(const uint8_t* b, size_t n, const std::string& file) {
   const size_t data_start = header_start + header_len;
   const uint64_t cnt = a.count();
   if (cnt > (uint64_t(1) << 40) / a.record_size)
-    throw FormatError(file, at_byte(header_start), "array too large: " + std::to_string(cnt) + " elements");
+    throw FormatError(file, at_byte(header_start),
+                      "array too large: " + std::to_string(cnt) + " elements");
   const uint64_t need = cnt * a.record_size;
   if (n - data_start < need)
     throw FormatError(file, at_byte(data_start),
@@ -303,7 +314,8 @@ NpyArray parse_npy(const uint8_t* b, size_t n, const std::string& file) {
 std::vector<uint8_t> make_npy(const std::string& descr, const std::vector<uint64_t>& shape,
                               const void* data, size_t data_bytes) {
   std::string dict = "{'descr': " + descr + ", 'fortran_order': False, 'shape': (";
-  for (size_t i = 0; i < shape.size(); ++i) dict += std::to_string(shape[i]) + (shape.size() == 1 ? "," : i + 1 < shape.size() ? ", " : "");
+  for (size_t i = 0; i < shape.size(); ++i)
+    dict += std::to_string(shape[i]) + (shape.size() == 1 ? "," : i + 1 < shape.size() ? ", " : "");
   dict += "), }";
   // Pad with spaces so that the data starts on a 64-byte boundary (numpy >= 1.x convention),
   // newline-terminated.
@@ -327,15 +339,45 @@ std::vector<uint8_t> make_npy(const std::string& descr, const std::vector<uint64
   return out;
 }
 
-template <> std::string npy_descr<int8_t>() { return "|i1"; }
-template <> std::string npy_descr<uint8_t>() { return "|u1"; }
-template <> std::string npy_descr<int16_t>() { return "<i2"; }
-template <> std::string npy_descr<uint16_t>() { return "<u2"; }
-template <> std::string npy_descr<int32_t>() { return "<i4"; }
-template <> std::string npy_descr<uint32_t>() { return "<u4"; }
-template <> std::string npy_descr<int64_t>() { return "<i8"; }
-template <> std::string npy_descr<uint64_t>() { return "<u8"; }
-template <> std::string npy_descr<float>() { return "<f4"; }
-template <> std::string npy_descr<double>() { return "<f8"; }
+template <>
+std::string npy_descr<int8_t>() {
+  return "|i1";
+}
+template <>
+std::string npy_descr<uint8_t>() {
+  return "|u1";
+}
+template <>
+std::string npy_descr<int16_t>() {
+  return "<i2";
+}
+template <>
+std::string npy_descr<uint16_t>() {
+  return "<u2";
+}
+template <>
+std::string npy_descr<int32_t>() {
+  return "<i4";
+}
+template <>
+std::string npy_descr<uint32_t>() {
+  return "<u4";
+}
+template <>
+std::string npy_descr<int64_t>() {
+  return "<i8";
+}
+template <>
+std::string npy_descr<uint64_t>() {
+  return "<u8";
+}
+template <>
+std::string npy_descr<float>() {
+  return "<f4";
+}
+template <>
+std::string npy_descr<double>() {
+  return "<f8";
+}
 
 }  // namespace premamba::io

@@ -11,11 +11,13 @@ namespace {
 
 EventBuffer events_from_array(const NpyArray& a, const std::string& file) {
   if (!a.structured)
-    throw FormatError(file, "header", "expected a structured array with fields t, x, y, p, "
-                                      "found a plain array");
+    throw FormatError(file, "header",
+                      "expected a structured array with fields t, x, y, p, "
+                      "found a plain array");
   if (a.shape.size() != 1)
-    throw FormatError(file, "header", "expected a 1-d structured array, found " +
-                                          std::to_string(a.shape.size()) + " dimensions");
+    throw FormatError(
+        file, "header",
+        "expected a 1-d structured array, found " + std::to_string(a.shape.size()) + " dimensions");
   EventBuffer ev;
   ev.t = a.column<int64_t>("t", file, "t (integer microseconds)");
   ev.x = a.column<uint16_t>("x", file, "x (uint16)");
@@ -83,7 +85,8 @@ EventBuffer parse_npy_events(const std::vector<uint8_t>& bytes, const std::strin
   return events_from_array(parse_npy(bytes.data(), bytes.size(), file), file);
 }
 
-std::unique_ptr<EventReader> make_npy_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o) {
+std::unique_ptr<EventReader> make_npy_reader(std::unique_ptr<ByteSource> src,
+                                             const ReadOptions& o) {
   EventBuffer ev = parse_npy_events(slurp(*src), src->name());
   ev.geometry = o.geometry;
   settle_geometry(ev, src->name());

@@ -39,7 +39,8 @@ class NpzWriter final : public CollectingWriter {
     zip.add("y.npy", make_npy_column(ev.y), opt_.compress);
     zip.add("t.npy", make_npy_column(ev.t), opt_.compress);
     zip.add("p.npy", make_npy_column(ev.p), opt_.compress);
-    if (opt_.write_labels && ev.has_labels()) zip.add("label.npy", make_npy_column(ev.label), opt_.compress);
+    if (opt_.write_labels && ev.has_labels())
+      zip.add("label.npy", make_npy_column(ev.label), opt_.compress);
     if (ev.has_probability()) zip.add("prob.npy", make_npy_column(ev.prob), opt_.compress);
     const auto bytes = zip.finish();
     out_.write(bytes.data(), bytes.size());
@@ -126,7 +127,8 @@ std::vector<int8_t> parse_label_file(const ByteSource& src) {
   return l;
 }
 
-std::unique_ptr<EventReader> make_npz_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o) {
+std::unique_ptr<EventReader> make_npz_reader(std::unique_ptr<ByteSource> src,
+                                             const ReadOptions& o) {
   EventBuffer ev = parse_npz_events(*src);
   ev.geometry = o.geometry;
   settle_geometry(ev, src->name());

@@ -49,7 +49,8 @@ RawHeaderInfo parse_prophesee_header(const PercentHeader& h, const std::string& 
         r.geometry = {std::stoi(*w), std::stoi(*hh)};
         r.geometry_source = "header % Width/% Height";
       } catch (...) {
-        throw FormatError(file, "header", "unreadable % Width / % Height: '" + *w + "', '" + *hh + "'");
+        throw FormatError(file, "header",
+                          "unreadable % Width / % Height: '" + *w + "', '" + *hh + "'");
       }
     }
   }
@@ -59,8 +60,9 @@ RawHeaderInfo parse_prophesee_header(const PercentHeader& h, const std::string& 
       if (r.geometry.known()) r.geometry_source = "sensor of plugin " + *p;
     }
   if (r.geometry.known() && (r.geometry.width > 65535 || r.geometry.height > 65535))
-    throw FormatError(file, "header", "geometry " + std::to_string(r.geometry.width) + "x" +
-                                          std::to_string(r.geometry.height) + " exceeds 65535");
+    throw FormatError(file, "header",
+                      "geometry " + std::to_string(r.geometry.width) + "x" +
+                          std::to_string(r.geometry.height) + " exceeds 65535");
   return r;
 }
 

@@ -12,7 +12,9 @@
 namespace premamba::io {
 namespace {
 
-bool is_sep(char c) { return c == ' ' || c == '\t' || c == ',' || c == ';' || c == '\r'; }
+bool is_sep(char c) {
+  return c == ' ' || c == '\t' || c == ',' || c == ';' || c == '\r';
+}
 
 double unit_to_us(TimeUnit u) {
   switch (u) {
@@ -87,11 +89,13 @@ class TextReader final : public EventReader {
       tok[n++] = s.substr(b, i - b);
       while (i < s.size() && is_sep(s[i])) ++i;
     }
-    const bool numeric = !tok[0].empty() && (std::isdigit(static_cast<unsigned char>(tok[0][0])) ||
-                                             tok[0][0] == '-' || tok[0][0] == '+' || tok[0][0] == '.');
+    const bool numeric =
+        !tok[0].empty() && (std::isdigit(static_cast<unsigned char>(tok[0][0])) ||
+                            tok[0][0] == '-' || tok[0][0] == '+' || tok[0][0] == '.');
     if (!seen_data_ && !numeric) return;  // header line
     if (n < 4 || n > 5 || i < s.size())
-      fail("expected 4 or 5 columns 't x y p [label]', found " + std::to_string(i < s.size() ? 6 : n));
+      fail("expected 4 or 5 columns 't x y p [label]', found " +
+           std::to_string(i < s.size() ? 6 : n));
     if (unit_ == TimeUnit::Auto)
       unit_ = tok[0].find_first_of(".eE") != std::string_view::npos ? TimeUnit::Seconds
                                                                     : TimeUnit::Microseconds;
@@ -159,7 +163,7 @@ class TextWriter final : public EventWriter {
     const bool labels = opt_.write_labels && ev.has_labels();
     if (!header_done_) {
       out_.write(opt_.text_time_unit == TimeUnit::Seconds ? std::string("# t[s] x y p")
-                                                           : std::string("# t[us] x y p"));
+                                                          : std::string("# t[us] x y p"));
       out_.write(labels ? " label\n" : "\n");
       header_done_ = true;
     }
@@ -174,7 +178,8 @@ class TextWriter final : public EventWriter {
         k = std::snprintf(buf, sizeof buf, "%lld.%06lld %u %u %u", (long long)sec,
                           (long long)(t - sec * 1000000), ev.x[i], ev.y[i], ev.p[i]);
       } else {
-        k = std::snprintf(buf, sizeof buf, "%lld %u %u %u", (long long)ev.t[i], ev.x[i], ev.y[i], ev.p[i]);
+        k = std::snprintf(buf, sizeof buf, "%lld %u %u %u", (long long)ev.t[i], ev.x[i], ev.y[i],
+                          ev.p[i]);
       }
       s.append(buf, size_t(k));
       if (labels) s += " " + std::to_string(int(ev.label[i]));
@@ -192,7 +197,8 @@ class TextWriter final : public EventWriter {
 
 }  // namespace
 
-std::unique_ptr<EventReader> make_text_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o) {
+std::unique_ptr<EventReader> make_text_reader(std::unique_ptr<ByteSource> src,
+                                              const ReadOptions& o) {
   return std::make_unique<TextReader>(std::move(src), o);
 }
 std::unique_ptr<EventWriter> make_text_writer(const std::string& path, const Geometry&,

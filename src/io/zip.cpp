@@ -13,16 +13,23 @@ namespace {
 constexpr uint32_t kLocalSig = 0x04034b50, kCentralSig = 0x02014b50, kEndSig = 0x06054b50,
                    kZip64EndSig = 0x06064b50, kZip64LocatorSig = 0x07064b50;
 
-uint16_t u16(const uint8_t* p) { return load_le<uint16_t>(p); }
-uint32_t u32(const uint8_t* p) { return load_le<uint32_t>(p); }
-uint64_t u64(const uint8_t* p) { return load_le<uint64_t>(p); }
+uint16_t u16(const uint8_t* p) {
+  return load_le<uint16_t>(p);
+}
+uint32_t u32(const uint8_t* p) {
+  return load_le<uint32_t>(p);
+}
+uint64_t u64(const uint8_t* p) {
+  return load_le<uint64_t>(p);
+}
 
 }  // namespace
 
 std::vector<ZipEntry> zip_list(const ByteSource& src) {
   const std::string& file = src.name();
   const uint64_t size = src.size();
-  if (size < 22) throw FormatError(file, at_byte(0), "not a zip archive (too short for the end record)");
+  if (size < 22)
+    throw FormatError(file, at_byte(0), "not a zip archive (too short for the end record)");
   // End of central directory: last 22 bytes unless a comment follows (up to 64 KiB).
   const uint64_t tail_len = std::min<uint64_t>(size, 22 + 65535);
   std::vector<uint8_t> tail(tail_len);
@@ -34,8 +41,9 @@ std::vector<ZipEntry> zip_list(const ByteSource& src) {
       break;
     }
   if (eocd < 0)
-    throw FormatError(file, at_byte(size), "not a zip archive: end of central directory record "
-                                           "missing (truncated or not an .npz)");
+    throw FormatError(file, at_byte(size),
+                      "not a zip archive: end of central directory record "
+                      "missing (truncated or not an .npz)");
   const uint8_t* e = &tail[size_t(eocd)];
   uint64_t count = u16(e + 10), cd_size = u32(e + 12), cd_offset = u32(e + 16);
   const uint64_t eocd_abs = size - tail_len + uint64_t(eocd);
@@ -43,26 +51,30 @@ std::vector<ZipEntry> zip_list(const ByteSource& src) {
     uint8_t loc[20];
     if (eocd_abs < 20) throw FormatError(file, at_byte(eocd_abs), "zip64 locator missing");
     src.read_exact(eocd_abs - 20, loc, 20, "the zip64 locator");
-    if (u32(loc) != kZip64LocatorSig) throw FormatError(file, at_byte(eocd_abs - 20), "zip64 locator missing");
+    if (u32(loc) != kZip64LocatorSig)
+      throw FormatError(file, at_byte(eocd_abs - 20), "zip64 locator missing");
     const uint64_t z64 = u64(loc + 8);
     uint8_t rec[56];
     src.read_exact(z64, rec, 56, "the zip64 end record");
-    if (u32(rec) != kZip64EndSig) throw FormatError(file, at_byte(z64), "bad zip64 end record signature");
+    if (u32(rec) != kZip64EndSig)
+      throw FormatError(file, at_byte(z64), "bad zip64 end record signature");
     count = u64(rec + 32);
     cd_size = u64(rec + 40);
     cd_offset = u64(rec + 48);
   }
   if (cd_offset > size || cd_size > size - cd_offset)
-    throw FormatError(file, at_byte(eocd_abs), "central directory (offset " + std::to_string(cd_offset) +
-                                                   ", " + std::to_string(cd_size) +
-                                                   " bytes) lies outside the file: truncated archive");
+    throw FormatError(file, at_byte(eocd_abs),
+                      "central directory (offset " + std::to_string(cd_offset) + ", " +
+                          std::to_string(cd_size) +
+                          " bytes) lies outside the file: truncated archive");
   std::vector<uint8_t> cd(cd_size);
   src.read_exact(cd_offset, cd.data(), cd_size, "the zip central directory");
   std::vector<ZipEntry> entries;
   size_t pos = 0;
   for (uint64_t k = 0; k < count; ++k) {
     if (pos + 46 > cd.size() || u32(&cd[pos]) != kCentralSig)
-      throw FormatError(file, at_byte(cd_offset + pos), "bad central directory entry " + std::to_string(k));
+      throw FormatError(file, at_byte(cd_offset + pos),
+                        "bad central directory entry " + std::to_string(k));
     const uint8_t* c = &cd[pos];
     ZipEntry z;
     z.method = u16(c + 10);
@@ -72,7 +84,8 @@ std::vector<ZipEntry> zip_list(const ByteSource& src) {
     const size_t name_len = u16(c + 28), extra_len = u16(c + 30), comment_len = u16(c + 32);
     z.local_header_offset = u32(c + 42);
     if (pos + 46 + name_len + extra_len + comment_len > cd.size())
-      throw FormatError(file, at_byte(cd_offset + pos), "central directory entry runs past its end");
+      throw FormatError(file, at_byte(cd_offset + pos),
+                        "central directory entry runs past its end");
     z.name.assign(reinterpret_cast<const char*>(c + 46), name_len);
     // zip64 extra field (id 1): the 0xFFFFFFFF fields in order size, compressed, offset.
     const uint8_t* x = c + 46 + name_len;
@@ -107,10 +120,12 @@ std::vector<uint8_t> zip_read(const ByteSource& src, const ZipEntry& z) {
     throw FormatError(where, at_byte(z.local_header_offset), "bad zip local header signature");
   const uint64_t data_off = z.local_header_offset + 30 + u16(lh + 26) + u16(lh + 28);
   if (data_off > src.size() || z.compressed_size > src.size() - data_off)
-    throw FormatError(where, at_byte(data_off), "member data (" + std::to_string(z.compressed_size) +
-                                                    " bytes) runs past the end of the file: truncated");
+    throw FormatError(where, at_byte(data_off),
+                      "member data (" + std::to_string(z.compressed_size) +
+                          " bytes) runs past the end of the file: truncated");
   if (z.size > (uint64_t(1) << 36))
-    throw FormatError(where, at_byte(z.local_header_offset), "member too large (" + std::to_string(z.size) + " bytes)");
+    throw FormatError(where, at_byte(z.local_header_offset),
+                      "member too large (" + std::to_string(z.size) + " bytes)");
   std::vector<uint8_t> comp(z.compressed_size);
   src.read_exact(data_off, comp.data(), comp.size(), "zip member data");
   std::vector<uint8_t> out;
@@ -130,12 +145,14 @@ std::vector<uint8_t> zip_read(const ByteSource& src, const ZipEntry& z) {
     const uint64_t produced = s.total_out;
     inflateEnd(&s);
     if (r != Z_STREAM_END || produced != z.size)
-      throw FormatError(where, at_byte(data_off + s.total_in),
-                        "unreadable deflate data (zlib: " + std::string(s.msg ? s.msg : std::to_string(r)) +
-                            "; expected " + std::to_string(z.size) + " bytes)");
+      throw FormatError(
+          where, at_byte(data_off + s.total_in),
+          "unreadable deflate data (zlib: " + std::string(s.msg ? s.msg : std::to_string(r)) +
+              "; expected " + std::to_string(z.size) + " bytes)");
   } else {
-    throw FormatError(where, at_byte(z.local_header_offset + 8),
-                      "compression method " + std::to_string(z.method) + " (expected 0 stored or 8 deflate)");
+    throw FormatError(
+        where, at_byte(z.local_header_offset + 8),
+        "compression method " + std::to_string(z.method) + " (expected 0 stored or 8 deflate)");
   }
   const uint32_t crc = uint32_t(crc32(0L, out.data(), uInt(out.size())));
   if (crc != z.crc32)
@@ -173,8 +190,8 @@ void ZipBuilder::add(const std::string& name, const std::vector<uint8_t>& data, 
   append_le<uint16_t>(out_, 20);  // version needed
   append_le<uint16_t>(out_, 0);   // flags
   append_le<uint16_t>(out_, z.method);
-  append_le<uint16_t>(out_, 0);       // time
-  append_le<uint16_t>(out_, 0x21);    // date 1980-01-01
+  append_le<uint16_t>(out_, 0);     // time
+  append_le<uint16_t>(out_, 0x21);  // date 1980-01-01
   append_le<uint32_t>(out_, z.crc32);
   append_le<uint32_t>(out_, uint32_t(z.compressed_size));
   append_le<uint32_t>(out_, uint32_t(z.size));

@@ -39,7 +39,8 @@ EventBuffer toy_rain_scene(const ToySceneOptions& o) {
       // Horizontal edges fire only where texture moves along them: sparse.
       for (double t = 0; t < T; t += 500)
         for (int side = 0; side < 2; ++side)
-          if (U(rng) < 0.5) emit(x0 + bw * U(rng) + v * t, y0 + side * bh, t, U(rng) < 0.5, kLabelBackground);
+          if (U(rng) < 0.5)
+            emit(x0 + bw * U(rng) + v * t, y0 + side * bh, t, U(rng) < 0.5, kLabelBackground);
     }
   }
   // Rain streaks: fast, slightly slanted, length 6-20 px.
@@ -58,7 +59,8 @@ EventBuffer toy_rain_scene(const ToySceneOptions& o) {
   }
   // Background activity noise.
   const double noise = o.noise_hz_per_pixel * W * H * T * 1e-6;
-  for (int k = 0; k < int(noise); ++k) emit(W * U(rng), H * U(rng), T * U(rng), U(rng) < 0.5, kLabelBackground);
+  for (int k = 0; k < int(noise); ++k)
+    emit(W * U(rng), H * U(rng), T * U(rng), U(rng) < 0.5, kLabelBackground);
   // Time order (stable for equal timestamps).
   std::vector<size_t> idx(ev.size());
   std::iota(idx.begin(), idx.end(), 0);

@@ -1,10 +1,10 @@
 #include <png.h>
 
+#include <unistd.h>
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
 #include <random>
-#include <unistd.h>
 
 #include "premamba/error.hpp"
 #include "premamba/viz.hpp"
@@ -14,13 +14,15 @@ namespace premamba {
 void write_png(const std::string& path, const Image& img) {
   if (img.width <= 0 || img.height <= 0) throw std::invalid_argument(path + ": empty image");
   std::random_device rd;
-  const std::string tmp = path + ".tmp-" + std::to_string(::getpid()) + "-" + std::to_string(rd() & 0xffffff);
+  const std::string tmp =
+      path + ".tmp-" + std::to_string(::getpid()) + "-" + std::to_string(rd() & 0xffffff);
   std::FILE* f = std::fopen(tmp.c_str(), "wb");
   if (!f) throw IoError(path + ": cannot create: " + std::strerror(errno));
   png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, nullptr, nullptr, nullptr);
   png_infop info = png ? png_create_info_struct(png) : nullptr;
   volatile bool ok = png && info;
-  if (ok && setjmp(png_jmpbuf(png))) ok = false;  // libpng reports errors by longjmp
+  if (ok && setjmp(png_jmpbuf(png)))
+    ok = false;  // libpng reports errors by longjmp
   else if (ok) {
     png_init_io(png, f);
     png_set_IHDR(png, info, png_uint_32(img.width), png_uint_32(img.height), 8, PNG_COLOR_TYPE_RGB,

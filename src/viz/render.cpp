@@ -36,7 +36,8 @@ Image render_frame(const EventBuffer& ev, size_t begin, size_t end, const Geomet
                    const RenderOptions& opt) {
   if (!g.known()) throw std::invalid_argument("render_frame: unknown sensor geometry");
   if (opt.scale < 1 || opt.scale > 64)
-    throw std::invalid_argument("render scale must be in [1, 64], got " + std::to_string(opt.scale));
+    throw std::invalid_argument("render scale must be in [1, 64], got " +
+                                std::to_string(opt.scale));
   if (begin > end || end > ev.size()) throw std::out_of_range("render_frame: bad event range");
   const PaletteColours c = palette_colours(opt.dark);
   const int s = opt.scale;

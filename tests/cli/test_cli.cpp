@@ -85,8 +85,8 @@ TEST(Cli, BadInputExitsNonZeroAndLeavesNoOutput) {
 
 TEST(Cli, RenderGridOfLabelledSample) {
   TempDir dir;
-  const CmdResult r = run("render " + source_dir() + "/samples/rainy_street_labelled.npz " + dir.file("g.png") +
-                    " --grid 4 --duration 20ms --from 100ms");
+  const CmdResult r = run("render " + source_dir() + "/samples/rainy_street_labelled.npz " +
+                          dir.file("g.png") + " --grid 4 --duration 20ms --from 100ms");
   ASSERT_EQ(r.code, 0) << r.out;
   const Image im = read_png(dir.file("g.png"));
   EXPECT_EQ(im.width, 2 * 346 + 4);

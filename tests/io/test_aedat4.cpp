@@ -13,7 +13,8 @@ namespace premamba::io {
 // src/io/aedat4.cpp: writer with an explicit compression (0 NONE, 1 LZ4, 2 LZ4_HIGH, 3 ZSTD,
 // 4 ZSTD_HIGH); WriteOptions has no field for it, the public factory writes LZ4.
 std::unique_ptr<EventWriter> make_aedat4_writer_with_compression(const std::string& path,
-                                                                 const Geometry& g, int compression);
+                                                                 const Geometry& g,
+                                                                 int compression);
 }  // namespace premamba::io
 
 using namespace premamba;
@@ -45,14 +46,14 @@ void put(std::vector<uint8_t>& b, size_t at, T v) {
 // A second, independent look at the container, written against the byte layout only (no
 // flatbuffers library): the IOHeader table's fields and the chain of 8-byte packet headers.
 struct Layout {
-  uint32_t header_size = 0;        // bytes 14..17
-  size_t compression_at = 0;       // absolute offset of the compression field (0: absent)
-  size_t table_pos_at = 0;         // absolute offset of dataTablePosition (0: absent)
+  uint32_t header_size = 0;   // bytes 14..17
+  size_t compression_at = 0;  // absolute offset of the compression field (0: absent)
+  size_t table_pos_at = 0;    // absolute offset of dataTablePosition (0: absent)
   int32_t compression = 0;
   int64_t data_table = -1;
-  uint64_t first_packet = 0;       // 18 + header_size
-  uint64_t packets_end = 0;        // where the packet walk stopped
-  std::map<int32_t, size_t> packets;  // stream id -> packet count
+  uint64_t first_packet = 0;                          // 18 + header_size
+  uint64_t packets_end = 0;                           // where the packet walk stopped
+  std::map<int32_t, size_t> packets;                  // stream id -> packet count
   std::vector<std::pair<uint64_t, int32_t>> headers;  // (header offset, stream id)
 };
 
@@ -107,7 +108,8 @@ void replace_once(std::vector<uint8_t>& b, const std::string& from, const std::s
 void write_with(const std::string& path, const EventBuffer& ev, int compression,
                 size_t chunk = 5000) {
   auto w = io::make_aedat4_writer_with_compression(path, ev.geometry, compression);
-  for (size_t i = 0; i < ev.size(); i += chunk) w->write(ev.slice(i, std::min(ev.size(), i + chunk)));
+  for (size_t i = 0; i < ev.size(); i += chunk)
+    w->write(ev.slice(i, std::min(ev.size(), i + chunk)));
   w->close();
 }
 
@@ -123,7 +125,8 @@ const std::string kReal = "dvxplorer_320x240.aedat4";
 // first event (t 1605537493718345, x 154, y 204, OFF), last (t 1605537494308262, x 88, y 237, ON),
 // time-sorted, sum of x 18342405, sum of y 15105898; the data table ("FTAB") has 118 entries.
 TEST(Aedat4Real, DecodesDvxplorerRecording) {
-  ASSERT_TRUE(std::filesystem::exists(real_data(kReal))) << "missing shared data " << real_data(kReal);
+  ASSERT_TRUE(std::filesystem::exists(real_data(kReal)))
+      << "missing shared data " << real_data(kReal);
   EXPECT_EQ(detect_format(real_data(kReal)), Format::Aedat4);
   const EventBuffer ev = read_events(real_data(kReal));
   EXPECT_EQ(ev.geometry, (Geometry{320, 240}));

@@ -22,7 +22,8 @@ void make_window(int i, EventBuffer& clean, EventBuffer& merged) {
   for (auto& t : clean.t) t += int64_t(i) * 100000;
   merged = clean;
   merged.label.clear();
-  for (int k = 0; k < 50; ++k) merged.push_back(uint16_t(k), uint16_t(2 * k), clean.t[0] + 7 + k, 1);
+  for (int k = 0; k < 50; ++k)
+    merged.push_back(uint16_t(k), uint16_t(2 * k), clean.t[0] + 7 + k, 1);
 }
 }  // namespace
 
@@ -85,7 +86,8 @@ TEST(EventRain, Evk4LayoutReadsLabelFilesAndSkipsMissingWindows) {
     std::vector<int8_t> l(merged.size(), 0);
     for (size_t k = 200; k < l.size(); ++k) l[k] = 1;
     const auto bytes = io::make_npy_column(l);
-    std::FILE* f = std::fopen((scene / "labels" / "labels_4" / ("labels_" + idx(i) + ".npy")).c_str(), "wb");
+    std::FILE* f =
+        std::fopen((scene / "labels" / "labels_4" / ("labels_" + idx(i) + ".npy")).c_str(), "wb");
     std::fwrite(bytes.data(), 1, bytes.size(), f);
     std::fclose(f);
   }

@@ -34,7 +34,9 @@ struct Id {
   operator hid_t() const { return id; }
 };
 
-void quiet_hdf5() { H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr); }
+void quiet_hdf5() {
+  H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
+}
 
 /// A 1-d dataset `name` of `file_type` holding `values` (converted by HDF5), optionally chunked
 /// with a filter pipeline set up by `dcpl_setup`.
@@ -52,7 +54,8 @@ void put_dataset(hid_t file, const char* name, hid_t file_type, const std::vecto
 
 void put_scalar_i64(hid_t file, const char* name, int64_t v) {
   Id space(H5Screate(H5S_SCALAR), H5Sclose);
-  Id ds(H5Dcreate2(file, name, H5T_STD_I64LE, space, H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT), H5Dclose);
+  Id ds(H5Dcreate2(file, name, H5T_STD_I64LE, space, H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT),
+        H5Dclose);
   ASSERT_GE(H5Dwrite(ds, H5T_NATIVE_INT64, H5S_ALL, H5S_ALL, H5P_DEFAULT, &v), 0);
 }
 
@@ -108,7 +111,9 @@ std::string format_error(const std::string& path, const ReadOptions& o = {}) {
   return "";
 }
 
-bool has(const std::string& s, const std::string& part) { return s.find(part) != std::string::npos; }
+bool has(const std::string& s, const std::string& part) {
+  return s.find(part) != std::string::npos;
+}
 
 }  // namespace
 
@@ -225,9 +230,12 @@ TEST(Hdf5, FileLayoutAndMsToIdx) {
   quiet_hdf5();
   Id f(H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose);
   // dtypes of the DSEC layout
-  for (auto [name, size, sign] : {std::tuple{"events/x", 2, H5T_SGN_NONE}, {"events/y", 2, H5T_SGN_NONE},
-                                  {"events/t", 4, H5T_SGN_NONE}, {"events/p", 1, H5T_SGN_NONE},
-                                  {"t_offset", 8, H5T_SGN_2}, {"ms_to_idx", 8, H5T_SGN_NONE}}) {
+  for (auto [name, size, sign] : {std::tuple{"events/x", 2, H5T_SGN_NONE},
+                                  {"events/y", 2, H5T_SGN_NONE},
+                                  {"events/t", 4, H5T_SGN_NONE},
+                                  {"events/p", 1, H5T_SGN_NONE},
+                                  {"t_offset", 8, H5T_SGN_2},
+                                  {"ms_to_idx", 8, H5T_SGN_NONE}}) {
     Id ds(H5Dopen2(f, name, H5P_DEFAULT), H5Dclose);
     Id type(H5Dget_type(ds), H5Tclose);
     EXPECT_EQ(H5Tget_class(type), H5T_INTEGER) << name;
@@ -240,7 +248,8 @@ TEST(Hdf5, FileLayoutAndMsToIdx) {
     EXPECT_EQ(H5Pget_layout(dcpl), H5D_CHUNKED);
     std::vector<H5Z_filter_t> filters;
     for (int i = 0; i < H5Pget_nfilters(dcpl); ++i)
-      filters.push_back(H5Pget_filter2(dcpl, unsigned(i), nullptr, nullptr, nullptr, 0, nullptr, nullptr));
+      filters.push_back(
+          H5Pget_filter2(dcpl, unsigned(i), nullptr, nullptr, nullptr, 0, nullptr, nullptr));
     EXPECT_EQ(filters, (std::vector<H5Z_filter_t>{H5Z_FILTER_SHUFFLE, H5Z_FILTER_DEFLATE}));
     Id space(H5Dget_space(ds), H5Sclose);
     hsize_t dims = 0, maxdims = 0;
@@ -366,7 +375,8 @@ TEST(Hdf5, MissingDatasetIsAFormatError) {
 
   quiet_hdf5();
   {
-    Id f(H5Fcreate(dir.file("nogroup.h5").c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT), H5Fclose);
+    Id f(H5Fcreate(dir.file("nogroup.h5").c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT),
+         H5Fclose);
     put_dataset(f, "x", H5T_STD_U16LE, {1});
   }
   err = format_error(dir.file("nogroup.h5"));
@@ -410,7 +420,8 @@ TEST(Hdf5, WrongShapeOrTypeIsAFormatError) {
 
   quiet_hdf5();
   {
-    Id f(H5Fcreate(dir.file("group.h5").c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT), H5Fclose);
+    Id f(H5Fcreate(dir.file("group.h5").c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT),
+         H5Fclose);
     Id g(H5Gcreate2(f, "events", H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT), H5Gclose);
     Id x(H5Gcreate2(f, "events/x", H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT), H5Gclose);
   }
@@ -432,8 +443,8 @@ size_t xor_filter(unsigned, size_t, const unsigned[], size_t nbytes, size_t*, vo
 TEST(Hdf5, UnavailableFilterNamesTheFilterAndPluginPath) {
   TempDir dir;
   quiet_hdf5();
-  const H5Z_class2_t cls = {H5Z_CLASS_T_VERS, kTestFilter, 1, 1, "premamba-test-xor", nullptr, nullptr,
-                            xor_filter};
+  const H5Z_class2_t cls = {H5Z_CLASS_T_VERS,    kTestFilter, 1,       1,
+                            "premamba-test-xor", nullptr,     nullptr, xor_filter};
   ASSERT_GE(H5Zregister(&cls), 0);
   const auto with_filter = [](hid_t dcpl) {
     const hsize_t chunk = 16;
@@ -492,8 +503,8 @@ TEST(Hdf5, TruncatedFileIsAnErrorNotACrash) {
   const EventBuffer ev = random_events(50000, 640, 480, 20, true);
   write_events(dir.file("full.h5"), ev);
   const auto size = std::filesystem::file_size(dir.file("full.h5"));
-  for (uintmax_t keep : {uintmax_t(0), uintmax_t(7), uintmax_t(100), uintmax_t(2048), size / 2,
-                         size - 1}) {
+  for (uintmax_t keep :
+       {uintmax_t(0), uintmax_t(7), uintmax_t(100), uintmax_t(2048), size / 2, size - 1}) {
     const std::string cut = dir.file("cut" + std::to_string(keep) + ".h5");
     std::filesystem::copy_file(dir.file("full.h5"), cut);
     std::filesystem::resize_file(cut, keep);

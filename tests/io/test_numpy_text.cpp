@@ -1,4 +1,5 @@
-// .npy, .npz (EventRain windows) and text events: round trips, dtypes numpy writes, malformed input.
+// .npy, .npz (EventRain windows) and text events: round trips, dtypes numpy writes, malformed
+// input.
 #include <zlib.h>
 
 #include <cstring>
@@ -15,9 +16,12 @@ using namespace premamba;
 using namespace premamba::testing;
 
 namespace {
-void put(const std::string& p, const std::string& s) { std::ofstream(p, std::ios::binary) << s; }
+void put(const std::string& p, const std::string& s) {
+  std::ofstream(p, std::ios::binary) << s;
+}
 void put(const std::string& p, const std::vector<uint8_t>& b) {
-  std::ofstream(p, std::ios::binary).write(reinterpret_cast<const char*>(b.data()), std::streamsize(b.size()));
+  std::ofstream(p, std::ios::binary)
+      .write(reinterpret_cast<const char*>(b.data()), std::streamsize(b.size()));
 }
 std::string error_of(const std::string& path, ReadOptions o = {}) {
   try {
@@ -75,7 +79,8 @@ TEST(Npz, MalformedInputNamesTheProblem) {
   EXPECT_NE(error_of(dir.file("frac.npz")).find("t.npy: element 0"), std::string::npos)
       << error_of(dir.file("frac.npz"));
   // Truncated archive: the end record is gone.
-  put(dir.file("cut.npz"), std::vector<uint8_t>(bytes.begin(), bytes.begin() + long(bytes.size() / 2)));
+  put(dir.file("cut.npz"),
+      std::vector<uint8_t>(bytes.begin(), bytes.begin() + long(bytes.size() / 2)));
   EXPECT_NE(error_of(dir.file("cut.npz")).find("end of central directory"), std::string::npos);
   // Corrupted deflate data of the first member.
   auto bad = bytes;

@@ -31,7 +31,8 @@ namespace {
 
 void expect_matches_reference(const std::string& file, const std::string& ref, Geometry expect_geom,
                               Format expect_format, ReadOptions ro = {}) {
-  ASSERT_TRUE(std::filesystem::exists(real_data(file))) << "missing shared data " << real_data(file);
+  ASSERT_TRUE(std::filesystem::exists(real_data(file)))
+      << "missing shared data " << real_data(file);
   EXPECT_EQ(detect_format(real_data(file)), expect_format);
   const EventBuffer got = read_events(real_data(file), ro);
   const EventBuffer want = load_reference_npy(real_data(ref));
@@ -51,8 +52,8 @@ ReadOptions expelliarmus_rule() {
 }
 
 TEST(Evt3, MatchesReferencePedestrians) {
-  expect_matches_reference("evt3_pedestrians.raw", "evt3_pedestrians.npy", {1280, 720}, Format::Evt3,
-                           expelliarmus_rule());
+  expect_matches_reference("evt3_pedestrians.raw", "evt3_pedestrians.npy", {1280, 720},
+                           Format::Evt3, expelliarmus_rule());
 }
 
 TEST(Evt3, MatchesReference1280x720) {
@@ -123,7 +124,9 @@ TEST_P(RawRoundTrip, WriterOutputDecodesToTheSameEvents) {
   WriteOptions wo;
   if (ext == ".evt2.raw") wo.format = Format::Evt2;
   write_events(path, ev, wo);
-  EXPECT_EQ(detect_format(path), ext == ".evt2.raw" ? Format::Evt2 : ext == ".raw" ? Format::Evt3 : Format::Dat);
+  EXPECT_EQ(detect_format(path), ext == ".evt2.raw" ? Format::Evt2
+                                 : ext == ".raw"    ? Format::Evt3
+                                                    : Format::Dat);
   const EventBuffer back = read_events(path);
   EXPECT_EQ(back.geometry, ev.geometry);
   expect_same_events(back, ev);

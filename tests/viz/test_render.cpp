@@ -48,7 +48,8 @@ TEST(Render, TileAndPngRoundTrip) {
   TempDir dir;
   const EventBuffer e = random_events(500, 32, 24, 3);
   std::vector<Image> tiles;
-  for (int k = 0; k < 3; ++k) tiles.push_back(render_frame(e, size_t(k) * 100, size_t(k + 1) * 100, e.geometry));
+  for (int k = 0; k < 3; ++k)
+    tiles.push_back(render_frame(e, size_t(k) * 100, size_t(k + 1) * 100, e.geometry));
   const Image t = tile_images(tiles, 2, 4);
   EXPECT_EQ(t.width, 2 * 32 + 4);
   EXPECT_EQ(t.height, 2 * 24 + 4);
