@@ -5,6 +5,8 @@
 
 #include <cstdlib>
 #include <filesystem>
+#include <fstream>
+#include <iterator>
 #include <random>
 #include <string>
 
@@ -22,6 +24,18 @@ inline std::string shared_dir() {
 }
 inline std::string real_data(const std::string& name) {
   return shared_dir() + "/data/real/" + name;
+}
+
+inline std::vector<uint8_t> file_bytes(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  return {std::istreambuf_iterator<char>(f), {}};
+}
+inline void put_bytes(const std::string& path, const std::vector<uint8_t>& b) {
+  std::ofstream f(path, std::ios::binary);
+  f.write(reinterpret_cast<const char*>(b.data()), std::streamsize(b.size()));
+}
+inline void put_text(const std::string& path, const std::string& s) {
+  std::ofstream(path, std::ios::binary) << s;
 }
 
 /// A fresh empty directory under the build's temp area, removed at destruction.

@@ -39,6 +39,14 @@ struct EventBuffer {
 
   void clear();  // drops events and optional columns, keeps geometry
   void reserve(size_t n);
+  /// Resizes the four event columns (decoders fill them through data()); optional columns
+  /// untouched.
+  void resize_events(size_t n) {
+    x.resize(n);
+    y.resize(n);
+    t.resize(n);
+    p.resize(n);
+  }
   void push_back(uint16_t xx, uint16_t yy, int64_t tt, uint8_t pp) {
     x.push_back(xx);
     y.push_back(yy);

@@ -12,14 +12,11 @@
 namespace premamba::io {
 namespace {
 
-class DatReader final : public EventReader {
+class DatReader final : public PercentHeaderReader {
  public:
-  DatReader(std::unique_ptr<ByteSource> src, const ReadOptions& o) : src_(std::move(src)) {
-    const auto h = read_percent_header(*src_);
-    const auto hi = parse_prophesee_header(h, src_->name());
-    info_.path = src_->name();
-    info_.format = Format::Dat;
-    apply_geometry(info_, hi, o);
+  DatReader(std::unique_ptr<ByteSource> src, const ReadOptions& o)
+      : PercentHeaderReader(std::move(src), o, Format::Dat, 16384) {  // 14-bit coordinate fields
+    const PercentHeader& h = header_;
     uint64_t start = h.end_offset;
     if (!h.fields.empty()) {
       uint8_t ts[2];
@@ -37,12 +34,8 @@ class DatReader final : public EventReader {
       throw FormatError(src_->name(), at_byte(src_->size() - (src_->size() - start) % 8),
                         "truncated .dat: " + std::to_string((src_->size() - start) % 8) +
                             " trailing bytes (expected 8-byte events)");
-    cursor_ = std::make_unique<Cursor>(*src_, start);
-    w_ = info_.geometry.known() ? unsigned(info_.geometry.width) : 16384u;
-    h_ = info_.geometry.known() ? unsigned(info_.geometry.height) : 16384u;
+    start_payload_at(start);
   }
-  const StreamInfo& info() const override { return info_; }
-  double progress() const override { return cursor_->progress(); }
 
   bool read_chunk(EventBuffer& out, size_t max_events) override {
     out.clear();
@@ -53,10 +46,7 @@ class DatReader final : public EventReader {
       const size_t avail = cursor_->fill(8);
       if (avail < 8) break;  // a partial record was rejected in the constructor
       const size_t k = std::min(avail / 8, max_events - n);
-      out.x.resize(n + k);
-      out.y.resize(n + k);
-      out.t.resize(n + k);
-      out.p.resize(n + k);
+      out.resize_events(n + k);
       const uint8_t* b = cursor_->data();
       for (size_t i = 0; i < k; ++i) {
         uint32_t ts, d;
@@ -79,10 +69,6 @@ class DatReader final : public EventReader {
   }
 
  private:
-  std::unique_ptr<ByteSource> src_;
-  StreamInfo info_;
-  std::unique_ptr<Cursor> cursor_;
-  unsigned w_ = 0, h_ = 0;
   uint32_t last_ts_ = 0;
   int64_t loops_ = 0;
 };

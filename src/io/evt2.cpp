@@ -24,29 +24,16 @@ enum : uint32_t {
 };
 constexpr uint32_t kHighMask = (1u << 28) - 1;
 
-class Evt2Reader final : public EventReader {
+class Evt2Reader final : public PercentHeaderReader {
  public:
-  Evt2Reader(std::unique_ptr<ByteSource> src, const ReadOptions& o) : src_(std::move(src)) {
-    const auto h = read_percent_header(*src_);
-    const auto hi = parse_prophesee_header(h, src_->name());
-    info_.path = src_->name();
-    info_.format = Format::Evt2;
-    apply_geometry(info_, hi, o);
-    cursor_ = std::make_unique<Cursor>(*src_, h.end_offset);
-    w_ = info_.geometry.known() ? unsigned(info_.geometry.width) : 2048u;
-    h_ = info_.geometry.known() ? unsigned(info_.geometry.height) : 2048u;
-  }
-  const StreamInfo& info() const override { return info_; }
-  double progress() const override { return cursor_->progress(); }
+  Evt2Reader(std::unique_ptr<ByteSource> src, const ReadOptions& o)
+      : PercentHeaderReader(std::move(src), o, Format::Evt2, 2048) {}
 
   bool read_chunk(EventBuffer& out, size_t max_events) override {
     out.clear();
     out.geometry = info_.geometry;
     max_events = std::max<size_t>(max_events, 1);
-    out.x.resize(max_events);
-    out.y.resize(max_events);
-    out.t.resize(max_events);
-    out.p.resize(max_events);
+    out.resize_events(max_events);
     uint16_t* ox = out.x.data();
     uint16_t* oy = out.y.data();
     int64_t* ot = out.t.data();
@@ -105,18 +92,11 @@ class Evt2Reader final : public EventReader {
       }
       cursor_->advance(4 * i);
     }
-    out.x.resize(n);
-    out.y.resize(n);
-    out.t.resize(n);
-    out.p.resize(n);
+    out.resize_events(n);
     return n > 0;
   }
 
  private:
-  std::unique_ptr<ByteSource> src_;
-  StreamInfo info_;
-  std::unique_ptr<Cursor> cursor_;
-  unsigned w_ = 0, h_ = 0;
   bool have_high_ = false;
   uint32_t high_ = 0;
   int64_t loops_ = 0, base_time_ = 0;

@@ -35,23 +35,13 @@ enum : uint16_t {
   kContinued12 = 0xF,
 };
 
-class Evt3Reader final : public EventReader {
+class Evt3Reader final : public PercentHeaderReader {
  public:
   Evt3Reader(std::unique_ptr<ByteSource> src, const ReadOptions& o)
-      : src_(std::move(src)), expelliarmus_(o.evt3_time_rule == Evt3TimeRule::Expelliarmus) {
+      : PercentHeaderReader(std::move(src), o, Format::Evt3, 2048),  // 11-bit coordinate fields
+        expelliarmus_(o.evt3_time_rule == Evt3TimeRule::Expelliarmus) {
     have_time_high_ = expelliarmus_;  // expelliarmus decodes from the first word
-    const auto h = read_percent_header(*src_);
-    const auto hi = parse_prophesee_header(h, src_->name());
-    info_.path = src_->name();
-    info_.format = Format::Evt3;
-    apply_geometry(info_, hi, o);
-    cursor_ = std::make_unique<Cursor>(*src_, h.end_offset);
-    // Without a known geometry, coordinates are bounded by the 11-bit fields.
-    w_ = info_.geometry.known() ? unsigned(info_.geometry.width) : 2048u;
-    h_ = info_.geometry.known() ? unsigned(info_.geometry.height) : 2048u;
   }
-  const StreamInfo& info() const override { return info_; }
-  double progress() const override { return cursor_->progress(); }
 
   bool read_chunk(EventBuffer& out, size_t max_events) override {
     out.clear();
@@ -59,10 +49,7 @@ class Evt3Reader final : public EventReader {
     max_events = std::max<size_t>(max_events, 1);
     // Room for one vector word past the limit; trimmed at the end.
     const size_t cap = max_events + 12;
-    out.x.resize(cap);
-    out.y.resize(cap);
-    out.t.resize(cap);
-    out.p.resize(cap);
+    out.resize_events(cap);
     uint16_t* ox = out.x.data();
     uint16_t* oy = out.y.data();
     int64_t* ot = out.t.data();
@@ -181,10 +168,7 @@ class Evt3Reader final : public EventReader {
       pending_.append(out, max_events, n);
       n = max_events;
     }
-    out.x.resize(n);
-    out.y.resize(n);
-    out.t.resize(n);
-    out.p.resize(n);
+    out.resize_events(n);
     return n > 0;
   }
 
@@ -203,11 +187,7 @@ class Evt3Reader final : public EventReader {
     throw_outside_geometry(src_->name(), offset, x, y_, {int(w_), int(h_)});
   }
 
-  std::unique_ptr<ByteSource> src_;
   bool expelliarmus_;
-  StreamInfo info_;
-  std::unique_ptr<Cursor> cursor_;
-  unsigned w_ = 0, h_ = 0;
   bool have_time_high_ = false, have_y_ = false;
   int64_t low_loops_ = 0;  // Expelliarmus rule only
   EventBuffer pending_;    // at most 11 events decoded past the last chunk's limit

@@ -607,12 +607,7 @@ class Hdf5Writer final : public EventWriter {
       write_int_attribute("height", g_.height);
     }
 
-    label_.reset();
-    x_.reset();
-    y_.reset();
-    t_.reset();
-    p_.reset();
-    group_.reset();
+    release_datasets();
     if (H5Fflush(file_.get(), H5F_SCOPE_GLOBAL) < 0) fail("cannot flush");
     if (file_.close() < 0) fail("cannot close");
     if (std::rename(temp_.c_str(), path_.c_str()) != 0) {
@@ -625,15 +620,19 @@ class Hdf5Writer final : public EventWriter {
   }
 
  private:
-  /// Closes everything and removes the temporary unless the file was committed.
-  void discard() {
-    if (committed_) return;
+  /// Closes the datasets and the group (before the file itself can be closed).
+  void release_datasets() {
     label_.reset();
     x_.reset();
     y_.reset();
     t_.reset();
     p_.reset();
     group_.reset();
+  }
+  /// Closes everything and removes the temporary unless the file was committed.
+  void discard() {
+    if (committed_) return;
+    release_datasets();
     file_.reset();
     hdf5_error_text();
     if (created_) std::remove(temp_.c_str());

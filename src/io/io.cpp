@@ -317,8 +317,8 @@ void AtomicFile::commit() {
 Cursor::Cursor(const ByteSource& src, uint64_t start, size_t block)
     : src_(src),
       // No larger than what is left of the source: small inputs (fuzzing, tiny files) stay cheap.
-      buf_(size_t(std::min<uint64_t>(block, std::max<uint64_t>(
-                                                src.size() > start ? src.size() - start : 0, 64)))),
+      buf_(size_t(std::min<uint64_t>(
+          block, std::max<uint64_t>(src.size() > start ? src.size() - start : 0, 64)))),
       base_(start) {}
 
 size_t Cursor::fill(size_t n) {

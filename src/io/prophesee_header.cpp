@@ -77,6 +77,21 @@ void apply_geometry(StreamInfo& info, const RawHeaderInfo& h, const ReadOptions&
   }
 }
 
+PercentHeaderReader::PercentHeaderReader(std::unique_ptr<ByteSource> src, const ReadOptions& o,
+                                         Format f, unsigned field_limit)
+    : src_(std::move(src)), header_(read_percent_header(*src_)) {
+  info_.path = src_->name();
+  info_.format = f;
+  apply_geometry(info_, parse_prophesee_header(header_, src_->name()), o);
+  w_ = info_.geometry.known() ? unsigned(info_.geometry.width) : field_limit;
+  h_ = info_.geometry.known() ? unsigned(info_.geometry.height) : field_limit;
+  start_payload_at(header_.end_offset);
+}
+
+void PercentHeaderReader::start_payload_at(uint64_t offset) {
+  cursor_ = std::make_unique<Cursor>(*src_, offset);
+}
+
 std::string prophesee_raw_header(const char* evt_version, const char* format_token,
                                  const Geometry& g) {
   std::string s;

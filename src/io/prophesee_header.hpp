@@ -23,4 +23,25 @@ void apply_geometry(StreamInfo& info, const RawHeaderInfo& h, const ReadOptions&
 std::string prophesee_raw_header(const char* evt_version, const char* format_token,
                                  const Geometry& g);
 
+/// What the RAW and DAT readers share: the "% " header, the geometry (header or --geometry;
+/// without one, coordinates are bounded by the format's field width) and a cursor over the
+/// payload that starts after the header.
+class PercentHeaderReader : public EventReader {
+ public:
+  const StreamInfo& info() const override { return info_; }
+  double progress() const override { return cursor_->progress(); }
+
+ protected:
+  PercentHeaderReader(std::unique_ptr<ByteSource> src, const ReadOptions& o, Format f,
+                      unsigned field_limit);
+  /// Restarts the payload cursor at `offset` (DAT: after its type and size bytes).
+  void start_payload_at(uint64_t offset);
+
+  std::unique_ptr<ByteSource> src_;
+  StreamInfo info_;
+  PercentHeader header_;
+  std::unique_ptr<Cursor> cursor_;
+  unsigned w_ = 0, h_ = 0;  // exclusive coordinate bounds
+};
+
 }  // namespace premamba::io

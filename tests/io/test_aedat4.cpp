@@ -24,14 +24,6 @@ namespace {
 
 constexpr int kNone = 0, kLz4 = 1, kLz4High = 2, kZstd = 3, kZstdHigh = 4;
 
-std::vector<uint8_t> file_bytes(const std::string& p) {
-  std::ifstream f(p, std::ios::binary);
-  return {std::istreambuf_iterator<char>(f), {}};
-}
-void put_bytes(const std::string& p, const std::vector<uint8_t>& b) {
-  std::ofstream f(p, std::ios::binary);
-  f.write(reinterpret_cast<const char*>(b.data()), std::streamsize(b.size()));
-}
 template <typename T>
 T get(const std::vector<uint8_t>& b, size_t at) {
   T v;

@@ -16,13 +16,6 @@ using namespace premamba;
 using namespace premamba::testing;
 
 namespace {
-void put(const std::string& p, const std::string& s) {
-  std::ofstream(p, std::ios::binary) << s;
-}
-void put(const std::string& p, const std::vector<uint8_t>& b) {
-  std::ofstream(p, std::ios::binary)
-      .write(reinterpret_cast<const char*>(b.data()), std::streamsize(b.size()));
-}
 std::string error_of(const std::string& path, ReadOptions o = {}) {
   try {
     read_events(path, o);
@@ -58,7 +51,7 @@ TEST(Npz, ReadsEveryDtypeNumpyWrites) {
   z.add("y.npy", column<uint32_t>({4, 5, 6}), false);
   z.add("t.npy", column<double>({100.0, 200.0, 300.0}), true);
   z.add("p.npy", column<int8_t>({-1, 1, -1}), true);
-  put(dir.file("a.npz"), z.finish());
+  put_bytes(dir.file("a.npz"), z.finish());
   const EventBuffer e = read_events(dir.file("a.npz"));
   ASSERT_EQ(e.size(), 3u);
   EXPECT_EQ(e.x[2], 3);
@@ -75,24 +68,24 @@ TEST(Npz, MalformedInputNamesTheProblem) {
   z.add("t.npy", column<double>({1.5, 2, 3}), true);  // not whole microseconds
   z.add("p.npy", column<int64_t>({0, 1, 0}), true);
   auto bytes = z.finish();
-  put(dir.file("frac.npz"), bytes);
+  put_bytes(dir.file("frac.npz"), bytes);
   EXPECT_NE(error_of(dir.file("frac.npz")).find("t.npy: element 0"), std::string::npos)
       << error_of(dir.file("frac.npz"));
   // Truncated archive: the end record is gone.
-  put(dir.file("cut.npz"),
-      std::vector<uint8_t>(bytes.begin(), bytes.begin() + long(bytes.size() / 2)));
+  put_bytes(dir.file("cut.npz"),
+            std::vector<uint8_t>(bytes.begin(), bytes.begin() + long(bytes.size() / 2)));
   EXPECT_NE(error_of(dir.file("cut.npz")).find("end of central directory"), std::string::npos);
   // Corrupted deflate data of the first member.
   auto bad = bytes;
   bad[40] ^= 0xFF;
   bad[41] ^= 0xFF;
-  put(dir.file("bad.npz"), bad);
+  put_bytes(dir.file("bad.npz"), bad);
   const std::string err = error_of(dir.file("bad.npz"));
   EXPECT_NE(err.find("x.npy"), std::string::npos) << err;
   // Missing member.
   io::ZipBuilder z2;
   z2.add("x.npy", column<int64_t>({1}), true);
-  put(dir.file("missing.npz"), z2.finish());
+  put_bytes(dir.file("missing.npz"), z2.finish());
   EXPECT_NE(error_of(dir.file("missing.npz")).find("member y.npy"), std::string::npos);
 }
 
@@ -110,9 +103,9 @@ TEST(Npy, StructuredRoundTripAndForeignLayouts) {
   std::memcpy(&data[2], &y0, 2);
   std::memcpy(&data[4], &p0, 2);
   std::memcpy(&data[8], &t0, 8);
-  put(dir.file("cd.npy"),
-      io::make_npy("[('x', '<u2'), ('y', '<u2'), ('p', '<i2'), ('', '|V2'), ('t', '<i8')]", {2},
-                   data.data(), data.size()));
+  put_bytes(dir.file("cd.npy"),
+            io::make_npy("[('x', '<u2'), ('y', '<u2'), ('p', '<i2'), ('', '|V2'), ('t', '<i8')]",
+                         {2}, data.data(), data.size()));
   const EventBuffer cd = read_events(dir.file("cd.npy"));
   ASSERT_EQ(cd.size(), 2u);
   EXPECT_EQ(cd.t[0], t0);
@@ -127,26 +120,27 @@ TEST(Npy, MalformedHeaderAndTruncation) {
   write_events(dir.file("e.npy"), ev);
   std::ifstream f(dir.file("e.npy"), std::ios::binary);
   std::string s((std::istreambuf_iterator<char>(f)), {});
-  put(dir.file("cut.npy"), s.substr(0, s.size() - 5));
+  put_text(dir.file("cut.npy"), s.substr(0, s.size() - 5));
   EXPECT_NE(error_of(dir.file("cut.npy")).find("truncated .npy data"), std::string::npos);
   std::string big = s;
   big.replace(big.find("'<i8'"), 5, "'>i8'");
-  put(dir.file("be.npy"), big);
+  put_text(dir.file("be.npy"), big);
   EXPECT_NE(error_of(dir.file("be.npy")).find("big-endian"), std::string::npos);
-  put(dir.file("magic.npy"), "\x93NUMPZ" + s.substr(6));
+  put_text(dir.file("magic.npy"), "\x93NUMPZ" + s.substr(6));
   EXPECT_NE(error_of(dir.file("magic.npy")).find("byte 0: not a .npy array"), std::string::npos)
       << error_of(dir.file("magic.npy"));
 }
 
 TEST(Text, SecondsAndMicrosecondsAutoDetectedWithHeaderAndLabels) {
   TempDir dir;
-  put(dir.file("s.txt"), "# v2e dvs events\nt x y p\n0.000001 1 2 1\n0.5 3 4 0 1\n1e-6 5 6 -1\n");
+  put_text(dir.file("s.txt"),
+           "# v2e dvs events\nt x y p\n0.000001 1 2 1\n0.5 3 4 0 1\n1e-6 5 6 -1\n");
   const EventBuffer s = read_events(dir.file("s.txt"));
   ASSERT_EQ(s.size(), 3u);
   EXPECT_EQ(s.t, (std::vector<int64_t>{1, 500000, 1}));
   EXPECT_EQ(s.p, (std::vector<uint8_t>{1, 0, 0}));
   EXPECT_EQ(s.label, (std::vector<int8_t>{-1, 1, -1}));
-  put(dir.file("us.csv"), "t,x,y,p\n10,1,2,1\n20,3,4,0\n");
+  put_text(dir.file("us.csv"), "t,x,y,p\n10,1,2,1\n20,3,4,0\n");
   const EventBuffer u = read_events(dir.file("us.csv"));
   EXPECT_EQ(u.t, (std::vector<int64_t>{10, 20}));
   ReadOptions ms;
@@ -156,20 +150,20 @@ TEST(Text, SecondsAndMicrosecondsAutoDetectedWithHeaderAndLabels) {
 
 TEST(Text, LastLineWithoutNewlineAndEmptyFile) {
   TempDir dir;
-  put(dir.file("n.txt"), "1 2 3 1\n2 3 4 0");
+  put_text(dir.file("n.txt"), "1 2 3 1\n2 3 4 0");
   EXPECT_EQ(read_events(dir.file("n.txt")).t, (std::vector<int64_t>{1, 2}));
-  put(dir.file("e.txt"), "");
+  put_text(dir.file("e.txt"), "");
   EXPECT_EQ(read_events(dir.file("e.txt")).size(), 0u);
 }
 
 TEST(Text, GarbageAndNaNNameTheLine) {
   TempDir dir;
-  put(dir.file("nan.txt"), "0.1 1 2 1\nnan 1 2 1\n");
+  put_text(dir.file("nan.txt"), "0.1 1 2 1\nnan 1 2 1\n");
   EXPECT_NE(error_of(dir.file("nan.txt")).find("line 2: timestamp 'nan'"), std::string::npos)
       << error_of(dir.file("nan.txt"));
-  put(dir.file("g.txt"), "1 1 2 1\n2 1 zz 1\n");
+  put_text(dir.file("g.txt"), "1 1 2 1\n2 1 zz 1\n");
   EXPECT_NE(error_of(dir.file("g.txt")).find("line 2: y 'zz'"), std::string::npos);
-  put(dir.file("p.txt"), "1 1 2 1\n2 1 2 3\n");
+  put_text(dir.file("p.txt"), "1 1 2 1\n2 1 2 3\n");
   EXPECT_NE(error_of(dir.file("p.txt")).find("line 2: polarity"), std::string::npos);
 }
 

@@ -149,14 +149,6 @@ TEST(Evt3, EncoderUsesVectorWords) {
 }
 
 namespace {
-std::vector<uint8_t> file_bytes(const std::string& p) {
-  std::ifstream f(p, std::ios::binary);
-  return {std::istreambuf_iterator<char>(f), {}};
-}
-void put_bytes(const std::string& p, const std::vector<uint8_t>& b) {
-  std::ofstream f(p, std::ios::binary);
-  f.write(reinterpret_cast<const char*>(b.data()), std::streamsize(b.size()));
-}
 std::string read_error(const std::string& path) {
   try {
     read_events(path);
