@@ -26,6 +26,7 @@ find_package(nlohmann_json REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(LZ4 REQUIRED IMPORTED_TARGET liblz4)
 pkg_check_modules(ZSTD REQUIRED IMPORTED_TARGET libzstd)
+pkg_check_modules(BLOSC REQUIRED IMPORTED_TARGET blosc)
 find_program(FLATC flatc REQUIRED)
 
 # AEDAT 4 flatbuffer schema -> generated header in the build tree (our own schema, src/io/aedat4.fbs).
@@ -50,7 +51,7 @@ target_include_directories(premamba
   PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src ${FBS_OUT} ${HDF5_INCLUDE_DIRS})
 target_link_libraries(premamba
   PUBLIC ${TORCH_LIBRARIES}
-  PRIVATE ZLIB::ZLIB PNG::PNG ${HDF5_C_LIBRARIES} PkgConfig::LZ4 PkgConfig::ZSTD fmt::fmt)
+  PRIVATE ZLIB::ZLIB PNG::PNG ${HDF5_C_LIBRARIES} PkgConfig::LZ4 PkgConfig::ZSTD PkgConfig::BLOSC fmt::fmt)
 target_compile_definitions(premamba PRIVATE ${HDF5_DEFINITIONS})
 
 file(GLOB PREMAMBA_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/cli/*.cpp)

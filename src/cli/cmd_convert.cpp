@@ -50,19 +50,18 @@ void register_convert(CLI::App& app, Command& run) {
       EventBuffer chunk;
       uint64_t n = 0;
       Progress prog("converting", stderr_is_terminal() && !*quiet);
-      // Geometry: the input's, else the first chunk's extent is not enough for a stream, so
-      // formats that need it (RAW, AEDAT) ask for --geometry.
+      // Geometry: the input's, else (text, npy, DSEC without attributes) the extent of all
+      // events, found by a first pass, since the writer of a RAW or AEDAT file needs it upfront.
       Geometry g = reader->info().geometry;
+      if (!g.known()) {
+        auto scan = open_reader(*src, ro);
+        EventStats st;
+        while (scan->read_chunk(chunk, size_t(1) << 20)) st.add(chunk);
+        if (st.count) g = {st.x_max + 1, st.y_max + 1};
+      }
       std::unique_ptr<EventWriter> writer;
       while (reader->read_chunk(chunk, size_t(1) << 20)) {
-        if (!writer) {
-          if (!g.known() && !reader->info().geometry.known()) {
-            // Whole-array formats know every event already; streaming ones take the extent of
-            // what is read (documented: pass --geometry for exact sensor size).
-            g = chunk.geometry_or_extent();
-          }
-          writer = open_writer(*dst, g, wo);
-        }
+        if (!writer) writer = open_writer(*dst, g, wo);
         writer->write(chunk);
         n += chunk.size();
         prog.update(n, reader->progress());

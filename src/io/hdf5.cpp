@@ -5,8 +5,9 @@
 // DSEC files carry no geometry; our writer adds root attributes "width" and "height".
 //
 // The reader streams hyperslabs of each dataset and accepts any integer dtype (p as 0/1 or -1/+1).
-// Real DSEC files are compressed with Blosc (filter 32001), an external plugin: an unavailable
-// filter is reported as such, with a hint at HDF5_PLUGIN_PATH. The writer creates chunked,
+// Real DSEC files are compressed with Blosc (filter 32001): premamba registers its own Blosc
+// filter (hdf5_blosc.cpp); any other unavailable filter is reported as such, with a hint at
+// HDF5_PLUGIN_PATH. The writer creates chunked,
 // extendible datasets (shuffle + deflate 4) under a temporary name and renames at close().
 #include <hdf5.h>
 #include <sys/stat.h>
@@ -68,6 +69,7 @@ class H5Handle {
 void silence_hdf5_errors() {
   static const bool once = [] {
     H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
+    register_blosc_filter();  // real DSEC files are Blosc-compressed
     return true;
   }();
   (void)once;

@@ -156,6 +156,8 @@ std::vector<uint8_t> slurp(const ByteSource& src);
 }  // namespace premamba::io
 
 namespace premamba::io {
+/// Registers the built-in HDF5 Blosc filter (id 32001, used by DSEC) unless one is available.
+bool register_blosc_filter();                                 // hdf5_blosc.cpp
 EventBuffer parse_npz_events(const ByteSource& src);          // npz.cpp
 std::vector<int8_t> parse_label_file(const ByteSource& src);  // npz.cpp: .npy or .npz
 }  // namespace premamba::io

@@ -217,6 +217,12 @@ template std::vector<double> NpyArray::column(const std::string&, const std::str
                                               const std::string&) const;
 
 NpyArray parse_npy(const uint8_t* b, size_t n, const std::string& file) {
+  NpyArray a = parse_npy_header(b, n, n, file);
+  a.data.assign(b + a.data_offset, b + a.data_offset + a.count() * a.record_size);
+  return a;
+}
+
+NpyArray parse_npy_header(const uint8_t* b, size_t n, uint64_t total, const std::string& file) {
   static const uint8_t kMagic[6] = {0x93, 'N', 'U', 'M', 'P', 'Y'};
   if (n < 10 || std::memcmp(b, kMagic, 6) != 0)
     throw FormatError(file, at_byte(0), "not a .npy array (expected the magic \\x93NUMPY)");
@@ -303,11 +309,11 @@ NpyArray parse_npy(const uint8_t* b, size_t n, const std::string& file) {
     throw FormatError(file, at_byte(header_start),
                       "array too large: " + std::to_string(cnt) + " elements");
   const uint64_t need = cnt * a.record_size;
-  if (n - data_start < need)
+  if (total - data_start < need)
     throw FormatError(file, at_byte(data_start),
                       "truncated .npy data: expected " + std::to_string(need) + " bytes, found " +
-                          std::to_string(n - data_start));
-  a.data.assign(b + data_start, b + data_start + need);
+                          std::to_string(total - data_start));
+  a.data_offset = data_start;
   return a;
 }
 

@@ -26,6 +26,7 @@ struct NpyArray {
   std::vector<uint64_t> shape;
   bool structured = false;
   std::vector<uint8_t> data;  // count() * record_size bytes, little-endian
+  uint64_t data_offset = 0;   // where the data starts in the .npy image
 
   uint64_t count() const;  // product of shape (1 for a 0-d array)
   const NpyField* field(const std::string& name) const;
@@ -38,6 +39,10 @@ struct NpyArray {
 
 /// Parses a complete .npy image. `file` names the input in errors (e.g. "a.npz:x.npy").
 NpyArray parse_npy(const uint8_t* bytes, size_t n, const std::string& file);
+/// Parses only the header: `bytes` holds the first `n` bytes (at least the whole header) of an
+/// image of `total_size` bytes, which must hold all the data the header announces. No data.
+NpyArray parse_npy_header(const uint8_t* bytes, size_t n, uint64_t total_size,
+                          const std::string& file);
 
 /// Serialises a .npy (version 1.0, or 2.0 when the header needs it). descr is the numpy dtype
 /// literal ("'<i8'" or "[('t', '<i8'), ...]"); data holds count * itemsize bytes.

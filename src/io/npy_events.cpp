@@ -85,15 +85,70 @@ EventBuffer parse_npy_events(const std::vector<uint8_t>& bytes, const std::strin
   return events_from_array(parse_npy(bytes.data(), bytes.size(), file), file);
 }
 
+namespace {
+
+/// Streams the records of a structured .npy: the header once, then chunks of records.
+class NpyEventReader final : public EventReader {
+ public:
+  NpyEventReader(std::unique_ptr<ByteSource> src, const ReadOptions& o) : src_(std::move(src)) {
+    // numpy headers are a few hundred bytes; 1 MiB bounds what a corrupt length can make us read.
+    std::vector<uint8_t> head(size_t(std::min<uint64_t>(src_->size(), 1 << 20)));
+    src_->read_exact(0, head.data(), head.size(), "the .npy header");
+    layout_ = parse_npy_header(head.data(), head.size(), src_->size(), src_->name());
+    if (!layout_.structured)
+      throw FormatError(src_->name(), "header",
+                        "expected a structured array with fields t, x, y, p, found a plain array");
+    if (layout_.shape.size() != 1)
+      throw FormatError(src_->name(), "header",
+                        "expected a 1-d structured array, found " +
+                            std::to_string(layout_.shape.size()) + " dimensions");
+    info_.path = src_->name();
+    info_.format = Format::Npy;
+    info_.geometry = o.geometry;
+    info_.has_labels = layout_.field("label") != nullptr;
+  }
+  const StreamInfo& info() const override { return info_; }
+  double progress() const override {
+    return layout_.count() ? double(next_) / double(layout_.count()) : 1.0;
+  }
+  bool read_chunk(EventBuffer& out, size_t max_events) override {
+    out.clear();
+    out.geometry = info_.geometry;
+    const uint64_t k = std::min<uint64_t>(std::max<size_t>(max_events, 1), layout_.count() - next_);
+    if (k == 0) return false;
+    NpyArray part = layout_;
+    part.shape = {k};
+    part.data.resize(size_t(k * layout_.record_size));
+    src_->read_exact(layout_.data_offset + next_ * layout_.record_size, part.data.data(),
+                     part.data.size(), ".npy records");
+    const std::string where = src_->name() + " (records from " + std::to_string(next_) + ")";
+    out = events_from_array(part, where);
+    out.geometry = info_.geometry;
+    const Geometry& g = info_.geometry;
+    if (g.known())
+      for (size_t i = 0; i < out.size(); ++i)
+        if (out.x[i] >= g.width || out.y[i] >= g.height)
+          throw FormatError(src_->name(), "record " + std::to_string(next_ + i),
+                            "(x, y) = (" + std::to_string(out.x[i]) + ", " +
+                                std::to_string(out.y[i]) + ") outside the " +
+                                std::to_string(g.width) + "x" + std::to_string(g.height) +
+                                " geometry (override with --geometry WxH)");
+    next_ += k;
+    return true;
+  }
+
+ private:
+  std::unique_ptr<ByteSource> src_;
+  NpyArray layout_;  // header only
+  StreamInfo info_;
+  uint64_t next_ = 0;
+};
+
+}  // namespace
+
 std::unique_ptr<EventReader> make_npy_reader(std::unique_ptr<ByteSource> src,
                                              const ReadOptions& o) {
-  EventBuffer ev = parse_npy_events(slurp(*src), src->name());
-  ev.geometry = o.geometry;
-  settle_geometry(ev, src->name());
-  StreamInfo info;
-  info.path = src->name();
-  info.format = Format::Npy;
-  return std::make_unique<BufferedReader>(std::move(info), std::move(ev));
+  return std::make_unique<NpyEventReader>(std::move(src), o);
 }
 
 std::unique_ptr<EventWriter> make_npy_writer(const std::string& path, const Geometry& g,

@@ -64,6 +64,26 @@ TEST(Cli, ConvertEveryWritableFormatAndBack) {
   expect_same_events(read_events(dir.file("e2.raw")), read_events(kSample));
 }
 
+// A text file has no geometry: the RAW writer needs one before the first chunk, so convert takes
+// the extent of all events (a first pass), not of the first chunk (2^20 events).
+TEST(Cli, ConvertWithoutGeometryUsesTheExtentOfAllEvents) {
+  TempDir dir;
+  {
+    std::string s;
+    s.reserve(size_t(14) << 20);
+    for (int i = 0; i < (1 << 20) + 10; ++i)
+      s += std::to_string(i) + " " + std::to_string(i % 100) + " 7 1\n";
+    s += "2000000 639 479 0\n";
+    put_text(dir.file("big.txt"), s);
+  }
+  const CmdResult r = run("convert -q " + dir.file("big.txt") + " " + dir.file("big.raw"));
+  ASSERT_EQ(r.code, 0) << r.out;
+  const EventBuffer back = read_events(dir.file("big.raw"));
+  EXPECT_EQ(back.geometry, (Geometry{640, 480}));
+  ASSERT_EQ(back.size(), size_t(1 << 20) + 11);
+  EXPECT_EQ(back.x.back(), 639);
+}
+
 TEST(Cli, BadInputExitsNonZeroAndLeavesNoOutput) {
   TempDir dir;
   {

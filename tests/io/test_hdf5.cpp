@@ -12,6 +12,7 @@
 #include <limits>
 #include <tuple>
 
+#include "io/io_internal.hpp"
 #include "premamba/error.hpp"
 #include "premamba/io.hpp"
 #include "test_support.hpp"
@@ -439,6 +440,45 @@ size_t xor_filter(unsigned, size_t, const unsigned[], size_t nbytes, size_t*, vo
   return nbytes;
 }
 }  // namespace
+
+// Real DSEC files: every dataset chunked and Blosc-compressed (zstd, bit shuffle, level 1, as the
+// DSEC maintainers describe it), read through premamba's built-in Blosc filter. The file is
+// written by the HDF5 C API with the same filter's compression side.
+TEST(Hdf5, ReadsBloscCompressedDsecFile) {
+  TempDir dir;
+  ASSERT_TRUE(io::register_blosc_filter());
+  const EventBuffer ev = random_events(50000, 640, 480, 21);
+  const int64_t t_offset = ev.t[0];
+  auto blosc = [](hid_t dcpl) {
+    const hsize_t chunk = 4096;
+    H5Pset_chunk(dcpl, 1, &chunk);
+    // version 2, format 2, typesize, chunk bytes (filled by the filter's set_local in hdf5-blosc;
+    // given explicitly here), clevel 1, shuffle 2 (bit), compressor 5 (zstd)
+    const unsigned cd[7] = {2, 2, 4, 4096 * 4, 1, 2, 5};
+    H5Pset_filter(dcpl, 32001, H5Z_FLAG_OPTIONAL, 7, cd);
+  };
+  build_file(dir.file("dsec.h5"), [&](hid_t f) {
+    std::vector<int64_t> t;
+    for (int64_t v : ev.t) t.push_back(v - t_offset);
+    put_dataset(f, "events/x", H5T_STD_U16LE, as_i64(ev.x), blosc);
+    put_dataset(f, "events/y", H5T_STD_U16LE, as_i64(ev.y), blosc);
+    put_dataset(f, "events/t", H5T_STD_U32LE, t, blosc);
+    put_dataset(f, "events/p", H5T_STD_U8LE, as_i64(ev.p), blosc);
+    put_scalar_i64(f, "t_offset", t_offset);
+  });
+  {  // the datasets really carry filter 32001
+    Id f(H5Fopen(dir.file("dsec.h5").c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose);
+    Id ds(H5Dopen2(f, "events/t", H5P_DEFAULT), H5Dclose);
+    Id dcpl(H5Dget_create_plist(ds), H5Pclose);
+    ASSERT_EQ(H5Pget_nfilters(dcpl), 1);
+    unsigned flags = 0, cd[8];
+    size_t n = 8;
+    char name[64];
+    EXPECT_EQ(H5Pget_filter2(dcpl, 0, &flags, &n, cd, sizeof name, name, nullptr), 32001);
+  }
+  const EventBuffer back = read_events(dir.file("dsec.h5"), {Format::Auto, {640, 480}});
+  expect_same_events(back, ev);
+}
 
 TEST(Hdf5, UnavailableFilterNamesTheFilterAndPluginPath) {
   TempDir dir;

@@ -114,6 +114,31 @@ TEST(Npy, StructuredRoundTripAndForeignLayouts) {
   EXPECT_EQ(cd.p[0], 1);
 }
 
+TEST(Npy, StreamsRecordsInChunks) {
+  TempDir dir;
+  const EventBuffer ev = random_events(10000, 346, 260, 12, true);
+  write_events(dir.file("e.npy"), ev);
+  auto r = open_reader(dir.file("e.npy"));
+  EXPECT_TRUE(r->info().has_labels);
+  EventBuffer all, chunk;
+  while (r->read_chunk(chunk, 999)) {
+    EXPECT_LE(chunk.size(), 999u);
+    all.append(chunk);
+  }
+  EXPECT_DOUBLE_EQ(r->progress(), 1.0);
+  expect_same_events(all, ev, true);
+  ReadOptions small;
+  small.geometry = {100, 100};
+  size_t first_outside = 0;
+  while (ev.x[first_outside] < 100 && ev.y[first_outside] < 100) ++first_outside;
+  try {
+    read_events(dir.file("e.npy"), small);
+    FAIL() << "expected an error";
+  } catch (const FormatError& e) {
+    EXPECT_EQ(e.where(), "record " + std::to_string(first_outside)) << e.what();
+  }
+}
+
 TEST(Npy, MalformedHeaderAndTruncation) {
   TempDir dir;
   const EventBuffer ev = random_events(10, 64, 64, 1);
