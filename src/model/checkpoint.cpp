@@ -1,0 +1,83 @@
+#include "premamba/checkpoint.hpp"
+
+#include "io/io_internal.hpp"
+#include "io/zip.hpp"
+#include "model/pickle.hpp"
+#include "premamba/error.hpp"
+
+namespace premamba {
+
+const torch::Tensor* Checkpoint::find(const std::string& key) const {
+  for (const auto& kv : state_dict)
+    if (kv.first == key) return &kv.second;
+  return nullptr;
+}
+
+int64_t Checkpoint::parameter_count() const {
+  int64_t n = 0;
+  for (const auto& [k, t] : state_dict) {
+    const bool bn_stat = k.size() > 13 && (k.rfind(".running_mean") == k.size() - 13 ||
+                                           k.rfind(".running_var") == k.size() - 12);
+    const bool tracked = k.find("num_batches_tracked") != std::string::npos;
+    if (t.is_floating_point() && !bn_stat && !tracked) n += t.numel();
+  }
+  return n;
+}
+
+Checkpoint load_checkpoint(const std::string& path) {
+  auto src = open_file_source(path);
+  const auto entries = io::zip_list(*src);  // "not a zip archive" errors name the file
+  const io::ZipEntry* pkl = nullptr;
+  for (const auto& e : entries)
+    if (e.name == "data.pkl" ||
+        (e.name.size() > 9 && e.name.compare(e.name.size() - 9, 9, "/data.pkl") == 0))
+      pkl = &e;
+  if (!pkl)
+    throw FormatError(path, "", "zip archive without data.pkl: not a torch.save checkpoint");
+  const std::string prefix = pkl->name.substr(0, pkl->name.size() - 8);  // "archive/"
+  auto find_entry = [&](const std::string& name) -> const io::ZipEntry* {
+    for (const auto& e : entries)
+      if (e.name == name) return &e;
+    return nullptr;
+  };
+  const auto program = io::zip_read(*src, *pkl);
+  const pickle::StorageLoader load = [&](const std::string& key, torch::ScalarType dt,
+                                         int64_t numel) {
+    const io::ZipEntry* e = find_entry(prefix + "data/" + key);
+    if (!e) throw FormatError(path, "storage " + key, "missing from the archive");
+    const auto bytes = io::zip_read(*src, *e);
+    const int64_t elem = int64_t(c10::elementSize(dt));
+    if (int64_t(bytes.size()) != numel * elem)
+      throw FormatError(path, "storage " + key,
+                        std::to_string(bytes.size()) + " bytes, expected " + std::to_string(numel) +
+                            " elements of " + std::to_string(elem) + " bytes");
+    torch::Tensor t = torch::empty({numel}, torch::TensorOptions().dtype(dt));
+    std::memcpy(t.data_ptr(), bytes.data(), bytes.size());
+    return t;
+  };
+  const auto root = pickle::unpickle(program, path + ":" + pkl->name, load);
+
+  Checkpoint ck;
+  ck.path = path;
+  pickle::ValuePtr sd = root->get("state_dict");
+  if (!sd) sd = root;  // a bare state dict
+  if (auto e = root->get("epoch"); e && e->kind == pickle::Value::Kind::Int) ck.epoch = e->i;
+  if (sd->kind != pickle::Value::Kind::Dict)
+    throw FormatError(path, "data.pkl",
+                      "expected a dict with a state_dict, found a " + sd->describe());
+  for (size_t k = 0; k + 1 < sd->items.size(); k += 2) {
+    const auto& key = sd->items[k];
+    const auto& val = sd->items[k + 1];
+    if (key->kind != pickle::Value::Kind::String || val->kind != pickle::Value::Kind::Tensor)
+      throw FormatError(
+          path, "state_dict entry " + std::to_string(k / 2),
+          "expected str -> tensor, found " + key->describe() + " -> " + val->describe());
+    std::string name = key->s;
+    if (name.rfind("module.", 0) == 0) name.erase(0, 7);  // DataParallel / DDP prefix
+    ck.state_dict.emplace_back(std::move(name), val->tensor);
+  }
+  if (ck.state_dict.empty()) throw FormatError(path, "state_dict", "is empty");
+  return ck;
+}
+
+}  // namespace premamba
