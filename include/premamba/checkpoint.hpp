@@ -21,6 +21,13 @@ struct Checkpoint {
   int64_t parameter_count() const;  // elements of all floating tensors except BatchNorm stats
 };
 
+/// Copies the checkpoint tensors whose keys start with `prefix` into the parameters and buffers
+/// of `module` (key = prefix + the module's own name, e.g. "backbone.embedding." +
+/// "stem.0.weight"). Strict: a missing, unexpected or mis-shaped key throws std::invalid_argument
+/// listing them all.
+void load_into(torch::nn::Module& module, const Checkpoint& ck, const std::string& prefix = "",
+               bool strict = true);
+
 /// Reads a `.pth`. Throws FormatError naming the file and what is wrong: not a zip, no data.pkl,
 /// an unknown pickle opcode, a storage missing from the archive or of the wrong size, no
 /// state_dict. A bare state dict (torch.save(model.state_dict())) is accepted too.

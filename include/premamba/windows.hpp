@@ -61,7 +61,8 @@ std::vector<Window> split_windows(const EventBuffer& events, int64_t window_us =
 /// One 4D sample: points of n windows, current window first. Columns are [N] unless noted.
 struct Sample {
   int64_t window_index = 0;            // k, the current window
-  std::vector<float> x, y, z;          // pixel coordinates and normalised time in [0, 1]
+  std::vector<float> x, y;             // pixel coordinates
+  std::vector<double> z;               // normalised time in [0, 1], float64 as the official loader
   std::vector<uint8_t> p;              // polarity 0/1 (the official `strength`)
   std::vector<int32_t> tn;             // 0 = current window, i = i-th previous
   std::vector<int8_t> label;           // -1 unknown, 0 background, 1 rain (the official `segment`)

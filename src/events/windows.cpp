@@ -104,7 +104,7 @@ Sample make_sample(const std::vector<const Window*>& ws) {
       for (size_t j = 0; j < e.size(); ++j) {
         s.x.push_back(float(e.x[j]));
         s.y.push_back(float(e.y[j]));
-        s.z.push_back(float(double(e.t[j] - t_min) * inv));
+        s.z.push_back(double(e.t[j] - t_min) * inv);
         s.p.push_back(e.p[j]);
         s.tn.push_back(int32_t(i));
         s.label.push_back(e.has_labels() ? e.label[j] : kLabelUnknown);

@@ -1,5 +1,8 @@
 #include "premamba/checkpoint.hpp"
 
+#include <set>
+#include <sstream>
+
 #include "io/io_internal.hpp"
 #include "io/zip.hpp"
 #include "model/pickle.hpp"
@@ -22,6 +25,46 @@ int64_t Checkpoint::parameter_count() const {
     if (t.is_floating_point() && !bn_stat && !tracked) n += t.numel();
   }
   return n;
+}
+
+void load_into(torch::nn::Module& module, const Checkpoint& ck, const std::string& prefix,
+               bool strict) {
+  std::vector<std::string> missing, misshaped, unexpected;
+  std::set<std::string> used;
+  torch::NoGradGuard no_grad;
+  auto copy = [&](const std::string& name, torch::Tensor& dst) {
+    const std::string key = prefix + name;
+    const torch::Tensor* src = ck.find(key);
+    if (!src) {
+      missing.push_back(key);
+      return;
+    }
+    used.insert(key);
+    if (src->sizes() != dst.sizes()) {
+      std::ostringstream os;
+      os << key << " (checkpoint " << src->sizes() << ", model " << dst.sizes() << ")";
+      misshaped.push_back(os.str());
+      return;
+    }
+    dst.copy_(*src);
+  };
+  for (auto& p : module.named_parameters(true)) copy(p.key(), p.value());
+  for (auto& b : module.named_buffers(true)) copy(b.key(), b.value());
+  for (const auto& kv : ck.state_dict)
+    if (kv.first.rfind(prefix, 0) == 0 && !used.count(kv.first)) unexpected.push_back(kv.first);
+  if (!strict && misshaped.empty()) return;
+  if (missing.empty() && misshaped.empty() && unexpected.empty()) return;
+  std::string msg = ck.path + ": checkpoint does not fit the model (prefix '" + prefix + "'):";
+  auto list = [&](const char* what, const std::vector<std::string>& v) {
+    if (v.empty()) return;
+    msg += std::string(" ") + what + " " + std::to_string(v.size()) + ":";
+    for (const auto& k : v) msg += " " + k;
+    msg += ";";
+  };
+  list("missing", missing);
+  list("unexpected", unexpected);
+  list("mis-shaped", misshaped);
+  throw std::invalid_argument(msg);
 }
 
 Checkpoint load_checkpoint(const std::string& path) {

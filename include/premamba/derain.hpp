@@ -1,0 +1,43 @@
+// The official test-time protocol (pointcept/engines/test.py SemSegTester, datasets/defaults.py
+// prepare_test_data) around the network: pre-voxelise at half the grid keeping one random event
+// per cell, voxelise in test mode into fragments that together cover every kept point, run
+// every fragment, sum the softmax, and map back so that every event gets a rain probability.
+#pragma once
+
+#include <random>
+#include <vector>
+
+#include "premamba/model.hpp"
+#include "premamba/windows.hpp"
+
+namespace premamba {
+
+struct TestProtocolOptions {
+  double grid_size = 0.1;        // the config's gride_size (time bins of the normalised window)
+  double presample_grid = 0.05;  // the first GridSample of the test pipeline (half the grid)
+};
+
+/// Per-event outputs of one sample.
+struct SamplePrediction {
+  std::vector<float> rain_probability;  // [n] summed softmax of class 1, normalised per point
+  std::vector<int8_t> predicted;        // [n] argmax of the summed softmax (1 = rain)
+  int fragments = 0;
+  int64_t presampled = 0;
+};
+
+/// Runs the protocol on a sample (x, y, z, p, tn of every event). `rng` draws the pre-sample
+/// pick; `perm` the stage-1 order permutation of each fragment.
+SamplePrediction predict_sample(PreMamba& model, const Sample& s, const TestProtocolOptions& opt,
+                                std::mt19937_64& rng, OrderPermutation& perm);
+
+/// The protocol's inner part for given pre-sampled points and fragments (golden tests feed the
+/// official random choices): coord [n, 3] float64 (x, y, t_norm), p [n], tn [n] of the events;
+/// presample [m] event rows kept; fragments: indices into the kept points. Returns the summed
+/// softmax [m, 2].
+torch::Tensor run_fragments(PreMamba& model, const torch::Tensor& coord, const torch::Tensor& p,
+                            const torch::Tensor& tn, const torch::Tensor& presample,
+                            const std::vector<torch::Tensor>& fragments,
+                            const TestProtocolOptions& opt, OrderPermutation& perm,
+                            std::vector<torch::Tensor>* fragment_logits = nullptr);
+
+}  // namespace premamba

@@ -1,0 +1,125 @@
+// Space-filling-curve serialisation (pointcept/models/utils/serialization: default.py,
+// z_order.py, hilbert.py; structure.py:61-117).
+#include <algorithm>
+#include <numeric>
+#include <stdexcept>
+
+#include "premamba/cloud.hpp"
+
+namespace premamba {
+
+CurveOrder parse_curve_order(const std::string& s) {
+  if (s == "z") return CurveOrder::Z;
+  if (s == "z-trans") return CurveOrder::ZTrans;
+  if (s == "hilbert") return CurveOrder::Hilbert;
+  if (s == "hilbert-trans") return CurveOrder::HilbertTrans;
+  throw std::invalid_argument("unknown serialisation order '" + s +
+                              "' (expected z, z-trans, hilbert or hilbert-trans)");
+}
+
+std::string curve_order_name(CurveOrder o) {
+  switch (o) {
+    case CurveOrder::Z: return "z";
+    case CurveOrder::ZTrans: return "z-trans";
+    case CurveOrder::Hilbert: return "hilbert";
+    case CurveOrder::HilbertTrans: return "hilbert-trans";
+  }
+  return "?";
+}
+
+const std::vector<CurveOrder>& default_curve_orders() {
+  static const std::vector<CurveOrder> o = {CurveOrder::Z, CurveOrder::ZTrans, CurveOrder::Hilbert,
+                                            CurveOrder::HilbertTrans};
+  return o;
+}
+
+uint64_t z_order_key(uint64_t x, uint64_t y, uint64_t t, int depth) {
+  uint64_t key = 0;
+  for (int i = 0; i < depth; ++i)
+    key |=
+        ((x >> i) & 1) << (3 * i + 2) | ((y >> i) & 1) << (3 * i + 1) | ((t >> i) & 1) << (3 * i);
+  return key;
+}
+
+uint64_t hilbert_key(uint64_t x, uint64_t y, uint64_t t, int depth) {
+  // g[d][j]: bit (depth-1-j) of coordinate d, MSB first.
+  uint8_t g[3][16];
+  const uint64_t c[3] = {x, y, t};
+  for (int d = 0; d < 3; ++d)
+    for (int j = 0; j < depth; ++j) g[d][j] = uint8_t((c[d] >> (depth - 1 - j)) & 1);
+  // Skilling's inverse undo: for each bit plane (MSB first) and dimension, invert the lower bits
+  // of x where the bit is set, else exchange the lower bits of x and of this dimension.
+  for (int j = 0; j < depth; ++j)
+    for (int d = 0; d < 3; ++d) {
+      const uint8_t m = g[d][j];
+      for (int k = j + 1; k < depth; ++k) g[0][k] ^= m;
+      for (int k = j + 1; k < depth; ++k) {
+        const uint8_t f = uint8_t(!m & (g[0][k] ^ g[d][k]));
+        g[d][k] ^= f;
+        g[0][k] ^= f;
+      }
+    }
+  // Interleave MSB first (x, y, t per plane), Gray -> binary by a running XOR, read MSB first.
+  uint64_t key = 0;
+  uint8_t run = 0;
+  for (int j = 0; j < depth; ++j)
+    for (int d = 0; d < 3; ++d) {
+      run ^= g[d][j];
+      key = (key << 1) | run;
+    }
+  return key;
+}
+
+Serialization serialize(const torch::Tensor& grid_coord, const torch::Tensor& batch,
+                        const std::vector<CurveOrder>& orders) {
+  TORCH_CHECK(
+      grid_coord.dim() == 2 && grid_coord.size(1) == 3 && grid_coord.dtype() == torch::kInt64,
+      "grid_coord must be [n, 3] int64, got ", grid_coord.sizes());
+  TORCH_CHECK(batch.numel() == grid_coord.size(0), "batch has ", batch.numel(),
+              " entries, grid_coord ", grid_coord.size(0));
+  const torch::Tensor g = grid_coord.contiguous();
+  const torch::Tensor b = batch.to(torch::kInt64).contiguous();
+  const int64_t n = g.size(0);
+  const int64_t* pg = g.data_ptr<int64_t>();
+  const int64_t* pb = b.data_ptr<int64_t>();
+  Serialization s;
+  const int64_t gmax = n ? g.max().item<int64_t>() : 0;
+  TORCH_CHECK(n == 0 || g.min().item<int64_t>() >= 0, "grid coordinates must be non-negative");
+  while ((gmax >> s.depth) != 0) ++s.depth;  // int.bit_length()
+  if (s.depth > 16)
+    throw std::invalid_argument("serialisation depth " + std::to_string(s.depth) + " > 16");
+  const int64_t bmax = n ? b.max().item<int64_t>() : 0;
+  int batch_bits = 0;
+  while (((bmax + 1) >> batch_bits) != 0) ++batch_bits;  // bit_length(len(offset))
+  if (3 * s.depth + batch_bits > 63)
+    throw std::invalid_argument("serialisation codes need " +
+                                std::to_string(3 * s.depth + batch_bits) + " bits (> 63)");
+  const int64_t k = int64_t(orders.size());
+  s.code = torch::empty({k, n}, torch::kInt64);
+  s.order = torch::empty({k, n}, torch::kInt64);
+  s.inverse = torch::empty({k, n}, torch::kInt64);
+  for (int64_t r = 0; r < k; ++r) {
+    int64_t* pc = s.code[r].data_ptr<int64_t>();
+    const CurveOrder o = orders[size_t(r)];
+    const bool trans = o == CurveOrder::ZTrans || o == CurveOrder::HilbertTrans;
+    const bool hil = o == CurveOrder::Hilbert || o == CurveOrder::HilbertTrans;
+    for (int64_t i = 0; i < n; ++i) {
+      const uint64_t x = uint64_t(pg[3 * i + (trans ? 1 : 0)]),
+                     y = uint64_t(pg[3 * i + (trans ? 0 : 1)]), t = uint64_t(pg[3 * i + 2]);
+      const uint64_t key = hil ? hilbert_key(x, y, t, s.depth) : z_order_key(x, y, t, s.depth);
+      pc[i] = int64_t(uint64_t(pb[i]) << (3 * s.depth) | key);
+    }
+    std::vector<int64_t> idx(static_cast<size_t>(n));
+    std::iota(idx.begin(), idx.end(), 0);
+    std::stable_sort(idx.begin(), idx.end(), [&](int64_t a, int64_t bb) { return pc[a] < pc[bb]; });
+    int64_t* po = s.order[r].data_ptr<int64_t>();
+    int64_t* pi = s.inverse[r].data_ptr<int64_t>();
+    for (int64_t j = 0; j < n; ++j) {
+      po[j] = idx[size_t(j)];
+      pi[idx[size_t(j)]] = j;
+    }
+  }
+  return s;
+}
+
+}  // namespace premamba

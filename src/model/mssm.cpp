@@ -1,0 +1,271 @@
+// MultiScaleStateSpaceModelBlock and MultiScaleStateSpaceModel (see mssm.hpp). Line numbers cite
+// the official code at commit 1e85dc2: PRE_Mamba.py (the block) and mssm.py (the model).
+#include "premamba/mssm.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+#include "premamba/ops/selective_scan.hpp"
+
+namespace premamba {
+
+namespace {
+
+torch::Tensor as_int64(const torch::Tensor& t) {
+  return t.to(torch::kCPU, torch::kInt64).contiguous();
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------
+// Layout (PRE_Mamba.py:101-143 get_padding / serialized, 175-200 the padding in mssm_forward)
+
+MssmSequences mssm_sequences(const torch::Tensor& order_in, const torch::Tensor& inverse_in,
+                             const torch::Tensor& bt_in, const torch::Tensor& offset_in,
+                             int64_t gather_num) {
+  TORCH_CHECK(
+      order_in.dim() == 1 && inverse_in.dim() == 1 && bt_in.dim() == 1 && offset_in.dim() == 1,
+      "mssm_sequences: order, inverse, bt and offset must be 1-D, got ", order_in.sizes(), ", ",
+      inverse_in.sizes(), ", ", bt_in.sizes(), ", ", offset_in.sizes());
+  TORCH_CHECK(gather_num >= 1, "mssm_sequences: gather_num must be >= 1, got ", gather_num);
+  MssmSequences s;
+  s.n = order_in.size(0);
+  s.B = offset_in.size(0);
+  TORCH_CHECK(inverse_in.size(0) == s.n && bt_in.size(0) == s.n,
+              "mssm_sequences: order, inverse and bt must have one entry per point, got ", s.n,
+              ", ", inverse_in.size(0), ", ", bt_in.size(0));
+  TORCH_CHECK(s.B >= 1, "mssm_sequences: offset is empty");
+  s.order = as_int64(order_in);
+  s.inverse = as_int64(inverse_in);
+  const torch::Tensor bt = as_int64(bt_in);
+  const torch::Tensor offset = as_int64(offset_in);
+  const int64_t n = s.n, B = s.B;
+  const int64_t* order = s.order.data_ptr<int64_t>();
+  const int64_t* inverse = s.inverse.data_ptr<int64_t>();
+  const int64_t* pbt = bt.data_ptr<int64_t>();
+  const int64_t* off = offset.data_ptr<int64_t>();
+
+  // order must be a permutation and inverse its inverse.
+  for (int64_t j = 0; j < n; ++j) {
+    TORCH_CHECK(order[j] >= 0 && order[j] < n && inverse[order[j]] == j,
+                "mssm_sequences: inverse is not the inverse permutation of order (position ", j,
+                ")");
+  }
+  // Batch element b owns points [off[b-1], off[b]) and, the codes carrying batch bits, the same
+  // serialised positions (the official multi_feat_pad[multi_mask] = ... relies on it).
+  std::vector<int64_t> count_b(static_cast<size_t>(B));
+  for (int64_t b = 0; b < B; ++b) {
+    const int64_t lo = b ? off[b - 1] : 0, hi = off[b];
+    TORCH_CHECK(hi >= lo, "mssm_sequences: offset must be non-decreasing, got ", offset_in);
+    count_b[size_t(b)] = hi - lo;
+    for (int64_t j = lo; j < hi; ++j)
+      TORCH_CHECK(order[j] >= lo && order[j] < hi, "mssm_sequences: serialised position ", j,
+                  " holds point ", order[j], " of another batch element than ", b);
+  }
+  TORCH_CHECK(off[B - 1] == n, "mssm_sequences: offset ends at ", off[B - 1], " for ", n,
+              " points");
+  s.L = *std::max_element(count_b.begin(), count_b.end());
+
+  // Windows (PRE_Mamba.py:135-142): space_bt = bt[sp_inds]; sptn_inds = the positions with
+  // space_bt == w, ascending, for w = 0 .. BT-1 (a stable counting sort of space_bt).
+  s.BT = B * gather_num;
+  std::vector<int64_t> count_w(size_t(s.BT), 0);
+  for (int64_t i = 0; i < n; ++i) {
+    TORCH_CHECK(pbt[i] >= 0 && pbt[i] < s.BT, "mssm_sequences: bt[", i, "] = ", pbt[i],
+                " is outside [0, B * gather_num = ", s.BT, ")");
+    ++count_w[size_t(pbt[i])];
+  }
+  s.BT_L = *std::max_element(count_w.begin(), count_w.end());
+  std::vector<int64_t> start_w(size_t(s.BT) + 1, 0);  // first rank of window w in sptn order
+  for (int64_t w = 0; w < s.BT; ++w)
+    start_w[size_t(w) + 1] = start_w[size_t(w)] + count_w[size_t(w)];
+
+  s.sptn_inds = torch::empty({n}, torch::kInt64);
+  s.tn_inverse = torch::empty({n}, torch::kInt64);
+  int64_t* sptn = s.sptn_inds.data_ptr<int64_t>();
+  int64_t* tn_inv = s.tn_inverse.data_ptr<int64_t>();
+  std::vector<int64_t> rank_in_window(static_cast<size_t>(n));  // by serialised position
+  {
+    std::vector<int64_t> next(start_w.begin(), start_w.end() - 1);
+    for (int64_t j = 0; j < n; ++j) {
+      const int64_t w = pbt[order[j]];
+      rank_in_window[size_t(j)] = next[size_t(w)] - start_w[size_t(w)];
+      sptn[next[size_t(w)]] = j;
+      tn_inv[j] = next[size_t(w)]++;  // argsort(sptn_inds): sptn_inds is a permutation
+    }
+  }
+
+  // Masks (PRE_Mamba.py:112-120): row (b, i) of the multi sequences is real when i < count_b[b];
+  // row (w, i) of the single sequences when i < count_w[w].
+  s.multi_mask = torch::zeros({B * s.L}, torch::kBool);
+  s.single_mask = torch::zeros({s.BT * s.BT_L}, torch::kBool);
+  bool* mm = s.multi_mask.data_ptr<bool>();
+  bool* sm = s.single_mask.data_ptr<bool>();
+  for (int64_t b = 0; b < B; ++b) std::fill(mm + b * s.L, mm + b * s.L + count_b[size_t(b)], true);
+  for (int64_t w = 0; w < s.BT; ++w)
+    std::fill(sm + w * s.BT_L, sm + w * s.BT_L + count_w[size_t(w)], true);
+
+  // Point i sits at serialised position j = inverse[i]: multi row b * L + (j - off[b-1]) and
+  // single row w * BT_L + (its rank among the positions of window w = bt[i]).
+  s.multi_row_of_point = torch::empty({n}, torch::kInt64);
+  s.single_row_of_point = torch::empty({n}, torch::kInt64);
+  int64_t* mrow = s.multi_row_of_point.data_ptr<int64_t>();
+  int64_t* srow = s.single_row_of_point.data_ptr<int64_t>();
+  for (int64_t b = 0; b < B; ++b) {
+    const int64_t lo = b ? off[b - 1] : 0;
+    for (int64_t j = lo; j < off[b]; ++j) {
+      const int64_t i = order[j];
+      mrow[i] = b * s.L + (j - lo);
+      srow[i] = pbt[i] * s.BT_L + rank_in_window[size_t(j)];
+    }
+  }
+  return s;
+}
+
+// ---------------------------------------------------------------------------------------------
+// MultiScaleStateSpaceModel (mssm.py:85-327)
+
+MultiScaleStateSpaceModelImpl::MultiScaleStateSpaceModelImpl(int64_t d_model_, int64_t d_state_,
+                                                             int64_t d_conv_, int64_t expand)
+    : d_model(d_model_),
+      d_state(d_state_),
+      d_conv(d_conv_),
+      d_inner(expand * d_model_),
+      dt_rank((d_model_ + 15) / 16) {  // math.ceil(d_model / 16) (mssm.py:95)
+  namespace nn = torch::nn;
+  // Depthwise / grouped 'same' convolutions, kernel d_conv, padding d_conv // 2 (mssm.py:110-152).
+  auto conv = [&](int64_t in, int64_t out) {
+    return nn::Conv1d(
+        nn::Conv1dOptions(in, out, d_conv).groups(d_inner).padding(d_conv / 2).bias(true));
+  };
+  norm = register_module("norm", nn::LayerNorm(nn::LayerNormOptions({d_model}).eps(1e-5)));
+  in_proj =
+      register_module("in_proj", nn::Linear(nn::LinearOptions(d_model, 2 * d_inner).bias(false)));
+  conv1d = register_module("conv1d", conv(d_inner, d_inner));
+  conv1d_single = register_module("conv1d_single", conv(d_inner, d_inner));
+  x_proj = register_module(
+      "x_proj", nn::Linear(nn::LinearOptions(d_inner, dt_rank + 2 * d_state).bias(false)));
+  dt_proj = register_module("dt_proj", nn::Linear(nn::LinearOptions(dt_rank, d_inner).bias(true)));
+  out_proj =
+      register_module("out_proj", nn::Linear(nn::LinearOptions(d_inner, d_model).bias(false)));
+  in_proj_single = register_module("in_proj_single",
+                                   nn::Linear(nn::LinearOptions(d_model, d_inner).bias(false)));
+  conv1d_single_adapt_up = register_module("conv1d_single_adapt_up", conv(d_inner, 2 * d_inner));
+  conv1d_single_adapt_down =
+      register_module("conv1d_single_adapt_down", conv(2 * d_inner, d_inner));
+  // S4D-real A = 1..d_state per channel and D = 1 (mssm.py:158-191); dt_proj keeps LibTorch's
+  // default init here (the official dt_init is for training from scratch; checkpoints overwrite).
+  A_log = register_parameter(
+      "A_log", torch::log(torch::arange(1, d_state + 1, torch::kFloat32)).repeat({d_inner, 1}));
+  D = register_parameter("D", torch::ones({d_inner}));
+}
+
+torch::Tensor MultiScaleStateSpaceModelImpl::forward(const torch::Tensor& multi_x,
+                                                     const torch::Tensor& single_x,
+                                                     const MssmSequences& seq) {
+  namespace F = torch::nn::functional;
+  const int64_t B = seq.B, L = seq.L, BT = seq.BT, BT_L = seq.BT_L, Di = d_inner, N = d_state,
+                R = dt_rank;
+  TORCH_CHECK(multi_x.sizes() == (c10::IntArrayRef{B, L, d_model}),
+              "MultiScaleStateSpaceModel: multi_x must be [B, L, C] = [", B, ", ", L, ", ", d_model,
+              "], got ", multi_x.sizes());
+  TORCH_CHECK(single_x.sizes() == (c10::IntArrayRef{BT, BT_L, d_model}),
+              "MultiScaleStateSpaceModel: single_x must be [BT, BT_L, C] = [", BT, ", ", BT_L, ", ",
+              d_model, "], got ", single_x.sizes());
+
+  // mssm.py:264-265: the same LayerNorm on both; padded (zero) rows become its bias beta.
+  const torch::Tensor multi_h = norm->forward(multi_x);    // [B, L, C]
+  const torch::Tensor single_h = norm->forward(single_x);  // [BT, BT_L, C]
+
+  // mssm.py:271-296: x, z = in_proj(multi) split in halves; sx uses the x half of in_proj's
+  // weight on the singles; lx = in_proj_single(singles).
+  const torch::Tensor xz = F::linear(multi_h, in_proj->weight);               // [B, L, 2Di]
+  const torch::Tensor x = xz.narrow(2, 0, Di).transpose(1, 2).contiguous();   // [B, Di, L]
+  const torch::Tensor z = xz.narrow(2, Di, Di).transpose(1, 2).contiguous();  // [B, Di, L]
+  const torch::Tensor sx = F::linear(single_h, in_proj->weight.narrow(0, 0, Di))
+                               .transpose(1, 2)
+                               .contiguous();  // [BT, Di, BT_L]
+  const torch::Tensor lx =
+      in_proj_single->forward(single_h).transpose(1, 2).contiguous();  // [BT, Di, BT_L]
+
+  // mssm.py:298-303: 'same' convolutions (k5, pad 2, non-causal) along each sequence.
+  const torch::Tensor mc = conv1d->forward(x);                       // [B, Di, L]
+  const torch::Tensor gate = torch::sigmoid(mc);                     // [B, Di, L]
+  const torch::Tensor sf = torch::silu(conv1d_single->forward(sx));  // [BT, Di, BT_L]
+  const torch::Tensor lf = conv1d_single_adapt_down->forward(
+      torch::silu(conv1d_single_adapt_up->forward(lx)));  // [BT, Di, BT_L]
+
+  // mssm.py:235-252 single_transform: single rows -> [single_mask] -> [tn_inverse] (multi,
+  // serialised order) -> zero-padded multi rows. Composed into one gather/scatter per point.
+  auto to_multi = [&](const torch::Tensor& single) {  // [BT, Di, BT_L] -> [B, Di, L]
+    const torch::Tensor rows = single.transpose(1, 2).reshape({BT * BT_L, Di});  // [BT*BT_L, Di]
+    return torch::zeros({B * L, Di}, rows.options())
+        .index_copy_(0, seq.multi_row_of_point, rows.index_select(0, seq.single_row_of_point))
+        .view({B, L, Di})
+        .transpose(1, 2)
+        .contiguous();
+  };
+  const torch::Tensor sf_ms = to_multi(sf);  // [B, Di, L]
+  const torch::Tensor lf_ms = to_multi(lf);  // [B, Di, L]
+
+  // mssm.py:317: u = SiLU(sigmoid(mc) * sf + mc).
+  const torch::Tensor u = torch::silu(gate * sf_ms + mc).contiguous();  // [B, Di, L]
+
+  // mssm.py:193-233 ssm: x_dbl = x_proj(u) = [dt (R) | B (N) | C (N)] per step;
+  // delta = dt_proj.weight @ dt (the bias enters the scan as delta_bias); B, C shared by channels.
+  const torch::Tensor x_dbl = F::linear(u.transpose(1, 2), x_proj->weight);  // [B, L, R+2N]
+  const torch::Tensor delta =
+      F::linear(x_dbl.narrow(2, 0, R), dt_proj->weight).transpose(1, 2).contiguous();  // [B, Di, L]
+  const torch::Tensor Bm = x_dbl.narrow(2, R, N).transpose(1, 2).contiguous();         // [B, N, L]
+  const torch::Tensor Cm = x_dbl.narrow(2, R + N, N).transpose(1, 2).contiguous();     // [B, N, L]
+  const torch::Tensor A = -torch::exp(A_log);                                          // [Di, N]
+  // Causal along the multi sequence (all windows interleaved); softplus(delta + bias), y *=
+  // silu(z).
+  const torch::Tensor y = ops::selective_scan(u, delta, A.contiguous(), Bm, Cm, D.contiguous(), z,
+                                              dt_proj->bias.contiguous(), true);  // [B, Di, L]
+
+  // mssm.py:324-325: out_proj(y + local).
+  return out_proj->forward((y + lf_ms).transpose(1, 2));  // [B, L, C]
+}
+
+// ---------------------------------------------------------------------------------------------
+// MultiScaleStateSpaceModelBlock (PRE_Mamba.py:86-215)
+
+MultiScaleStateSpaceModelBlockImpl::MultiScaleStateSpaceModelBlockImpl(int64_t channels_,
+                                                                       int64_t gather_num_,
+                                                                       int64_t order_index_)
+    : channels(channels_), gather_num(gather_num_), order_index(order_index_) {
+  mamba = register_module("mamba", MultiScaleStateSpaceModel(channels, 16, 5));  // PRE_Mamba.py:99
+}
+
+torch::Tensor MultiScaleStateSpaceModelBlockImpl::forward(const torch::Tensor& feat,
+                                                          const MssmSequences& seq) {
+  TORCH_CHECK(feat.dim() == 2 && feat.size(0) == seq.n && feat.size(1) == channels,
+              "MultiScaleStateSpaceModelBlock: feat must be [n, C] = [", seq.n, ", ", channels,
+              "], got ", feat.sizes());
+  TORCH_CHECK(seq.BT == seq.B * gather_num, "MultiScaleStateSpaceModelBlock: layout built for ",
+              seq.BT / std::max<int64_t>(seq.B, 1), " windows, block has gather_num ", gather_num);
+  const int64_t C = channels;
+  // PRE_Mamba.py:186-200: multi rows feat[sp_inds] and single rows feat[sp_inds[sptn_inds]],
+  // scattered into zero-padded sequences.
+  const torch::Tensor multi = torch::zeros({seq.B * seq.L, C}, feat.options())
+                                  .index_copy_(0, seq.multi_row_of_point, feat)
+                                  .view({seq.B, seq.L, C});  // [B, L, C]
+  const torch::Tensor single = torch::zeros({seq.BT * seq.BT_L, C}, feat.options())
+                                   .index_copy_(0, seq.single_row_of_point, feat)
+                                   .view({seq.BT, seq.BT_L, C});  // [BT, BT_L, C]
+  const torch::Tensor out = mamba->forward(multi, single, seq);   // [B, L, C]
+  // PRE_Mamba.py:205-209: drop the padded rows ([multi_mask]) and undo the order ([sp_inverse]).
+  return out.reshape({seq.B * seq.L, C}).index_select(0, seq.multi_row_of_point);  // [n, C]
+}
+
+torch::Tensor MultiScaleStateSpaceModelBlockImpl::forward(const torch::Tensor& feat,
+                                                          const torch::Tensor& order,
+                                                          const torch::Tensor& inverse,
+                                                          const torch::Tensor& bt,
+                                                          const torch::Tensor& offset) {
+  return forward(feat, mssm_sequences(order, inverse, bt, offset, gather_num));
+}
+
+}  // namespace premamba

@@ -1,0 +1,203 @@
+// PRE-Mamba network (PRE_Mamba.py): blocks, serialized pooling / unpooling, the U-Net.
+#include <algorithm>
+#include <numeric>
+
+#include "premamba/model.hpp"
+#include "premamba/ops/submanifold_conv.hpp"
+
+namespace premamba {
+
+namespace {
+std::shared_ptr<torch::nn::Module> container(torch::nn::Module& parent, const std::string& name) {
+  return parent.register_module(name, std::make_shared<torch::nn::Module>());
+}
+torch::nn::BatchNorm1d batch_norm(int64_t c) {
+  return torch::nn::BatchNorm1d(torch::nn::BatchNorm1dOptions(c).eps(1e-3));
+}
+torch::nn::LayerNorm layer_norm(int64_t c) {
+  return torch::nn::LayerNorm(torch::nn::LayerNormOptions({c}).eps(1e-5));
+}
+}  // namespace
+
+const KernelMap& PointState::kernel_map() {
+  if (!kmap) kmap = std::make_shared<KernelMap>(batch, grid_coord);
+  return *kmap;
+}
+
+SubMConv3dImpl::SubMConv3dImpl(int64_t in, int64_t out) {
+  weight = register_parameter("weight", torch::zeros({out, 3, 3, 3, in}));
+  bias = register_parameter("bias", torch::zeros({out}));
+}
+
+torch::Tensor SubMConv3dImpl::forward(const torch::Tensor& x, const KernelMap& kmap) {
+  return ops::submanifold_conv3d(x, kmap, weight, bias);
+}
+
+BlockImpl::BlockImpl(int64_t c, int64_t order, int64_t gather_num) : order_index(order) {
+  auto cpe = container(*this, "cpe");
+  cpe_conv = cpe->register_module("0", SubMConv3d(c, c));
+  cpe_linear = cpe->register_module("1", torch::nn::Linear(c, c));
+  cpe_norm = cpe->register_module("2", layer_norm(c));
+  norm1 = register_module("norm1", torch::nn::Sequential(layer_norm(c)));
+  attn = register_module("attn", MultiScaleStateSpaceModelBlock(c, gather_num, order));
+  norm2 = register_module("norm2", torch::nn::Sequential(layer_norm(c)));
+  auto mlp = container(*container(*this, "mlp"), "0");
+  fc1 = mlp->register_module("fc1", torch::nn::Linear(c, 4 * c));
+  fc2 = mlp->register_module("fc2", torch::nn::Linear(4 * c, c));
+}
+
+void BlockImpl::forward(PointState& p) {
+  // cpe: positional encoding by the submanifold conv over sparse_conv_feat (PRE_Mamba.py:283-289).
+  torch::Tensor x =
+      p.feat +
+      cpe_norm->forward(cpe_linear->forward(cpe_conv->forward(p.sparse_feat, p.kernel_map())));
+  const int64_t k = order_index % p.serial.order.size(0);
+  x = x + attn->forward(norm1->forward(x), p.serial.order[k], p.serial.inverse[k], p.bt, p.offset);
+  x = x + fc2->forward(torch::gelu(fc1->forward(norm2->forward(x))));
+  p.feat = x;
+  p.sparse_feat = x;
+}
+
+std::vector<int64_t> OrderPermutation::draw() {
+  if (fixed) return *fixed;
+  std::vector<int64_t> perm = {0, 1, 2, 3};
+  if (rng) std::shuffle(perm.begin(), perm.end(), *rng);
+  return perm;
+}
+
+SerializedPoolingImpl::SerializedPoolingImpl(int64_t in, int64_t out) {
+  proj = register_module("proj", torch::nn::Linear(in, out));
+  norm = register_module("norm", torch::nn::Sequential(batch_norm(out)));
+}
+
+PointState SerializedPoolingImpl::forward(const PointState& p, OrderPermutation& perm,
+                                          torch::Tensor& cluster) {
+  // PRE_Mamba.py:309-414 with stride 2 (pooling depth 1): clusters are the points whose codes
+  // agree above the lowest 3 bits.
+  const torch::Tensor code = torch::bitwise_right_shift(p.serial.code, 3);  // [4, n]
+  torch::Tensor unique_codes, counts;
+  std::tie(unique_codes, cluster, counts) =
+      torch::_unique2(code[0], /*sorted=*/true, /*return_inverse=*/true,
+                      /*return_counts=*/true);
+  const int64_t m = unique_codes.size(0), n = code.size(1);
+  // Head of a cluster: its smallest point index (what the stable sort of the official code
+  // yields, see golden/README.md).
+  torch::Tensor head = torch::full({m}, n, torch::kInt64);
+  head.scatter_reduce_(0, cluster, torch::arange(n, torch::kInt64), "amin", /*include_self=*/true);
+  PointState q;
+  torch::Tensor new_code = code.index_select(1, head);  // [4, m]
+  const std::vector<int64_t> pr = perm.draw();
+  const torch::Tensor prt = torch::tensor(pr, torch::kInt64);
+  q.serial.code = new_code.index_select(0, prt);
+  q.serial.order = std::get<1>(
+      torch::sort(q.serial.code, c10::optional<bool>(true), /*dim=*/1, /*descending=*/false));
+  q.serial.inverse = torch::empty_like(q.serial.order);
+  q.serial.inverse.scatter_(
+      1, q.serial.order,
+      torch::arange(m, torch::kInt64).expand({q.serial.order.size(0), m}).contiguous());
+  q.serial.depth = p.serial.depth - 1;
+  // Features: max over cluster members of proj(feat) (bias before the max), then BN and GELU.
+  const torch::Tensor projected = proj->forward(p.feat);  // [n, out]
+  torch::Tensor pooled = torch::full({m, projected.size(1)},
+                                     -std::numeric_limits<float>::infinity(), projected.options());
+  pooled =
+      pooled.scatter_reduce(0, cluster.unsqueeze(1).expand_as(projected), projected, "amax", true);
+  q.feat = torch::gelu(norm->forward(pooled));
+  q.sparse_feat = q.feat;
+  // Geometry of the heads; coordinates are the cluster means.
+  q.coord = torch::zeros({m, 3}, p.coord.options()).index_add_(0, cluster, p.coord) /
+            counts.unsqueeze(1).to(p.coord.dtype());
+  q.grid_coord = torch::bitwise_right_shift(p.grid_coord.index_select(0, head), 1);
+  q.tn = p.tn.index_select(0, head);
+  q.batch = p.batch.index_select(0, head);
+  q.bt = window_major_index(q.tn, q.batch);
+  // Offsets of the pooled batch: cumulative cluster counts per batch element.
+  const int64_t B = p.offset.size(0);
+  q.offset = torch::bincount(q.batch, {}, B).cumsum(0);
+  perm_used = pr;
+  return q;
+}
+
+SerializedUnpoolingImpl::SerializedUnpoolingImpl(int64_t in, int64_t skip, int64_t out) {
+  proj =
+      register_module("proj", torch::nn::Sequential(torch::nn::Linear(in, out), batch_norm(out)));
+  proj_skip = register_module("proj_skip",
+                              torch::nn::Sequential(torch::nn::Linear(skip, out), batch_norm(out)));
+}
+
+void SerializedUnpoolingImpl::forward(PointState& parent, const PointState& pooled,
+                                      const torch::Tensor& cluster) {
+  const torch::Tensor up = torch::gelu(proj->forward(pooled.feat));
+  const torch::Tensor skip = torch::gelu(proj_skip->forward(parent.feat));
+  parent.feat = skip + up.index_select(0, cluster);
+  parent.sparse_feat = skip;  // PRE_Mamba.py:416-454: sparse_conv_feat keeps the skip branch
+}
+
+PreMambaImpl::PreMambaImpl() {
+  auto backbone = container(*this, "backbone");
+  embedding = backbone->register_module("embedding", StdfEmbedding(16));
+  auto enc = container(*backbone, "enc");
+  auto e0 = container(*enc, "enc0");
+  auto e1 = container(*enc, "enc1");
+  for (int i = 0; i < 2; ++i)
+    enc0.push_back(e0->register_module("block" + std::to_string(i), Block(16, i)));
+  down = e1->register_module("down", SerializedPooling(16, 32));
+  for (int i = 0; i < 4; ++i)
+    enc1.push_back(e1->register_module("block" + std::to_string(i), Block(32, i)));
+  auto dec = container(*backbone, "dec");
+  auto d0 = container(*dec, "dec0");
+  up = d0->register_module("up", SerializedUnpooling(32, 16, 16));
+  for (int i = 0; i < 2; ++i)
+    dec0.push_back(d0->register_module("block" + std::to_string(i), Block(16, i)));
+  auto head = register_module("seg_head", std::make_shared<torch::nn::Module>());
+  seg_head = head->register_module("0", torch::nn::Linear(16, 2));
+}
+
+torch::Tensor PreMambaImpl::forward(const torch::Tensor& feat, const torch::Tensor& grid_coord,
+                                    const torch::Tensor& tn, const torch::Tensor& offset,
+                                    OrderPermutation& perm, ForwardTrace* trace) {
+  PointState p;
+  p.offset = offset.to(torch::kInt64);
+  p.batch = batch_from_offset(p.offset);
+  p.grid_coord = grid_coord.to(torch::kInt64);
+  p.tn = tn.flatten().to(torch::kInt64);
+  p.bt = window_major_index(p.tn, p.batch);
+  p.coord = feat.slice(1, 0, 3);
+  p.serial = serialize(p.grid_coord, p.batch, default_curve_orders());
+  p.feat = embedding->forward(feat, p.serial.order[0], p.offset);
+  p.sparse_feat = p.feat;
+  if (trace) trace->stdf_out = p.feat;
+  for (auto& b : enc0) {
+    b->forward(p);
+    if (trace) trace->block_out.push_back(p.feat);
+  }
+  if (trace) trace->enc0_out = p.feat;
+  torch::Tensor cluster;
+  PointState q = down->forward(p, perm, cluster);
+  if (trace) {
+    trace->pooled_feat = q.feat;
+    trace->order_perm = down->perm_used;
+    trace->pooling_inverse = cluster;
+  }
+  for (auto& b : enc1) {
+    b->forward(q);
+    if (trace) trace->block_out.push_back(q.feat);
+  }
+  if (trace) {
+    trace->enc1_out = q.feat;
+    trace->stage1 = q;
+  }
+  up->forward(p, q, cluster);
+  if (trace) {
+    trace->unpool_feat = p.feat;
+    trace->unpool_sparse = p.sparse_feat;
+  }
+  for (auto& b : dec0) {
+    b->forward(p);
+    if (trace) trace->block_out.push_back(p.feat);
+  }
+  if (trace) trace->dec0_out = p.feat;
+  return seg_head->forward(p.feat);
+}
+
+}  // namespace premamba
