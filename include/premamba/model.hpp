@@ -42,6 +42,10 @@ struct PointState {
   const KernelMap& kernel_map();
 };
 
+/// Elementwise max of the rows of x [n, C] per segment id [n] (int64, < m): [m, C]
+/// (torch_scatter.segment_csr 'max' of the official pooling).
+torch::Tensor segment_max(const torch::Tensor& x, const torch::Tensor& segment, int64_t m);
+
 /// spconv SubMConv3d(C, C, 3, bias) with KRSC weights [C, 3, 3, 3, C].
 class SubMConv3dImpl : public torch::nn::Module {
  public:

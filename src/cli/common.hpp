@@ -45,5 +45,7 @@ using Command = std::function<int()>;
 void register_info(CLI::App& app, Command& run);
 void register_convert(CLI::App& app, Command& run);
 void register_render(CLI::App& app, Command& run);
+void register_derain(CLI::App& app, Command& run);
+void register_model_info(CLI::App& app, Command& run);
 
 }  // namespace premamba::cli

@@ -17,6 +17,8 @@ int main(int argc, char** argv) {
   register_info(app, run);
   register_convert(app, run);
   register_render(app, run);
+  register_derain(app, run);
+  register_model_info(app, run);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

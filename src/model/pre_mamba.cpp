@@ -1,5 +1,6 @@
 // PRE-Mamba network (PRE_Mamba.py): blocks, serialized pooling / unpooling, the U-Net.
 #include <algorithm>
+#include <limits>
 #include <numeric>
 
 #include "premamba/model.hpp"
@@ -18,6 +19,23 @@ torch::nn::LayerNorm layer_norm(int64_t c) {
   return torch::nn::LayerNorm(torch::nn::LayerNormOptions({c}).eps(1e-5));
 }
 }  // namespace
+
+torch::Tensor segment_max(const torch::Tensor& x, const torch::Tensor& segment, int64_t m) {
+  // Forward only for now (training adds its autograd function with the backward).
+  TORCH_CHECK(x.dim() == 2 && x.dtype() == torch::kFloat32,
+              "segment_max: x must be [n, C] float32");
+  const torch::Tensor xc = x.contiguous();
+  const int64_t n = xc.size(0), C = xc.size(1);
+  torch::Tensor out = torch::full({m, C}, -std::numeric_limits<float>::infinity(), torch::kFloat32);
+  const float* px = xc.data_ptr<float>();           // [n, C]
+  const int64_t* ps = segment.data_ptr<int64_t>();  // [n]
+  float* po = out.data_ptr<float>();                // [m, C]
+  for (int64_t i = 0; i < n; ++i) {
+    float* row = po + ps[i] * C;
+    for (int64_t c = 0; c < C; ++c) row[c] = std::max(row[c], px[i * C + c]);
+  }
+  return out;
+}
 
 const KernelMap& PointState::kernel_map() {
   if (!kmap) kmap = std::make_shared<KernelMap>(batch, grid_coord);
@@ -82,8 +100,12 @@ PointState SerializedPoolingImpl::forward(const PointState& p, OrderPermutation&
   const int64_t m = unique_codes.size(0), n = code.size(1);
   // Head of a cluster: its smallest point index (what the stable sort of the official code
   // yields, see golden/README.md).
-  torch::Tensor head = torch::full({m}, n, torch::kInt64);
-  head.scatter_reduce_(0, cluster, torch::arange(n, torch::kInt64), "amin", /*include_self=*/true);
+  torch::Tensor head = torch::full({m}, n, torch::kInt64);  // [m]
+  {
+    const int64_t* pc = cluster.data_ptr<int64_t>();
+    int64_t* ph = head.data_ptr<int64_t>();
+    for (int64_t i = n - 1; i >= 0; --i) ph[pc[i]] = i;  // smallest index wins
+  }
   PointState q;
   torch::Tensor new_code = code.index_select(1, head);  // [4, m]
   const std::vector<int64_t> pr = perm.draw();
@@ -98,10 +120,7 @@ PointState SerializedPoolingImpl::forward(const PointState& p, OrderPermutation&
   q.serial.depth = p.serial.depth - 1;
   // Features: max over cluster members of proj(feat) (bias before the max), then BN and GELU.
   const torch::Tensor projected = proj->forward(p.feat);  // [n, out]
-  torch::Tensor pooled = torch::full({m, projected.size(1)},
-                                     -std::numeric_limits<float>::infinity(), projected.options());
-  pooled =
-      pooled.scatter_reduce(0, cluster.unsqueeze(1).expand_as(projected), projected, "amax", true);
+  const torch::Tensor pooled = segment_max(projected, cluster, m);
   q.feat = torch::gelu(norm->forward(pooled));
   q.sparse_feat = q.feat;
   // Geometry of the heads; coordinates are the cluster means.

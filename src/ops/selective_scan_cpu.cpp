@@ -87,10 +87,9 @@ PREMAMBA_VECTORISE_SELECTS void softplus_row(float* __restrict dt, const float* 
   }
 }
 
-/// e[n] = exp(dt * a[n]) for n < N: the decay of the N states over one step.
-PREMAMBA_VECTORISE_SELECTS void exp_scaled(float* __restrict e, const float* __restrict a, float dt,
-                                           int64_t N) {
-  for (int64_t n = 0; n < N; ++n) e[n] = exp_approx(dt * a[n]);
+/// x[i] = exp(x[i]) for i < n, in place.
+PREMAMBA_VECTORISE_SELECTS void exp_inplace(float* __restrict x, int64_t n) {
+  for (int64_t i = 0; i < n; ++i) x[i] = exp_approx(x[i]);
 }
 
 /// y[t] *= silu(z[t]) = z / (1 + exp(-z)), for t < L.
@@ -159,19 +158,20 @@ torch::Tensor selective_scan_cpu(const torch::Tensor& u, const torch::Tensor& de
   float* pout = out.data_ptr<float>();                                                 // [Bt, D, L]
 
   // One task = one (sequence b, channel d) pair = row p = b * D + d of the [Bt * D, L] views.
-  // Pairs are independent; each runs in three passes over its row, only the middle one
-  // sequential in t:
-  //   1. dt[t] = softplus(delta[t] + bias)                       (vectorised over t)
-  //   2. h = exp(dt A) h + B_t (dt u); y[t] = C_t . h + D u       (sequential in t, vectorised
-  //                                                                over the N states)
-  //   3. y[t] *= silu(z[t])                                       (vectorised over t)
+  // Pairs are independent; each runs in passes over its row, only the recurrence sequential:
+  //   1. dt[t] = softplus(delta[t] + bias)                   (vectorised over t)
+  //   then per chunk of kChunk steps:
+  //   2. decay[t, n] = exp(dt[t] A[n])                       (vectorised over the chunk's t, n)
+  //   3. h = decay[t] h + B_t (dt u); y[t] = C_t . h + D u   (sequential in t, vectorised over n)
+  //   4. y[t] *= silu(z[t])                                  (vectorised over t)
   // Grain: enough pairs per task to amortise the scheduling.
+  constexpr int64_t kChunk = 64;
   const int64_t work_per_pair = std::max<int64_t>(1, L * N);
   const int64_t grain = std::max<int64_t>(1, at::internal::GRAIN_SIZE / work_per_pair);
   at::parallel_for(0, Bt * D, grain, [&](int64_t begin, int64_t end) {
-    std::vector<float> h(static_cast<size_t>(N));       // [N] states of the current pair
-    std::vector<float> decay(static_cast<size_t>(N));   // [N] exp(dt * A[d, n]) of the step
-    std::vector<float> dt_row(static_cast<size_t>(L));  // [L] the steps of the current pair
+    std::vector<float> h(static_cast<size_t>(N));               // [N] states of the pair
+    std::vector<float> decay(static_cast<size_t>(kChunk * N));  // [kChunk, N] of the chunk
+    std::vector<float> dt_row(static_cast<size_t>(L));          // [L] steps of the pair
     float* hp = h.data();
     float* ep = decay.data();
     float* dtp = dt_row.data();
@@ -186,6 +186,7 @@ torch::Tensor selective_scan_cpu(const torch::Tensor& u, const torch::Tensor& de
       const float skip = pD ? pD[d] : 0.f;
       float* out_row = pout + p * L;  // [L]
 
+      // 1.
       if (delta_softplus) {
         softplus_row(dtp, delta_row, bias, L);
       } else {
@@ -193,18 +194,28 @@ torch::Tensor selective_scan_cpu(const torch::Tensor& u, const torch::Tensor& de
       }
 
       std::fill(h.begin(), h.end(), 0.f);
-      for (int64_t t = 0; t < L; ++t) {
-        const float ut = u_row[t];
-        const float dt_u = dtp[t] * ut;    // the CUDA kernel forms B * (dt * u) too
-        const float* B_t = B_seq + t * N;  // [N]
-        const float* C_t = C_seq + t * N;  // [N]
-        exp_scaled(ep, A_row, dtp[t], N);
-        for (int64_t n = 0; n < N; ++n) hp[n] = ep[n] * hp[n] + B_t[n] * dt_u;
-        float y = skip * ut;
-        for (int64_t n = 0; n < N; ++n) y += C_t[n] * hp[n];
-        out_row[t] = y;
+      for (int64_t t0 = 0; t0 < L; t0 += kChunk) {
+        const int64_t T = std::min(kChunk, L - t0);
+        // 2.
+        for (int64_t i = 0; i < T; ++i)
+          for (int64_t n = 0; n < N; ++n) ep[i * N + n] = dtp[t0 + i] * A_row[n];
+        exp_inplace(ep, T * N);
+        // 3.
+        for (int64_t i = 0; i < T; ++i) {
+          const int64_t t = t0 + i;
+          const float ut = u_row[t];
+          const float dt_u = dtp[t] * ut;    // the CUDA kernel forms B * (dt * u) too
+          const float* e_t = ep + i * N;     // [N]
+          const float* B_t = B_seq + t * N;  // [N]
+          const float* C_t = C_seq + t * N;  // [N]
+          for (int64_t n = 0; n < N; ++n) hp[n] = e_t[n] * hp[n] + B_t[n] * dt_u;
+          float y = skip * ut;
+          for (int64_t n = 0; n < N; ++n) y += C_t[n] * hp[n];
+          out_row[t] = y;
+        }
       }
 
+      // 4.
       if (pz) silu_gate_row(out_row, pz + p * L, L);
     }
   });

@@ -81,6 +81,20 @@ TEST(SelectiveScan, OptionalArgumentsAndNoSoftplus) {
   }
 }
 
+TEST(SelectiveScan, ExtremeValues) {
+  // Steps past the softplus threshold and decays exp(dt A) down to underflow, gates deep in
+  // both tails of silu, large and tiny A.
+  ScanInputs s = random_inputs(2, 9, 200, 16, 5);
+  s.delta = s.delta * 30;  // about a third of the steps above 20 or below -20
+  s.z = s.z * 50;
+  s.A = s.A * torch::pow(10.f, torch::linspace(-3, 2, 16)).view({1, 16});
+  const auto ref = selective_scan_ref(s.u, s.delta, s.A, s.B, s.C, s.D, s.z, s.delta_bias);
+  const auto cpu = selective_scan(s.u, s.delta, s.A, s.B, s.C, s.D, s.z, s.delta_bias);
+  ASSERT_TRUE(torch::isfinite(cpu).all().item<bool>());
+  const double scale = std::max(1.0, ref.abs().max().item<double>());
+  EXPECT_LE(max_abs_diff(cpu, ref), 1e-5 * scale) << "max |ref| " << scale;
+}
+
 TEST(SelectiveScan, SoftplusThreshold) {
   // delta + bias > 20 passes through unchanged; with A = 0, B = 1, C = 1, u = 1 and no D/z the
   // single state accumulates h_t = sum_{s <= t} dt_s, so y_t is the running sum of the steps.

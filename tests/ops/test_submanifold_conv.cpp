@@ -2,8 +2,8 @@
 // official golden SubMConv3d output of enc0.block0 (case B).
 #include <gtest/gtest.h>
 
-#include <chrono>
 #include <functional>
+#include <memory>
 #include <random>
 #include <set>
 #include <tuple>
@@ -324,40 +324,48 @@ TEST(SubmConv, RejectsBadArgumentsNamingTheShapes) {
             std::string::npos);
 }
 
-TEST(SubmConv, GoldenEnc0Block0CpeConv) {
-  const std::string key = "enc0.block0__cpe_conv_out";
+// Official SubMConv3d outputs (enc0.block0 and dec0.block0 of case B, recorded by forward hooks).
+// Both stage-0 convolutions share one kernel map, as spconv's indice_key "stage0" does.
+TEST(SubmConv, GoldenStage0CpeConvs) {
+  struct Conv {
+    std::string part, input, output, param;
+  };
+  const std::vector<Conv> convs = {
+      {"single_stage0", "stdf_out", "enc0.block0__cpe_conv_out", "backbone.enc.enc0.block0.cpe.0"},
+      {"single_dec", "dec0.up__sparse_conv_features", "dec0.block0__cpe_conv_out",
+       "backbone.dec.dec0.block0.cpe.0"}};
   const auto& ck = synthetic_checkpoint();
-  const torch::Tensor* w = ck.find("backbone.enc.enc0.block0.cpe.0.weight");
-  const torch::Tensor* b = ck.find("backbone.enc.enc0.block0.cpe.0.bias");
-  ASSERT_NE(w, nullptr) << "checkpoint key backbone.enc.enc0.block0.cpe.0.weight";
-  ASSERT_NE(b, nullptr) << "checkpoint key backbone.enc.enc0.block0.cpe.0.bias";
-  ASSERT_EQ(w->sizes(), (std::vector<int64_t>{16, 3, 3, 3, 16}));
-  ASSERT_EQ(b->sizes(), (std::vector<int64_t>{16}));
   int checked = 0;
   for (const std::string& c : golden_cases()) {
-    const auto st = golden_arrays(c, "single_stage0");
-    if (!st.count(key)) continue;
-    const auto in = golden_arrays(c, "single_in");
-    const torch::Tensor feat = st.at("stdf_out").to(torch::kFloat32);  // [n, 16]
-    const torch::Tensor want = st.at(key);                             // [n, 16]
-    const torch::Tensor batch = in.at("batch").reshape({-1});          // [n]
-    const torch::Tensor grid = in.at("grid_coord");                    // [n, 3]
-    ASSERT_EQ(feat.size(0), grid.size(0)) << c;
-    const auto t0 = std::chrono::steady_clock::now();
-    const KernelMap km(batch, grid);
-    const auto t1 = std::chrono::steady_clock::now();
-    const torch::Tensor got = submanifold_conv3d(feat, km, *w, *b);
-    const auto t2 = std::chrono::steady_clock::now();
-    EXPECT_TRUE(all_close(got, want)) << c;
-    const torch::Tensor ref = submanifold_conv3d_ref(feat, km, *w, *b);
-    EXPECT_TRUE(all_close(ref, want)) << c << " (ref)";
-    auto us = [](auto d) { return std::chrono::duration<double, std::micro>(d).count(); };
-    std::cout << "[ golden ] " << c << ": n = " << km.size() << ", pairs = " << km.pair_count()
-              << ", max abs err cpu " << (got - want).abs().max().item<double>() << ", ref "
-              << (ref - want).abs().max().item<double>() << "; kernel map " << us(t1 - t0)
-              << " us, conv " << us(t2 - t1) << " us\n";
-    ++checked;
+    std::unique_ptr<KernelMap> km;  // built on first use, reused by the second conv
+    for (const Conv& cv : convs) {
+      const auto arrays = golden_arrays(c, cv.part);
+      if (!arrays.count(cv.output)) continue;
+      const torch::Tensor* w = ck.find(cv.param + ".weight");
+      const torch::Tensor* b = ck.find(cv.param + ".bias");
+      ASSERT_NE(w, nullptr) << "checkpoint key " << cv.param << ".weight";
+      ASSERT_NE(b, nullptr) << "checkpoint key " << cv.param << ".bias";
+      ASSERT_EQ(w->sizes(), (std::vector<int64_t>{16, 3, 3, 3, 16})) << cv.param;
+      ASSERT_EQ(b->sizes(), (std::vector<int64_t>{16})) << cv.param;
+      if (!km) {
+        const auto in = golden_arrays(c, "single_in");
+        km = std::make_unique<KernelMap>(in.at("batch").reshape({-1}),  // [n]
+                                         in.at("grid_coord"));          // [n, 3]
+      }
+      const torch::Tensor feat = arrays.at(cv.input).to(torch::kFloat32);  // [n, 16]
+      const torch::Tensor want = arrays.at(cv.output);                     // [n, 16]
+      ASSERT_EQ(feat.size(0), km->size()) << c << " " << cv.input;
+      const torch::Tensor got = submanifold_conv3d(feat, *km, *w, *b);  // [n, 16]
+      EXPECT_TRUE(all_close(got, want)) << c << " " << cv.output;
+      const torch::Tensor ref = submanifold_conv3d_ref(feat, *km, *w, *b);
+      EXPECT_TRUE(all_close(ref, want)) << c << " " << cv.output << " (ref)";
+      std::cout << "[ golden ] " << c << " " << cv.output << ": n = " << km->size()
+                << ", pairs = " << km->pair_count() << ", max abs err cpu "
+                << (got - want).abs().max().item<double>() << ", ref "
+                << (ref - want).abs().max().item<double>() << "\n";
+      ++checked;
+    }
   }
   if (golden_cases().empty()) GTEST_SKIP() << "no golden data in " << golden_dir();
-  EXPECT_GE(checked, 1) << "no golden case has " << key;
+  EXPECT_GE(checked, 1) << "no golden case has a recorded cpe_conv_out";
 }

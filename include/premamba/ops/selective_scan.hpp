@@ -4,16 +4,21 @@
 // shared by all channels (the official code passes them as [Bt, 1, N, L], i.e. one group).
 //
 // Definition, per sequence b, channel d and state n, for t = 0 .. L-1 (h_{-1} = 0):
+// clang-format off
 //
-//   dt_t   = softplus(delta[b, d, t] + delta_bias[d])        softplus(x) = log1p(exp(x)), x if x >
-//   20 h_t[n] = exp(dt_t * A[d, n]) * h_{t-1}[n] + dt_t * B[b, n, t] * u[b, d, t] y_t    = sum_n
-//   C[b, n, t] * h_t[n] + D[d] * u[b, d, t] out    = y_t * silu(z[b, d, t]) silu(z) = z / (1 +
-//   exp(-z))
+//   dt_t   = softplus(delta[b, d, t] + delta_bias[d])     softplus(x) = log1p(exp(x)); x if x > 20
+//   h_t[n] = exp(dt_t * A[d, n]) * h_{t-1}[n] + dt_t * B[b, n, t] * u[b, d, t]
+//   y_t    = sum_n C[b, n, t] * h_t[n] + D[d] * u[b, d, t]
+//   out    = y_t * silu(z[b, d, t])                        silu(z) = z / (1 + exp(-z))
+//
+// clang-format on
 //
 // Three entry points, as every op in ops/ (see ../shared/DESIGN.md):
 //   selective_scan_ref  plain loops with double accumulation: the definition, used by the tests;
-//   selective_scan_cpu  the fast CPU kernel: one fused pass per (sequence, channel) pair in
-//                       float32, parallel over the pairs;
+//   selective_scan_cpu  the fast CPU kernel: float32 like the CUDA kernel, parallel over the
+//                       (sequence, channel) pairs, the recurrence of each in one sequential
+//                       pass over L, its softplus, exponentials and SiLU vectorised (about
+//                       1 ulp, see selective_scan_cpu.cpp);
 //   selective_scan      the API boundary: validates the arguments (TORCH_CHECK) and dispatches
 //                       (CPU only for now; a `selective_scan_cuda` would sit beside the cpu one).
 // The ref and cpu functions assume validated arguments (they are called through selective_scan
@@ -27,7 +32,8 @@
 //   g_t = C_t dy_t + a_{t+1} g_{t+1}                  (dL/dh_t, g_L = 0)
 //   dC_t += h_t dy_t,  dB_t += g_t dt_t u_t,  du_t = sum_n g_t dt_t B_t + D dy_t,
 //   ddt_t = sum_n g_t (A a_t h_{t-1} + B_t u_t),  dA += g_t dt_t a_t h_{t-1},
-// then through softplus into delta and delta_bias (B and C gradients sum over channels).
+// dz_t = dout_t y_t silu'(z_t), then through softplus into delta and delta_bias (B and C
+// gradients sum over channels).
 // The ref/cpu split stays: the ref backward is the definition the fast one is tested against.
 #pragma once
 

@@ -33,9 +33,10 @@ torch::Tensor submanifold_conv3d_ref(const torch::Tensor& features,  // [n, Cin]
                                      const torch::Tensor& bias);   // [Cout] or undefined
                                                                    // -> [n, Cout]
 
-/// Fast CPU version: direct loop over output rows in parallel (at::parallel_for), weights
-/// repacked as [27, Cin, Cout], float32 accumulation in the fixed order (tap, cin). Results do
-/// not depend on the thread count.
+/// Fast CPU version: direct gather loop over output rows in parallel (at::parallel_for), weights
+/// repacked as [27, Cin, Cout], the accumulator row held in vector registers for Cout in
+/// {8, 16, 32, 64} (a generic loop otherwise), float32 accumulation in the fixed order bias,
+/// (tap, cin). Results do not depend on the thread count.
 torch::Tensor submanifold_conv3d_cpu(const torch::Tensor& features,  // [n, Cin]
                                      const KernelMap& kmap,
                                      const torch::Tensor& weight,  // [Cout, 3, 3, 3, Cin]

@@ -1,0 +1,197 @@
+// premamba derain IN OUT --model M: classify every event of a recording as rain or background
+// with PRE-Mamba and write the background (or rain, or all with labels) events.
+#include <fmt/format.h>
+
+#include <random>
+
+#include "cli/common.hpp"
+#include "premamba/checkpoint.hpp"
+#include "premamba/derain.hpp"
+
+namespace premamba::cli {
+
+namespace {
+
+struct DerainFlags {
+  InputFlags in;
+  std::string src, dst, model, emit = "background", mode = "sliding", probabilities, to = "auto";
+  std::string window = "100ms";
+  int windows = 5;
+  double threshold = 0.5;
+  uint64_t seed = 0;
+  bool quiet = false;
+};
+
+/// Streaming sink: events of classified windows go to the output (and the side file).
+struct Sink {
+  std::unique_ptr<EventWriter> out, probs;
+  std::string emit;
+  double threshold;
+  uint64_t written = 0, seen = 0;
+  // Confusion counts against the input's labels, where it has them (current-window events).
+  uint64_t rain_kept = 0, rain_removed = 0, bg_kept = 0, bg_removed = 0;
+
+  void put(const EventBuffer& ev, const std::vector<float>& prob) {
+    std::vector<uint8_t> keep(ev.size());
+    EventBuffer labelled = ev;
+    labelled.prob = prob;
+    labelled.label.resize(ev.size());
+    for (size_t i = 0; i < ev.size(); ++i) {
+      const bool rain = prob[i] > threshold;
+      labelled.label[i] = rain ? kLabelRain : kLabelBackground;
+      keep[i] = emit == "all" || (emit == "rain") == rain;
+      if (ev.has_labels() && ev.label[i] != kLabelUnknown) {
+        const bool is_rain = ev.label[i] == kLabelRain;
+        (is_rain ? (rain ? rain_removed : rain_kept) : (rain ? bg_removed : bg_kept))++;
+      }
+    }
+    seen += ev.size();
+    if (probs) probs->write(labelled);
+    EventBuffer sel = emit == "all" ? labelled : ev.select(keep);
+    if (emit != "all") sel.label.clear();  // the input's labels stay out of the output stream
+    written += sel.size();
+    out->write(sel);
+  }
+};
+
+}  // namespace
+
+void register_derain(CLI::App& app, Command& run) {
+  auto* cmd = app.add_subcommand("derain", "remove rain (or snow) events with PRE-Mamba");
+  auto f = std::make_shared<DerainFlags>();
+  cmd->add_option("IN", f->src, "input event file")->required();
+  cmd->add_option("OUT", f->dst, "output event file (format by extension, or --to)")->required();
+  cmd->add_option("--model,-m", f->model, "checkpoint (.pth), e.g. the official synthetic weights")
+      ->required();
+  f->in.add_to(*cmd);
+  cmd->add_option("--window", f->window, "window length (the model was trained on 100 ms)")
+      ->capture_default_str();
+  cmd->add_option("--windows", f->windows, "windows per sample: the current one and n-1 before it")
+      ->capture_default_str();
+  cmd->add_option(
+         "--mode", f->mode,
+         "sliding: every window is the current window of its own sample (official "
+         "evaluation); chunked: groups of n windows, each event classified once (n times cheaper)")
+      ->capture_default_str();
+  cmd->add_option("--threshold", f->threshold, "rain when the rain probability exceeds this")
+      ->capture_default_str();
+  cmd->add_option("--emit", f->emit,
+                  "background (derained stream), rain, or all (with predicted labels)")
+      ->capture_default_str();
+  cmd->add_option(
+      "--probabilities", f->probabilities,
+      "also write every event with its rain probability and predicted label (.npy/.npz/.h5/.txt)");
+  cmd->add_option("--to", f->to, "output format")->capture_default_str();
+  cmd->add_option("--seed", f->seed, "seed of the voxel picks and order permutations")
+      ->capture_default_str();
+  cmd->add_flag("-q,--quiet", f->quiet, "no progress line");
+  cmd->callback([f, &run] {
+    run = [f] {
+      if (f->emit != "background" && f->emit != "rain" && f->emit != "all")
+        throw std::invalid_argument("--emit '" + f->emit + "' (expected background, rain or all)");
+      if (f->mode != "sliding" && f->mode != "chunked")
+        throw std::invalid_argument("--mode '" + f->mode + "' (expected sliding or chunked)");
+      if (f->windows < 1 || f->windows > 64)
+        throw std::invalid_argument("--windows must be in 1..64");
+      const int64_t window_us = parse_duration_us(f->window);
+      const Checkpoint ck = load_checkpoint(f->model);
+      PreMamba model;
+      load_into(*model, ck);
+      model->eval();
+      torch::NoGradGuard no_grad;
+
+      auto reader = open_reader(f->src, f->in.options());
+      Geometry g = reader->info().geometry;
+      WriteOptions wo;
+      wo.format = parse_format(f->to);
+      Sink sink;
+      sink.emit = f->emit;
+      sink.threshold = f->threshold;
+      std::mt19937_64 rng(f->seed);
+      OrderPermutation perm;
+      perm.rng = &rng;
+      TestProtocolOptions topt;
+      Windower windower(window_us);
+      SampleBuilder builder(f->windows);
+      std::vector<Window> group;  // chunked mode
+      Progress prog("deraining", stderr_is_terminal() && !f->quiet);
+      uint64_t done = 0;
+
+      auto open_outputs = [&](const Geometry& geom) {
+        if (sink.out) return;
+        sink.out = open_writer(f->dst, geom, wo);
+        if (!f->probabilities.empty()) sink.probs = open_writer(f->probabilities, geom, {});
+      };
+      auto classify_sliding = [&](Window w) {
+        EventBuffer current = w.events;
+        const Sample s = builder.push(std::move(w));
+        const SamplePrediction pr = predict_sample(model, s, topt, rng, perm);
+        // The current window's events are the first points of the sample, in order.
+        std::vector<float> prob(pr.rain_probability.begin(),
+                                pr.rain_probability.begin() + long(current.size()));
+        sink.put(current, prob);
+      };
+      auto classify_group = [&]() {
+        if (group.empty()) return;
+        std::vector<const Window*> ws;
+        for (auto it = group.rbegin(); it != group.rend(); ++it)
+          ws.push_back(&*it);  // newest first
+        const Sample s = make_sample(ws);
+        const SamplePrediction pr = predict_sample(model, s, topt, rng, perm);
+        for (const Window& w : group) {  // oldest first: tn = group.size() - 1 - position
+          const size_t tn = size_t(&w - &group.front());
+          const size_t k = group.size() - 1 - tn;
+          std::vector<float> prob(pr.rain_probability.begin() + s.offsets[k],
+                                  pr.rain_probability.begin() + s.offsets[k + 1]);
+          sink.put(w.events, prob);
+        }
+        group.clear();
+      };
+      auto drain = [&]() {
+        Window w;
+        while (windower.pop(w)) {
+          if (!w.events.geometry.known()) w.events.geometry = g;
+          done += w.events.size();
+          if (f->mode == "sliding") {
+            classify_sliding(std::move(w));
+          } else {
+            group.push_back(std::move(w));
+            if (int(group.size()) == f->windows) classify_group();
+          }
+          prog.update(done, reader->progress());
+        }
+      };
+      EventBuffer chunk;
+      while (reader->read_chunk(chunk, size_t(1) << 18)) {
+        if (!g.known()) g = chunk.geometry_or_extent();  // formats without geometry
+        open_outputs(g);
+        windower.push(chunk);
+        drain();
+      }
+      windower.finish();
+      open_outputs(g.known() ? g : Geometry{1, 1});
+      drain();
+      classify_group();
+      sink.out->close();
+      if (sink.probs) sink.probs->close();
+      prog.done(done);
+      if (!f->quiet) {
+        fmt::print("{} events in, {} events out ({} emitted) -> {}\n", sink.seen, sink.written,
+                   f->emit, f->dst);
+        const uint64_t bg = sink.bg_kept + sink.bg_removed,
+                       rain = sink.rain_kept + sink.rain_removed;
+        if (bg + rain) {
+          const double sr = bg ? double(sink.bg_kept) / double(bg) : 0,
+                       nr = rain ? double(sink.rain_removed) / double(rain) : 0;
+          fmt::print(
+              "labels in the input: SR {:.4f} (background kept), NR {:.4f} (rain removed), DA "
+              "{:.4f}\n",
+              sr, nr, 0.5 * (sr + nr));
+        }
+      }
+      return 0;
+    };
+  });
+}
+
+}  // namespace premamba::cli

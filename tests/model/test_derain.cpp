@@ -1,0 +1,118 @@
+// The test protocol on awkward inputs (one event, one window, empty windows), determinism, and
+// `premamba derain` end to end on a small generated recording.
+#include <sys/wait.h>
+
+#include <cstdio>
+
+#include "golden_support.hpp"
+#include "premamba/derain.hpp"
+#include "premamba/io.hpp"
+#include "premamba/toy_scene.hpp"
+
+using namespace premamba;
+using namespace premamba::testing;
+
+namespace {
+PreMamba& model() {
+  static PreMamba m = [] {
+    PreMamba x;
+    load_into(*x, synthetic_checkpoint());
+    x->eval();
+    return x;
+  }();
+  return m;
+}
+SamplePrediction predict(const Sample& s, uint64_t seed = 0) {
+  std::mt19937_64 rng(seed);
+  OrderPermutation perm;
+  perm.rng = &rng;
+  return predict_sample(model(), s, {}, rng, perm);
+}
+void expect_valid(const SamplePrediction& p, size_t n) {
+  ASSERT_EQ(p.rain_probability.size(), n);
+  for (float v : p.rain_probability) {
+    EXPECT_GE(v, 0.0f);
+    EXPECT_LE(v, 1.0f);
+  }
+}
+EventBuffer scene(int64_t us, uint64_t seed) {
+  ToySceneOptions o;
+  o.geometry = {64, 48};
+  o.duration_us = us;
+  o.seed = seed;
+  o.rain_drops_per_s = 300;
+  return toy_rain_scene(o);
+}
+}  // namespace
+
+TEST(Derain, OneEventOneWindowAndEmptyWindowsWork) {
+  EventBuffer one;
+  one.geometry = {64, 48};
+  one.push_back(10, 10, 5, 1);
+  expect_valid(predict(SampleBuilder(5).push(split_windows(one)[0])), 5);  // 1 event x 5 windows
+
+  const EventBuffer ev = scene(100000, 3);
+  const auto ws = split_windows(ev, 100000);
+  ASSERT_EQ(ws.size(), 1u);
+  const Sample single = SampleBuilder(1).push(ws[0]);  // one window only
+  expect_valid(predict(single), single.size());
+
+  // Windows 1 and 2 empty: a gap in the recording.
+  EventBuffer gap = scene(100000, 4);
+  const EventBuffer late = scene(100000, 5);
+  for (size_t i = 0; i < late.size(); ++i)
+    gap.push_back(late.x[i], late.y[i], late.t[i] + 300000, late.p[i]);
+  gap.label.clear();
+  SampleBuilder b(5);
+  Sample last;
+  for (auto& w : split_windows(gap, 100000)) last = b.push(w);
+  EXPECT_EQ(last.offsets[2] - last.offsets[1], 0);  // tn = 1 empty
+  expect_valid(predict(last), last.size());
+}
+
+TEST(Derain, DeterministicForASeed) {
+  const auto ws = split_windows(scene(200000, 6), 100000);
+  SampleBuilder b(2);
+  b.push(ws[0]);
+  const Sample s = b.push(ws[1]);
+  const auto a = predict(s, 7), c = predict(s, 7);
+  EXPECT_EQ(a.rain_probability, c.rain_probability);
+  EXPECT_GE(a.fragments, 1);
+}
+
+TEST(Derain, CommandPartitionsTheStream) {
+  TempDir dir;
+  const EventBuffer ev = scene(300000, 8);
+  write_events(dir.file("in.raw"), ev);
+  const std::string w = shared_dir() + "/weights/premamba_synthetic_official.pth";
+  auto run = [&](const std::string& args) {
+    const std::string cmd = std::string(PREMAMBA_CLI) + " --threads 2 derain -q " +
+                            dir.file("in.raw") + " " + args + " --model " + w +
+                            " --mode chunked --windows 3 > /dev/null 2>&1";
+    const int st = std::system(cmd.c_str());
+    return WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+  };
+  ASSERT_EQ(run(dir.file("bg.raw")), 0);
+  ASSERT_EQ(run(dir.file("rain.raw") + " --emit rain"), 0);
+  ASSERT_EQ(run(dir.file("all.npz") + " --emit all --probabilities " + dir.file("p.npy")), 0);
+  const EventBuffer bg = read_events(dir.file("bg.raw")), rain = read_events(dir.file("rain.raw"));
+  const EventBuffer all = read_events(dir.file("all.npz")), probs = read_events(dir.file("p.npy"));
+  EXPECT_EQ(bg.size() + rain.size(), ev.size());
+  ASSERT_EQ(all.size(), ev.size());
+  ASSERT_EQ(probs.prob.size(), ev.size());
+  size_t predicted_rain = 0;
+  for (size_t i = 0; i < all.size(); ++i) {
+    predicted_rain += all.label[i] == kLabelRain;
+    EXPECT_EQ(all.label[i] == kLabelRain, probs.prob[i] > 0.5f) << i;
+  }
+  EXPECT_EQ(predicted_rain, rain.size());
+  // Same seed, same result.
+  ASSERT_EQ(run(dir.file("bg2.raw")), 0);
+  expect_same_events(read_events(dir.file("bg2.raw")), bg);
+  // A missing checkpoint is a clear error, no output.
+  const std::string cmd = std::string(PREMAMBA_CLI) + " derain -q " + dir.file("in.raw") + " " +
+                          dir.file("x.raw") + " --model " + dir.file("none.pth") +
+                          " > /dev/null 2>&1";
+  EXPECT_NE(std::system(cmd.c_str()), 0);
+  EXPECT_FALSE(std::filesystem::exists(dir.file("x.raw")));
+}
