@@ -42,6 +42,18 @@ struct PointState {
   const KernelMap& kernel_map();
 };
 
+/// Wall time per stage kind, accumulated while `enabled` (premamba derain --profile and the
+/// benchmarks report it). Not thread-safe: one model forward at a time.
+struct StageProfile {
+  bool enabled = false;
+  double voxelise = 0, serialise = 0, kernel_map = 0, stdf = 0, cpe = 0, mssm = 0, mlp = 0, pool = 0,
+         unpool = 0, head = 0;
+  double total() const {
+    return voxelise + serialise + kernel_map + stdf + cpe + mssm + mlp + pool + unpool + head;
+  }
+};
+StageProfile& stage_profile();
+
 /// Elementwise max of the rows of x [n, C] per segment id [n] (int64, < m): [m, C]
 /// (torch_scatter.segment_csr 'max' of the official pooling).
 torch::Tensor segment_max(const torch::Tensor& x, const torch::Tensor& segment, int64_t m);

@@ -12,9 +12,10 @@
 // a local term (conv1d_single_adapt_up/down) that are brought back to multi order.
 //
 // Modules and parameter names mirror the official tree, so
-// `load_into(block, ck, "backbone.enc.enc0.block0.attn.")` loads the 20 tensors
-// mamba.{norm, in_proj, conv1d, conv1d_single, x_proj, dt_proj, out_proj, in_proj_single,
-// conv1d_single_adapt_up, conv1d_single_adapt_down}.{weight, bias}, mamba.A_log and mamba.D.
+// `load_into(block, ck, "backbone.enc.enc0.block0.attn.")` loads its 18 tensors: mamba.A_log,
+// mamba.D, mamba.{norm, conv1d, conv1d_single, dt_proj, conv1d_single_adapt_up,
+// conv1d_single_adapt_down}.{weight, bias} and mamba.{in_proj, x_proj, out_proj,
+// in_proj_single}.weight (no biases).
 //
 // Inference only for now: the selective scan (ops/selective_scan.hpp) has no autograd yet, so
 // gradients stop there.

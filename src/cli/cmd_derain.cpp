@@ -2,6 +2,7 @@
 // with PRE-Mamba and write the background (or rain, or all with labels) events.
 #include <fmt/format.h>
 
+#include <chrono>
 #include <random>
 
 #include "cli/common.hpp"
@@ -19,7 +20,7 @@ struct DerainFlags {
   int windows = 5;
   double threshold = 0.5;
   uint64_t seed = 0;
-  bool quiet = false;
+  bool quiet = false, profile = false;
 };
 
 /// Streaming sink: events of classified windows go to the output (and the side file).
@@ -85,6 +86,7 @@ void register_derain(CLI::App& app, Command& run) {
   cmd->add_option("--seed", f->seed, "seed of the voxel picks and order permutations")
       ->capture_default_str();
   cmd->add_flag("-q,--quiet", f->quiet, "no progress line");
+  cmd->add_flag("--profile", f->profile, "print the time spent per stage");
   cmd->callback([f, &run] {
     run = [f] {
       if (f->emit != "background" && f->emit != "rain" && f->emit != "all")
@@ -94,6 +96,9 @@ void register_derain(CLI::App& app, Command& run) {
       if (f->windows < 1 || f->windows > 64)
         throw std::invalid_argument("--windows must be in 1..64");
       const int64_t window_us = parse_duration_us(f->window);
+      stage_profile() = StageProfile{};
+      stage_profile().enabled = f->profile;
+      const auto t_start = std::chrono::steady_clock::now();
       const Checkpoint ck = load_checkpoint(f->model);
       PreMamba model;
       load_into(*model, ck);
@@ -175,6 +180,14 @@ void register_derain(CLI::App& app, Command& run) {
       sink.out->close();
       if (sink.probs) sink.probs->close();
       prog.done(done);
+      const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
+      if (f->profile) {
+        const StageProfile& sp = stage_profile();
+        fmt::print("time {:.2f} s, {:.0f} events/s; per stage (s): voxelise {:.2f}, serialise {:.2f}, kernel map {:.2f}, "
+                   "STDF {:.2f}, cpe (sparse conv) {:.2f}, MS3M {:.2f}, MLP {:.2f}, pool {:.2f}, unpool {:.2f}, head {:.2f}\n",
+                   wall, double(sink.seen) / wall, sp.voxelise, sp.serialise, sp.kernel_map, sp.stdf, sp.cpe, sp.mssm,
+                   sp.mlp, sp.pool, sp.unpool, sp.head);
+      }
       if (!f->quiet) {
         fmt::print("{} events in, {} events out ({} emitted) -> {}\n", sink.seen, sink.written,
                    f->emit, f->dst);

@@ -1,5 +1,6 @@
 // PRE-Mamba network (PRE_Mamba.py): blocks, serialized pooling / unpooling, the U-Net.
 #include <algorithm>
+#include <chrono>
 #include <limits>
 #include <numeric>
 
@@ -8,7 +9,27 @@
 
 namespace premamba {
 
+StageProfile& stage_profile() {
+  static StageProfile p;
+  return p;
+}
+
 namespace {
+/// Adds the wall time of its scope to one StageProfile field when profiling is on.
+class StageTimer {
+ public:
+  explicit StageTimer(double StageProfile::*field) : field_(field) {
+    if (stage_profile().enabled) start_ = std::chrono::steady_clock::now();
+  }
+  ~StageTimer() {
+    if (stage_profile().enabled)
+      stage_profile().*field_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
+  }
+
+ private:
+  double StageProfile::*field_;
+  std::chrono::steady_clock::time_point start_;
+};
 std::shared_ptr<torch::nn::Module> container(torch::nn::Module& parent, const std::string& name) {
   return parent.register_module(name, std::make_shared<torch::nn::Module>());
 }
@@ -38,6 +59,7 @@ torch::Tensor segment_max(const torch::Tensor& x, const torch::Tensor& segment, 
 }
 
 const KernelMap& PointState::kernel_map() {
+  StageTimer timer(&StageProfile::kernel_map);
   if (!kmap) kmap = std::make_shared<KernelMap>(batch, grid_coord);
   return *kmap;
 }
@@ -65,13 +87,22 @@ BlockImpl::BlockImpl(int64_t c, int64_t order, int64_t gather_num) : order_index
 }
 
 void BlockImpl::forward(PointState& p) {
-  // cpe: positional encoding by the submanifold conv over sparse_conv_feat (PRE_Mamba.py:283-289).
-  torch::Tensor x =
-      p.feat +
-      cpe_norm->forward(cpe_linear->forward(cpe_conv->forward(p.sparse_feat, p.kernel_map())));
-  const int64_t k = order_index % p.serial.order.size(0);
-  x = x + attn->forward(norm1->forward(x), p.serial.order[k], p.serial.inverse[k], p.bt, p.offset);
-  x = x + fc2->forward(torch::gelu(fc1->forward(norm2->forward(x))));
+  const KernelMap& kmap = p.kernel_map();  // built once per stage, reused by its blocks
+  torch::Tensor x;
+  {
+    // cpe: positional encoding by the submanifold conv over sparse_conv_feat (PRE_Mamba.py:283-289).
+    StageTimer timer(&StageProfile::cpe);
+    x = p.feat + cpe_norm->forward(cpe_linear->forward(cpe_conv->forward(p.sparse_feat, kmap)));
+  }
+  {
+    StageTimer timer(&StageProfile::mssm);
+    const int64_t k = order_index % p.serial.order.size(0);
+    x = x + attn->forward(norm1->forward(x), p.serial.order[k], p.serial.inverse[k], p.bt, p.offset);
+  }
+  {
+    StageTimer timer(&StageProfile::mlp);
+    x = x + fc2->forward(torch::gelu(fc1->forward(norm2->forward(x))));
+  }
   p.feat = x;
   p.sparse_feat = x;
 }
@@ -182,8 +213,14 @@ torch::Tensor PreMambaImpl::forward(const torch::Tensor& feat, const torch::Tens
   p.tn = tn.flatten().to(torch::kInt64);
   p.bt = window_major_index(p.tn, p.batch);
   p.coord = feat.slice(1, 0, 3);
-  p.serial = serialize(p.grid_coord, p.batch, default_curve_orders());
-  p.feat = embedding->forward(feat, p.serial.order[0], p.offset);
+  {
+    StageTimer timer(&StageProfile::serialise);
+    p.serial = serialize(p.grid_coord, p.batch, default_curve_orders());
+  }
+  {
+    StageTimer timer(&StageProfile::stdf);
+    p.feat = embedding->forward(feat, p.serial.order[0], p.offset);
+  }
   p.sparse_feat = p.feat;
   if (trace) trace->stdf_out = p.feat;
   for (auto& b : enc0) {
@@ -192,7 +229,11 @@ torch::Tensor PreMambaImpl::forward(const torch::Tensor& feat, const torch::Tens
   }
   if (trace) trace->enc0_out = p.feat;
   torch::Tensor cluster;
-  PointState q = down->forward(p, perm, cluster);
+  PointState q;
+  {
+    StageTimer timer(&StageProfile::pool);
+    q = down->forward(p, perm, cluster);
+  }
   if (trace) {
     trace->pooled_feat = q.feat;
     trace->order_perm = down->perm_used;
@@ -206,7 +247,10 @@ torch::Tensor PreMambaImpl::forward(const torch::Tensor& feat, const torch::Tens
     trace->enc1_out = q.feat;
     trace->stage1 = q;
   }
-  up->forward(p, q, cluster);
+  {
+    StageTimer timer(&StageProfile::unpool);
+    up->forward(p, q, cluster);
+  }
   if (trace) {
     trace->unpool_feat = p.feat;
     trace->unpool_sparse = p.sparse_feat;
@@ -216,6 +260,7 @@ torch::Tensor PreMambaImpl::forward(const torch::Tensor& feat, const torch::Tens
     if (trace) trace->block_out.push_back(p.feat);
   }
   if (trace) trace->dec0_out = p.feat;
+  StageTimer timer(&StageProfile::head);
   return seg_head->forward(p.feat);
 }
 

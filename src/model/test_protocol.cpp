@@ -1,5 +1,7 @@
 #include "premamba/derain.hpp"
 
+#include <chrono>
+
 namespace premamba {
 
 torch::Tensor run_fragments(PreMamba& model, const torch::Tensor& coord, const torch::Tensor& p,
@@ -45,10 +47,13 @@ SamplePrediction predict_sample(PreMamba& model, const Sample& s, const TestProt
       torch::from_blob(const_cast<uint8_t*>(s.p.data()), {n}, torch::kUInt8).clone();
   const torch::Tensor tn =
       torch::from_blob(const_cast<int32_t*>(s.tn.data()), {n}, torch::kInt32).to(torch::kInt64);
+  const auto t0 = std::chrono::steady_clock::now();
   const VoxelCells pre = voxel_cells(coord, opt.presample_grid);
   const torch::Tensor kept = grid_sample_train(pre, rng);  // [m] event rows, cell order
   const VoxelCells cells = voxel_cells(coord.index_select(0, kept), opt.grid_size);
   const auto fragments = grid_sample_test(cells);
+  if (stage_profile().enabled)
+    stage_profile().voxelise += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const torch::Tensor prob_sum = run_fragments(model, coord, p, tn, kept, fragments, opt, perm);
   // Every event takes the result of its pre-sample cell (the kept point of cell c is point c).
   const torch::Tensor per_event = prob_sum.index_select(0, pre.inverse);  // [n, 2]

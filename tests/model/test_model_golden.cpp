@@ -66,3 +66,61 @@ TEST(ModelGolden, SinglePassEndToEnd) {
     EXPECT_TRUE(all_close(logits, dec.at("seg_logits"))) << "logits";
   }
 }
+
+namespace {
+/// A stage's PointState from golden arrays (geometry only; features are set per test).
+PointState stage_state(const torch::Tensor& grid, const torch::Tensor& batch, const torch::Tensor& tn,
+                       const torch::Tensor& code, const torch::Tensor& order) {
+  PointState p;
+  p.grid_coord = grid.to(torch::kInt64);
+  p.batch = batch.to(torch::kInt64);
+  p.tn = tn.flatten().to(torch::kInt64);
+  p.bt = window_major_index(p.tn, p.batch);
+  p.offset = torch::bincount(p.batch).cumsum(0);
+  p.serial.code = code.to(torch::kInt64);
+  p.serial.order = order.to(torch::kInt64);
+  p.serial.inverse = torch::empty_like(p.serial.order);
+  for (int64_t r = 0; r < p.serial.order.size(0); ++r)
+    p.serial.inverse[r].index_put_({p.serial.order[r]}, torch::arange(p.serial.order.size(1)));
+  return p;
+}
+}  // namespace
+
+// Each block fed the golden input of its stage (the previous block's golden output), so that an
+// error is pinned to one block instead of accumulating through the network.
+TEST(ModelGolden, EveryBlockFedTheGoldenInputOfItsStage) {
+  torch::NoGradGuard no_grad;
+  PreMamba model = official_model();
+  for (const auto& c : golden_cases()) {
+    SCOPED_TRACE(c);
+    const auto in = golden_arrays(c, "single_in");
+    const auto s0 = golden_arrays(c, "single_stage0");
+    const auto s1 = golden_arrays(c, "single_stage1");
+    const auto dec = golden_arrays(c, "single_dec");
+    PointState p0 = stage_state(in.at("grid_coord"), in.at("batch"), in.at("tn"), in.at("serialized_code"),
+                                in.at("serialized_order"));
+    auto run_block = [&](Block& b, PointState& p, const torch::Tensor& feat, const torch::Tensor& sparse,
+                         const torch::Tensor& want, const std::string& name) {
+      p.feat = feat;
+      p.sparse_feat = sparse;
+      b->forward(p);
+      EXPECT_TRUE(all_close(p.feat, want)) << name;
+    };
+    run_block(model->enc0[0], p0, s0.at("stdf_out"), s0.at("stdf_out"), s0.at("enc0.block0__out"), "enc0.block0");
+    run_block(model->enc0[1], p0, s0.at("enc0.block0__out"), s0.at("enc0.block0__out"), s0.at("enc0.block1__out"),
+              "enc0.block1");
+    PointState p1 = stage_state(s1.at("enc1.down__grid_coord"), s1.at("enc1.down__batch"), s1.at("enc1.down__tn"),
+                                s1.at("enc1.down__serialized_code"), s1.at("enc1.down__serialized_order"));
+    torch::Tensor prev = s1.at("enc1.down__feat");
+    for (int i = 0; i < 4; ++i) {
+      const torch::Tensor want = s1.at("enc1.block" + std::to_string(i) + "__out");
+      run_block(model->enc1[size_t(i)], p1, prev, prev, want, "enc1.block" + std::to_string(i));
+      prev = want;
+    }
+    run_block(model->dec0[0], p0, dec.at("dec0.up__feat"), dec.at("dec0.up__sparse_conv_features"),
+              dec.at("dec0.block0__out"), "dec0.block0");
+    run_block(model->dec0[1], p0, dec.at("dec0.block0__out"), dec.at("dec0.block0__out"), dec.at("dec0.block1__out"),
+              "dec0.block1");
+    EXPECT_TRUE(all_close(model->seg_head->forward(dec.at("dec0.block1__out")), dec.at("seg_logits"))) << "head";
+  }
+}
