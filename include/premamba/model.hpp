@@ -46,8 +46,8 @@ struct PointState {
 /// benchmarks report it). Not thread-safe: one model forward at a time.
 struct StageProfile {
   bool enabled = false;
-  double voxelise = 0, serialise = 0, kernel_map = 0, stdf = 0, cpe = 0, mssm = 0, mlp = 0, pool = 0,
-         unpool = 0, head = 0;
+  double voxelise = 0, serialise = 0, kernel_map = 0, stdf = 0, cpe = 0, mssm = 0, mlp = 0,
+         pool = 0, unpool = 0, head = 0;
   double total() const {
     return voxelise + serialise + kernel_map + stdf + cpe + mssm + mlp + pool + unpool + head;
   }

@@ -29,7 +29,7 @@ int64_t Checkpoint::parameter_count() const {
 
 void load_into(torch::nn::Module& module, const Checkpoint& ck, const std::string& prefix,
                bool strict) {
-  std::vector<std::string> missing, misshaped, unexpected;
+  std::vector<std::string> missing, misshaped, unexpected, wrong_dtype;
   std::set<std::string> used;
   torch::NoGradGuard no_grad;
   auto copy = [&](const std::string& name, torch::Tensor& dst) {
@@ -46,14 +46,19 @@ void load_into(torch::nn::Module& module, const Checkpoint& ck, const std::strin
       misshaped.push_back(os.str());
       return;
     }
+    if (src->scalar_type() != dst.scalar_type()) {
+      wrong_dtype.push_back(key + " (checkpoint " + std::string(c10::toString(src->scalar_type())) +
+                            ", model " + std::string(c10::toString(dst.scalar_type())) + ")");
+      return;
+    }
     dst.copy_(*src);
   };
   for (auto& p : module.named_parameters(true)) copy(p.key(), p.value());
   for (auto& b : module.named_buffers(true)) copy(b.key(), b.value());
   for (const auto& kv : ck.state_dict)
     if (kv.first.rfind(prefix, 0) == 0 && !used.count(kv.first)) unexpected.push_back(kv.first);
-  if (!strict && misshaped.empty()) return;
-  if (missing.empty() && misshaped.empty() && unexpected.empty()) return;
+  if (!strict && misshaped.empty() && wrong_dtype.empty()) return;
+  if (missing.empty() && misshaped.empty() && unexpected.empty() && wrong_dtype.empty()) return;
   std::string msg = ck.path + ": checkpoint does not fit the model (prefix '" + prefix + "'):";
   auto list = [&](const char* what, const std::vector<std::string>& v) {
     if (v.empty()) return;
@@ -64,6 +69,7 @@ void load_into(torch::nn::Module& module, const Checkpoint& ck, const std::strin
   list("missing", missing);
   list("unexpected", unexpected);
   list("mis-shaped", misshaped);
+  list("of the wrong dtype", wrong_dtype);
   throw std::invalid_argument(msg);
 }
 

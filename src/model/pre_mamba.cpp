@@ -23,7 +23,8 @@ class StageTimer {
   }
   ~StageTimer() {
     if (stage_profile().enabled)
-      stage_profile().*field_ += std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
+      stage_profile().*field_ +=
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
   }
 
  private:
@@ -90,14 +91,16 @@ void BlockImpl::forward(PointState& p) {
   const KernelMap& kmap = p.kernel_map();  // built once per stage, reused by its blocks
   torch::Tensor x;
   {
-    // cpe: positional encoding by the submanifold conv over sparse_conv_feat (PRE_Mamba.py:283-289).
+    // cpe: positional encoding by the submanifold conv over sparse_conv_feat
+    // (PRE_Mamba.py:283-289).
     StageTimer timer(&StageProfile::cpe);
     x = p.feat + cpe_norm->forward(cpe_linear->forward(cpe_conv->forward(p.sparse_feat, kmap)));
   }
   {
     StageTimer timer(&StageProfile::mssm);
     const int64_t k = order_index % p.serial.order.size(0);
-    x = x + attn->forward(norm1->forward(x), p.serial.order[k], p.serial.inverse[k], p.bt, p.offset);
+    x = x +
+        attn->forward(norm1->forward(x), p.serial.order[k], p.serial.inverse[k], p.bt, p.offset);
   }
   {
     StageTimer timer(&StageProfile::mlp);

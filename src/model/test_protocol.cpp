@@ -53,7 +53,8 @@ SamplePrediction predict_sample(PreMamba& model, const Sample& s, const TestProt
   const VoxelCells cells = voxel_cells(coord.index_select(0, kept), opt.grid_size);
   const auto fragments = grid_sample_test(cells);
   if (stage_profile().enabled)
-    stage_profile().voxelise += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    stage_profile().voxelise +=
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const torch::Tensor prob_sum = run_fragments(model, coord, p, tn, kept, fragments, opt, perm);
   // Every event takes the result of its pre-sample cell (the kept point of cell c is point c).
   const torch::Tensor per_event = prob_sum.index_select(0, pre.inverse);  // [n, 2]

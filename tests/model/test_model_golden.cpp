@@ -69,8 +69,9 @@ TEST(ModelGolden, SinglePassEndToEnd) {
 
 namespace {
 /// A stage's PointState from golden arrays (geometry only; features are set per test).
-PointState stage_state(const torch::Tensor& grid, const torch::Tensor& batch, const torch::Tensor& tn,
-                       const torch::Tensor& code, const torch::Tensor& order) {
+PointState stage_state(const torch::Tensor& grid, const torch::Tensor& batch,
+                       const torch::Tensor& tn, const torch::Tensor& code,
+                       const torch::Tensor& order) {
   PointState p;
   p.grid_coord = grid.to(torch::kInt64);
   p.batch = batch.to(torch::kInt64);
@@ -97,20 +98,23 @@ TEST(ModelGolden, EveryBlockFedTheGoldenInputOfItsStage) {
     const auto s0 = golden_arrays(c, "single_stage0");
     const auto s1 = golden_arrays(c, "single_stage1");
     const auto dec = golden_arrays(c, "single_dec");
-    PointState p0 = stage_state(in.at("grid_coord"), in.at("batch"), in.at("tn"), in.at("serialized_code"),
-                                in.at("serialized_order"));
-    auto run_block = [&](Block& b, PointState& p, const torch::Tensor& feat, const torch::Tensor& sparse,
-                         const torch::Tensor& want, const std::string& name) {
+    PointState p0 = stage_state(in.at("grid_coord"), in.at("batch"), in.at("tn"),
+                                in.at("serialized_code"), in.at("serialized_order"));
+    auto run_block = [&](Block& b, PointState& p, const torch::Tensor& feat,
+                         const torch::Tensor& sparse, const torch::Tensor& want,
+                         const std::string& name) {
       p.feat = feat;
       p.sparse_feat = sparse;
       b->forward(p);
       EXPECT_TRUE(all_close(p.feat, want)) << name;
     };
-    run_block(model->enc0[0], p0, s0.at("stdf_out"), s0.at("stdf_out"), s0.at("enc0.block0__out"), "enc0.block0");
-    run_block(model->enc0[1], p0, s0.at("enc0.block0__out"), s0.at("enc0.block0__out"), s0.at("enc0.block1__out"),
-              "enc0.block1");
-    PointState p1 = stage_state(s1.at("enc1.down__grid_coord"), s1.at("enc1.down__batch"), s1.at("enc1.down__tn"),
-                                s1.at("enc1.down__serialized_code"), s1.at("enc1.down__serialized_order"));
+    run_block(model->enc0[0], p0, s0.at("stdf_out"), s0.at("stdf_out"), s0.at("enc0.block0__out"),
+              "enc0.block0");
+    run_block(model->enc0[1], p0, s0.at("enc0.block0__out"), s0.at("enc0.block0__out"),
+              s0.at("enc0.block1__out"), "enc0.block1");
+    PointState p1 = stage_state(s1.at("enc1.down__grid_coord"), s1.at("enc1.down__batch"),
+                                s1.at("enc1.down__tn"), s1.at("enc1.down__serialized_code"),
+                                s1.at("enc1.down__serialized_order"));
     torch::Tensor prev = s1.at("enc1.down__feat");
     for (int i = 0; i < 4; ++i) {
       const torch::Tensor want = s1.at("enc1.block" + std::to_string(i) + "__out");
@@ -119,8 +123,10 @@ TEST(ModelGolden, EveryBlockFedTheGoldenInputOfItsStage) {
     }
     run_block(model->dec0[0], p0, dec.at("dec0.up__feat"), dec.at("dec0.up__sparse_conv_features"),
               dec.at("dec0.block0__out"), "dec0.block0");
-    run_block(model->dec0[1], p0, dec.at("dec0.block0__out"), dec.at("dec0.block0__out"), dec.at("dec0.block1__out"),
-              "dec0.block1");
-    EXPECT_TRUE(all_close(model->seg_head->forward(dec.at("dec0.block1__out")), dec.at("seg_logits"))) << "head";
+    run_block(model->dec0[1], p0, dec.at("dec0.block0__out"), dec.at("dec0.block0__out"),
+              dec.at("dec0.block1__out"), "dec0.block1");
+    EXPECT_TRUE(
+        all_close(model->seg_head->forward(dec.at("dec0.block1__out")), dec.at("seg_logits")))
+        << "head";
   }
 }

@@ -33,6 +33,16 @@ TEST(Checkpoint, StrictLoadingListsWhatDoesNotFit) {
               std::string::npos)
         << m;
   }
+  StdfEmbedding doubled(16);
+  doubled->to(torch::kFloat64);  // checkpoint tensors are float32
+  try {
+    load_into(*doubled, synthetic_checkpoint(), "backbone.embedding.");
+    FAIL() << "expected an error";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("of the wrong dtype"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("checkpoint Float, model Double"), std::string::npos)
+        << e.what();
+  }
   StdfEmbedding ok(16);
   try {
     load_into(*ok, synthetic_checkpoint(),
