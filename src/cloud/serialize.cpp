@@ -54,7 +54,7 @@ uint64_t hilbert_key(uint64_t x, uint64_t y, uint64_t t, int depth) {
       const uint8_t m = g[d][j];
       for (int k = j + 1; k < depth; ++k) g[0][k] ^= m;
       for (int k = j + 1; k < depth; ++k) {
-        const uint8_t f = uint8_t(!m & (g[0][k] ^ g[d][k]));
+        const uint8_t f = uint8_t((m ^ 1) & (g[0][k] ^ g[d][k]));  // m is 0 or 1
         g[d][k] ^= f;
         g[0][k] ^= f;
       }

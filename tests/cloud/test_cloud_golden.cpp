@@ -36,8 +36,11 @@ TEST(CloudGolden, GridCoordinatesHashOrderAndSerialisation) {
     const torch::Tensor h = fnv_hash(want_grid);
     const uint64_t* ph = reinterpret_cast<const uint64_t*>(h.data_ptr<int64_t>());
     const int64_t* pb = batch.data_ptr<int64_t>();
-    for (int64_t i = 1; i < h.size(0); ++i)
-      if (pb[i] == pb[i - 1]) ASSERT_LT(ph[i - 1], ph[i]) << "point " << i;
+    for (int64_t i = 1; i < h.size(0); ++i) {
+      if (pb[i] == pb[i - 1]) {
+        ASSERT_LT(ph[i - 1], ph[i]) << "point " << i;
+      }
+    }
 
     const Serialization s = serialize(want_grid, batch, default_curve_orders());
     EXPECT_EQ(s.depth, g.at("serialized_depth").item<int64_t>());

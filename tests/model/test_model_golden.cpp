@@ -7,6 +7,16 @@ using namespace premamba;
 using namespace premamba::testing;
 
 namespace {
+/// The golden arrays of one case's single pass, by stage.
+struct SinglePassArrays {
+  explicit SinglePassArrays(const std::string& c)
+      : in(golden_arrays(c, "single_in")),
+        stage0(golden_arrays(c, "single_stage0")),
+        stage1(golden_arrays(c, "single_stage1")),
+        dec(golden_arrays(c, "single_dec")) {}
+  std::map<std::string, torch::Tensor> in, stage0, stage1, dec;
+};
+
 PreMamba official_model() {
   PreMamba m;
   load_into(*m, synthetic_checkpoint());
@@ -27,10 +37,8 @@ TEST(ModelGolden, SinglePassEndToEnd) {
   PreMamba model = official_model();
   for (const auto& c : golden_cases()) {
     SCOPED_TRACE(c);
-    const auto in = golden_arrays(c, "single_in");
-    const auto s0 = golden_arrays(c, "single_stage0");
-    const auto s1 = golden_arrays(c, "single_stage1");
-    const auto dec = golden_arrays(c, "single_dec");
+    const SinglePassArrays g(c);
+    const auto &in = g.in, &s0 = g.stage0, &s1 = g.stage1, &dec = g.dec;
     OrderPermutation perm;
     const torch::Tensor want_perm = s1.at("enc1.down__order_perm").to(torch::kInt64);
     perm.fixed =
@@ -94,10 +102,8 @@ TEST(ModelGolden, EveryBlockFedTheGoldenInputOfItsStage) {
   PreMamba model = official_model();
   for (const auto& c : golden_cases()) {
     SCOPED_TRACE(c);
-    const auto in = golden_arrays(c, "single_in");
-    const auto s0 = golden_arrays(c, "single_stage0");
-    const auto s1 = golden_arrays(c, "single_stage1");
-    const auto dec = golden_arrays(c, "single_dec");
+    const SinglePassArrays g(c);
+    const auto &in = g.in, &s0 = g.stage0, &s1 = g.stage1, &dec = g.dec;
     PointState p0 = stage_state(in.at("grid_coord"), in.at("batch"), in.at("tn"),
                                 in.at("serialized_code"), in.at("serialized_order"));
     auto run_block = [&](Block& b, PointState& p, const torch::Tensor& feat,
