@@ -14,6 +14,7 @@
 #include "io/npy.hpp"
 #include "io/zip.hpp"
 #include "premamba/checkpoint.hpp"
+#include "premamba/model.hpp"
 #include "test_support.hpp"
 
 namespace premamba::testing {
@@ -121,6 +122,14 @@ inline const Checkpoint& synthetic_checkpoint() {
   static const Checkpoint ck =
       load_checkpoint(shared_dir() + "/weights/premamba_synthetic_official.pth");
   return ck;
+}
+
+/// The network with the official synthetic weights, in eval mode.
+inline PreMamba official_model() {
+  PreMamba m;
+  load_into(*m, synthetic_checkpoint());
+  m->eval();
+  return m;
 }
 
 /// |got - want| <= atol + rtol |want| everywhere (the 1e-4 + 1e-4 by default).

@@ -10,7 +10,9 @@
 #include <random>
 #include <string>
 
+#include "premamba/error.hpp"
 #include "premamba/events.hpp"
+#include "premamba/io.hpp"
 
 namespace premamba::testing {
 
@@ -36,6 +38,16 @@ inline void put_bytes(const std::string& path, const std::vector<uint8_t>& b) {
 }
 inline void put_text(const std::string& path, const std::string& s) {
   std::ofstream(path, std::ios::binary) << s;
+}
+
+/// The message of the FormatError that reading `path` throws, or "" if it reads.
+inline std::string read_error(const std::string& path, const ReadOptions& o = {}) {
+  try {
+    read_events(path, o);
+  } catch (const FormatError& e) {
+    return e.what();
+  }
+  return "";
 }
 
 /// A fresh empty directory under the build's temp area, removed at destruction.

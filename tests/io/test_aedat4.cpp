@@ -79,15 +79,10 @@ Layout walk(const std::vector<uint8_t>& b) {
   return l;
 }
 
-std::string read_error(const std::string& path, size_t chunk = size_t(1) << 20) {
-  try {
-    ReadOptions o;
-    o.chunk_events = chunk;
-    read_events(path, o);
-  } catch (const FormatError& e) {
-    return e.what();
-  }
-  return "";
+std::string chunked_read_error(const std::string& path, size_t chunk = size_t(1) << 20) {
+  ReadOptions o;
+  o.chunk_events = chunk;
+  return read_error(path, o);
 }
 
 void replace_once(std::vector<uint8_t>& b, const std::string& from, const std::string& to) {
@@ -333,13 +328,13 @@ TEST(Aedat4Malformed, TruncatedFile) {
   for (const Cut& c : {Cut{200, "byte 14"}, Cut{2334 + 8 + 1000, "byte 2334"},
                        Cut{10291 + 100, "byte 10291"}, Cut{10682 + 4, "byte 10682"}}) {
     put_bytes(dir.file("t.aedat4"), std::vector<uint8_t>(b.begin(), b.begin() + c.at));
-    const std::string err = read_error(dir.file("t.aedat4"));
+    const std::string err = chunked_read_error(dir.file("t.aedat4"));
     EXPECT_NE(err.find(c.where), std::string::npos) << c.at << ": " << err;
     EXPECT_NE(err.find("truncated"), std::string::npos) << c.at << ": " << err;
   }
   // Cut right before the data table: every packet is complete, the table is missing.
   put_bytes(dir.file("t.aedat4"), std::vector<uint8_t>(b.begin(), b.begin() + 945243));
-  const std::string err = read_error(dir.file("t.aedat4"));
+  const std::string err = chunked_read_error(dir.file("t.aedat4"));
   EXPECT_NE(err.find("byte 945243"), std::string::npos) << err;
 }
 
@@ -350,7 +345,7 @@ TEST(Aedat4Malformed, CorruptedCompressedPacket) {
     auto b = file_bytes(real_data(kReal));
     b[10690] ^= 0xFF;
     put_bytes(dir.file("c.aedat4"), b);
-    const std::string err = read_error(dir.file("c.aedat4"));
+    const std::string err = chunked_read_error(dir.file("c.aedat4"));
     EXPECT_NE(err.find("byte 10690"), std::string::npos) << err;
     EXPECT_NE(err.find("LZ4 decompression failed"), std::string::npos) << err;
   }
@@ -364,7 +359,7 @@ TEST(Aedat4Malformed, CorruptedCompressedPacket) {
     const int32_t size = get<int32_t>(b, l.headers.at(0).first + 4);
     for (int k = 0; k < 16; ++k) b[body + size_t(size) / 2 + k] ^= 0x5A;
     put_bytes(dir.file("w.aedat4"), b);
-    const std::string err = read_error(dir.file("w.aedat4"));
+    const std::string err = chunked_read_error(dir.file("w.aedat4"));
     EXPECT_NE(err.find(c == kLz4 ? "LZ4 decompression failed" : "ZSTD decompression failed"),
               std::string::npos)
         << err;
@@ -383,7 +378,7 @@ TEST(Aedat4Malformed, WrongIdentifierAndBadFlatbuffer) {
     auto b = good;
     std::memcpy(b.data() + body2 + 8, "IMUS", 4);
     put_bytes(dir.file("id.aedat4"), b);
-    const std::string err = read_error(dir.file("id.aedat4"));
+    const std::string err = chunked_read_error(dir.file("id.aedat4"));
     EXPECT_NE(err.find("byte " + std::to_string(body2)), std::string::npos) << err;
     EXPECT_NE(err.find("identifier 'IMUS', expected 'EVTS'"), std::string::npos) << err;
   }
@@ -391,7 +386,7 @@ TEST(Aedat4Malformed, WrongIdentifierAndBadFlatbuffer) {
     auto b = good;
     put<uint32_t>(b, body2 + 4, 0x7FFFFFF0u);  // root offset far outside the buffer
     put_bytes(dir.file("v.aedat4"), b);
-    const std::string err = read_error(dir.file("v.aedat4"));
+    const std::string err = chunked_read_error(dir.file("v.aedat4"));
     EXPECT_NE(err.find("byte " + std::to_string(body2)), std::string::npos) << err;
     EXPECT_NE(err.find("verification failed"), std::string::npos) << err;
   }
@@ -399,20 +394,20 @@ TEST(Aedat4Malformed, WrongIdentifierAndBadFlatbuffer) {
     auto b = good;
     put<uint32_t>(b, body2, 5);  // size prefix too small
     put_bytes(dir.file("s.aedat4"), b);
-    EXPECT_NE(read_error(dir.file("s.aedat4")).find("size prefix"), std::string::npos);
+    EXPECT_NE(chunked_read_error(dir.file("s.aedat4")).find("size prefix"), std::string::npos);
   }
   {
     auto b = good;
     put<int32_t>(b, l.headers.at(1).first + 4, -3);  // negative packet size
     put_bytes(dir.file("ns.aedat4"), b);
-    const std::string err = read_error(dir.file("ns.aedat4"));
+    const std::string err = chunked_read_error(dir.file("ns.aedat4"));
     EXPECT_NE(err.find("negative packet size"), std::string::npos) << err;
   }
   {
     auto b = good;
     std::memcpy(b.data() + 22, "IOHX", 4);  // IOHeader identifier
     put_bytes(dir.file("h.aedat4"), b);
-    const std::string err = read_error(dir.file("h.aedat4"));
+    const std::string err = chunked_read_error(dir.file("h.aedat4"));
     EXPECT_NE(err.find("byte 14"), std::string::npos) << err;
     EXPECT_NE(err.find("expected 'IOHE'"), std::string::npos) << err;
   }
@@ -426,7 +421,7 @@ TEST(Aedat4Malformed, UnknownCompression) {
   ASSERT_NE(l.compression_at, 0u);  // stored even though NONE is the default
   put<int32_t>(b, l.compression_at, 9);
   put_bytes(dir.file("u.aedat4"), b);
-  const std::string err = read_error(dir.file("u.aedat4"));
+  const std::string err = chunked_read_error(dir.file("u.aedat4"));
   EXPECT_NE(err.find("unknown compression 9"), std::string::npos) << err;
   EXPECT_NE(err.find("byte 14"), std::string::npos) << err;
 }
@@ -439,7 +434,7 @@ TEST(Aedat4Malformed, EventsOutsideTheGeometry) {
   auto b = file_bytes(dir.file("n.aedat4"));
   replace_once(b, ">640<", ">320<");  // sizeX in the infoNode
   put_bytes(dir.file("g.aedat4"), b);
-  const std::string err = read_error(dir.file("g.aedat4"));
+  const std::string err = chunked_read_error(dir.file("g.aedat4"));
   EXPECT_NE(err.find("outside the 320x480 geometry"), std::string::npos) << err;
   EXPECT_NE(err.find("byte " + std::to_string(walk(b).headers.at(0).first + 8)), std::string::npos)
       << err;
@@ -460,7 +455,7 @@ TEST(Aedat4Malformed, InfoNodeProblems) {
     auto b = good;
     replace_once(b, "EVTS</attr>", "EVTX</attr>");
     put_bytes(dir.file("x.aedat4"), b);
-    const std::string err = read_error(dir.file("x.aedat4"));
+    const std::string err = chunked_read_error(dir.file("x.aedat4"));
     EXPECT_NE(err.find("no event stream"), std::string::npos) << err;
     EXPECT_NE(err.find("0:EVTX(events)"), std::string::npos) << err;
   }
@@ -468,7 +463,7 @@ TEST(Aedat4Malformed, InfoNodeProblems) {
     auto b = good;
     replace_once(b, "</dv>", "</dx>");
     put_bytes(dir.file("d.aedat4"), b);
-    const std::string err = read_error(dir.file("d.aedat4"));
+    const std::string err = chunked_read_error(dir.file("d.aedat4"));
     EXPECT_NE(err.find("malformed infoNode XML"), std::string::npos) << err;
     EXPECT_NE(err.find("byte "), std::string::npos) << err;
   }
@@ -476,7 +471,7 @@ TEST(Aedat4Malformed, InfoNodeProblems) {
     auto b = good;
     replace_once(b, "\">320<", "\">3x0<");
     put_bytes(dir.file("s.aedat4"), b);
-    EXPECT_NE(read_error(dir.file("s.aedat4")).find("sizeX = '3x0'"), std::string::npos);
+    EXPECT_NE(chunked_read_error(dir.file("s.aedat4")).find("sizeX = '3x0'"), std::string::npos);
   }
   {
     // Without sizeX/sizeY the geometry is unknown and read_events falls back to the extent.

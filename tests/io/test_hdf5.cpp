@@ -103,15 +103,6 @@ std::vector<int64_t> read_dataset(hid_t file, const char* name) {
   return v;
 }
 
-std::string format_error(const std::string& path, const ReadOptions& o = {}) {
-  try {
-    read_events(path, o);
-  } catch (const FormatError& e) {
-    return e.what();
-  }
-  return "";
-}
-
 bool has(const std::string& s, const std::string& part) {
   return s.find(part) != std::string::npos;
 }
@@ -316,7 +307,7 @@ TEST(Hdf5, ReadsHandBuiltDsecFile) {
   o.geometry = {640, 480};
   EXPECT_EQ(read_events(path, o).geometry, (Geometry{640, 480}));
   o.geometry = {100, 100};
-  const std::string err = format_error(path, o);
+  const std::string err = read_error(path, o);
   EXPECT_TRUE(has(err, "outside the 100x100")) << err;
   EXPECT_TRUE(has(err, "event ")) << err;
 }
@@ -351,7 +342,7 @@ TEST(Hdf5, BadValuesNameTheElement) {
     put_dataset(f, "events/t", H5T_STD_U32LE, {0, 1, 2});
     put_dataset(f, "events/p", H5T_STD_U8LE, {0, 1, 2});
   });
-  std::string err = format_error(dir.file("p.h5"));
+  std::string err = read_error(dir.file("p.h5"));
   EXPECT_TRUE(has(err, "events/p") && has(err, "element 2") && has(err, "polarity 2")) << err;
 
   build_file(dir.file("x.h5"), [](hid_t f) {
@@ -360,7 +351,7 @@ TEST(Hdf5, BadValuesNameTheElement) {
     put_dataset(f, "events/t", H5T_STD_U32LE, {0, 1});
     put_dataset(f, "events/p", H5T_STD_U8LE, {0, 1});
   });
-  err = format_error(dir.file("x.h5"));
+  err = read_error(dir.file("x.h5"));
   EXPECT_TRUE(has(err, "events/x") && has(err, "element 1")) << err;
 }
 
@@ -371,7 +362,7 @@ TEST(Hdf5, MissingDatasetIsAFormatError) {
     put_dataset(f, "events/y", H5T_STD_U16LE, {1, 2});
     put_dataset(f, "events/t", H5T_STD_U32LE, {1, 2});
   });
-  std::string err = format_error(dir.file("nop.h5"));
+  std::string err = read_error(dir.file("nop.h5"));
   EXPECT_TRUE(has(err, "nop.h5") && has(err, "dataset events/p") && has(err, "missing")) << err;
 
   quiet_hdf5();
@@ -380,7 +371,7 @@ TEST(Hdf5, MissingDatasetIsAFormatError) {
          H5Fclose);
     put_dataset(f, "x", H5T_STD_U16LE, {1});
   }
-  err = format_error(dir.file("nogroup.h5"));
+  err = read_error(dir.file("nogroup.h5"));
   EXPECT_TRUE(has(err, "events") && has(err, "missing")) << err;
 }
 
@@ -392,7 +383,7 @@ TEST(Hdf5, MismatchedLengthsAreAFormatError) {
     put_dataset(f, "events/t", H5T_STD_U32LE, {1, 2, 3});
     put_dataset(f, "events/p", H5T_STD_U8LE, {1, 0, 1});
   });
-  const std::string err = format_error(dir.file("len.h5"));
+  const std::string err = read_error(dir.file("len.h5"));
   EXPECT_TRUE(has(err, "dataset events/y") && has(err, "2 elements") && has(err, "3")) << err;
 }
 
@@ -407,7 +398,7 @@ TEST(Hdf5, WrongShapeOrTypeIsAFormatError) {
           H5Dclose);
     put_dataset(f, "events/p", H5T_STD_U8LE, {1, 0});
   });
-  std::string err = format_error(dir.file("2d.h5"));
+  std::string err = read_error(dir.file("2d.h5"));
   EXPECT_TRUE(has(err, "dataset events/t") && has(err, "1-d")) << err;
 
   build_file(dir.file("float.h5"), [](hid_t f) {
@@ -416,7 +407,7 @@ TEST(Hdf5, WrongShapeOrTypeIsAFormatError) {
     put_dataset(f, "events/t", H5T_STD_U32LE, {1, 2});
     put_dataset(f, "events/p", H5T_STD_U8LE, {1, 0});
   });
-  err = format_error(dir.file("float.h5"));
+  err = read_error(dir.file("float.h5"));
   EXPECT_TRUE(has(err, "dataset events/x") && has(err, "floating-point")) << err;
 
   quiet_hdf5();
@@ -426,7 +417,7 @@ TEST(Hdf5, WrongShapeOrTypeIsAFormatError) {
     Id g(H5Gcreate2(f, "events", H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT), H5Gclose);
     Id x(H5Gcreate2(f, "events/x", H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT), H5Gclose);
   }
-  err = format_error(dir.file("group.h5"));
+  err = read_error(dir.file("group.h5"));
   EXPECT_TRUE(has(err, "dataset events/x") && has(err, "not a dataset")) << err;
 }
 
@@ -502,7 +493,7 @@ TEST(Hdf5, UnavailableFilterNamesTheFilterAndPluginPath) {
   EXPECT_EQ(read_events(dir.file("filtered.h5")).size(), 100u);
   ASSERT_GE(H5Zunregister(kTestFilter), 0);
   ASSERT_LE(H5Zfilter_avail(kTestFilter), 0);
-  const std::string err = format_error(dir.file("filtered.h5"));
+  const std::string err = read_error(dir.file("filtered.h5"));
   EXPECT_TRUE(has(err, "filtered.h5")) << err;
   EXPECT_TRUE(has(err, "dataset events/x")) << err;
   EXPECT_TRUE(has(err, "filter 305")) << err;

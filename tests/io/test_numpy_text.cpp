@@ -16,14 +16,6 @@ using namespace premamba;
 using namespace premamba::testing;
 
 namespace {
-std::string error_of(const std::string& path, ReadOptions o = {}) {
-  try {
-    read_events(path, o);
-  } catch (const FormatError& e) {
-    return e.what();
-  }
-  return "";
-}
 template <typename T>
 std::vector<uint8_t> column(std::vector<T> v) {
   return io::make_npy_column(v);
@@ -69,24 +61,24 @@ TEST(Npz, MalformedInputNamesTheProblem) {
   z.add("p.npy", column<int64_t>({0, 1, 0}), true);
   auto bytes = z.finish();
   put_bytes(dir.file("frac.npz"), bytes);
-  EXPECT_NE(error_of(dir.file("frac.npz")).find("t.npy: element 0"), std::string::npos)
-      << error_of(dir.file("frac.npz"));
+  EXPECT_NE(read_error(dir.file("frac.npz")).find("t.npy: element 0"), std::string::npos)
+      << read_error(dir.file("frac.npz"));
   // Truncated archive: the end record is gone.
   put_bytes(dir.file("cut.npz"),
             std::vector<uint8_t>(bytes.begin(), bytes.begin() + long(bytes.size() / 2)));
-  EXPECT_NE(error_of(dir.file("cut.npz")).find("end of central directory"), std::string::npos);
+  EXPECT_NE(read_error(dir.file("cut.npz")).find("end of central directory"), std::string::npos);
   // Corrupted deflate data of the first member.
   auto bad = bytes;
   bad[40] ^= 0xFF;
   bad[41] ^= 0xFF;
   put_bytes(dir.file("bad.npz"), bad);
-  const std::string err = error_of(dir.file("bad.npz"));
+  const std::string err = read_error(dir.file("bad.npz"));
   EXPECT_NE(err.find("x.npy"), std::string::npos) << err;
   // Missing member.
   io::ZipBuilder z2;
   z2.add("x.npy", column<int64_t>({1}), true);
   put_bytes(dir.file("missing.npz"), z2.finish());
-  EXPECT_NE(error_of(dir.file("missing.npz")).find("member y.npy"), std::string::npos);
+  EXPECT_NE(read_error(dir.file("missing.npz")).find("member y.npy"), std::string::npos);
 }
 
 TEST(Npy, StructuredRoundTripAndForeignLayouts) {
@@ -146,14 +138,14 @@ TEST(Npy, MalformedHeaderAndTruncation) {
   std::ifstream f(dir.file("e.npy"), std::ios::binary);
   std::string s((std::istreambuf_iterator<char>(f)), {});
   put_text(dir.file("cut.npy"), s.substr(0, s.size() - 5));
-  EXPECT_NE(error_of(dir.file("cut.npy")).find("truncated .npy data"), std::string::npos);
+  EXPECT_NE(read_error(dir.file("cut.npy")).find("truncated .npy data"), std::string::npos);
   std::string big = s;
   big.replace(big.find("'<i8'"), 5, "'>i8'");
   put_text(dir.file("be.npy"), big);
-  EXPECT_NE(error_of(dir.file("be.npy")).find("big-endian"), std::string::npos);
+  EXPECT_NE(read_error(dir.file("be.npy")).find("big-endian"), std::string::npos);
   put_text(dir.file("magic.npy"), "\x93NUMPZ" + s.substr(6));
-  EXPECT_NE(error_of(dir.file("magic.npy")).find("byte 0: not a .npy array"), std::string::npos)
-      << error_of(dir.file("magic.npy"));
+  EXPECT_NE(read_error(dir.file("magic.npy")).find("byte 0: not a .npy array"), std::string::npos)
+      << read_error(dir.file("magic.npy"));
 }
 
 TEST(Text, SecondsAndMicrosecondsAutoDetectedWithHeaderAndLabels) {
@@ -184,12 +176,12 @@ TEST(Text, LastLineWithoutNewlineAndEmptyFile) {
 TEST(Text, GarbageAndNaNNameTheLine) {
   TempDir dir;
   put_text(dir.file("nan.txt"), "0.1 1 2 1\nnan 1 2 1\n");
-  EXPECT_NE(error_of(dir.file("nan.txt")).find("line 2: timestamp 'nan'"), std::string::npos)
-      << error_of(dir.file("nan.txt"));
+  EXPECT_NE(read_error(dir.file("nan.txt")).find("line 2: timestamp 'nan'"), std::string::npos)
+      << read_error(dir.file("nan.txt"));
   put_text(dir.file("g.txt"), "1 1 2 1\n2 1 zz 1\n");
-  EXPECT_NE(error_of(dir.file("g.txt")).find("line 2: y 'zz'"), std::string::npos);
+  EXPECT_NE(read_error(dir.file("g.txt")).find("line 2: y 'zz'"), std::string::npos);
   put_text(dir.file("p.txt"), "1 1 2 1\n2 1 2 3\n");
-  EXPECT_NE(error_of(dir.file("p.txt")).find("line 2: polarity"), std::string::npos);
+  EXPECT_NE(read_error(dir.file("p.txt")).find("line 2: polarity"), std::string::npos);
 }
 
 TEST(Text, RoundTripBothUnits) {

@@ -148,16 +148,7 @@ TEST(Evt3, EncoderUsesVectorWords) {
   expect_same_events(read_events(dir.file("v.raw")), ev);
 }
 
-namespace {
-std::string read_error(const std::string& path) {
-  try {
-    read_events(path);
-  } catch (const FormatError& e) {
-    return e.what();
-  }
-  return "";
-}
-}  // namespace
+namespace {}  // namespace
 
 TEST(Evt3, UnknownWordTypeNamesTheOffset) {
   TempDir dir;

@@ -2,12 +2,12 @@
 // the golden state-dict dump (../shared/golden/premamba_synthetic_state_dict.npz).
 #include <filesystem>
 
+#include "golden_support.hpp"
 #include "io/io_internal.hpp"
 #include "io/npy.hpp"
 #include "io/zip.hpp"
 #include "premamba/checkpoint.hpp"
 #include "premamba/error.hpp"
-#include "test_support.hpp"
 
 using namespace premamba;
 using namespace premamba::testing;
@@ -15,10 +15,6 @@ using namespace premamba::testing;
 namespace {
 std::string weights(const std::string& name) {
   return shared_dir() + "/weights/" + name;
-}
-std::string golden_dir() {
-  if (const char* d = std::getenv("PREMAMBA_GOLDEN_DIR")) return d;
-  return shared_dir() + "/golden";
 }
 std::string load_error(const std::string& path) {
   try {

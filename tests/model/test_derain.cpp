@@ -14,12 +14,7 @@ using namespace premamba::testing;
 
 namespace {
 PreMamba& model() {
-  static PreMamba m = [] {
-    PreMamba x;
-    load_into(*x, synthetic_checkpoint());
-    x->eval();
-    return x;
-  }();
+  static PreMamba m = official_model();
   return m;
 }
 SamplePrediction predict(const Sample& s, uint64_t seed = 0) {

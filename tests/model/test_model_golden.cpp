@@ -17,12 +17,6 @@ struct SinglePassArrays {
   std::map<std::string, torch::Tensor> in, stage0, stage1, dec;
 };
 
-PreMamba official_model() {
-  PreMamba m;
-  load_into(*m, synthetic_checkpoint());
-  m->eval();
-  return m;
-}
 }  // namespace
 
 TEST(ModelGolden, LoadsTheOfficialCheckpointStrictly) {

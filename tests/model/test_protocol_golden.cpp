@@ -12,9 +12,7 @@ using namespace premamba;
 using namespace premamba::testing;
 
 TEST(ProtocolGolden, FragmentsProbSumAndPredictions) {
-  PreMamba model;
-  load_into(*model, synthetic_checkpoint());
-  model->eval();
+  PreMamba model = official_model();
   for (const auto& c : golden_cases()) {
     SCOPED_TRACE(c);
     const auto in = golden_arrays(c, "input");
