@@ -1,0 +1,245 @@
+// Labelled rain (and snow) event data from video: the EventRain-27K recipe (render rain into a
+// clean video, turn frames into events with an ESIM-style simulator, label by membership) in C++.
+//
+//   VideoSource (procedural scene or PNG sequence, linear intensity at any time t)
+//     + ParticleField (drops / flakes in 3D in front of a pinhole camera, motion-blurred streaks)
+//     --> composite frames I = (1 - alpha) I_clean + alpha I_particle
+//     --EventSimulator (log intensity, contrast thresholds with mismatch, crossings
+//       interpolated in time, refractory period, shot / leak noise)--> events
+//
+// Units: time in seconds inside the simulator (event times in microseconds), lengths in metres,
+// drop diameters in millimetres, image coordinates in pixels (x right, y down, pixel centres at
+// integer + 0.5). Camera frame: X right, Y down, Z forward (depth), so rain falls towards +Y.
+// Intensities are linear, in (0, 1]; frames are row-major [height, width] float32.
+// Everything random takes an explicit seed: same seed and thread count, same bits (and results
+// do not depend on the thread count either).
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "premamba/events.hpp"
+
+namespace premamba::sim {
+
+// ------------------------------------------------------------------------------------------------
+// Camera
+
+struct PinholeCamera {
+  int width = 460, height = 352;  // the paper's synthetic data
+  double focal_px = 400;          // fx = fy, pixels
+  double cx = 230, cy = 176;      // principal point, pixels
+  double exposure_s = 1e-3;       // exposure of each internal frame (streak length)
+  double aperture_f = 2.0;        // f-number, for depth-of-field blur
+  double focus_m = 8.0;           // focus distance
+  double pixel_pitch_m = 15e-6;   // sensor pixel size (focal length in metres = focal_px * pitch)
+  /// A camera of the given size with the principal point at the centre and a 60 degree
+  /// horizontal field of view.
+  static PinholeCamera with_size(int width, int height);
+  /// Diameter of the circle of confusion, pixels, for a point at depth z_m.
+  double blur_px(double z_m) const;
+};
+
+// ------------------------------------------------------------------------------------------------
+// Clean video
+
+/// A clean video that can be rendered at any time (seconds). Implementations are immutable after
+/// construction, so render() may run from several threads at once.
+class VideoSource {
+ public:
+  virtual ~VideoSource() = default;
+  virtual int width() const = 0;
+  virtual int height() const = 0;
+  virtual double duration_s() const = 0;  // +inf for procedural scenes
+  /// Linear intensity in (0, 1] at time t into rows [y0, y1) of out [height, width].
+  virtual void render(double t_s, float* out, int y0, int y1) const = 0;
+  /// Upper bound of the image motion in pixels per second (picks the internal frame rate).
+  virtual double max_motion_px_s() const = 0;
+  void render(double t_s, float* out) const { render(t_s, out, 0, height()); }
+};
+
+enum class SceneKind {
+  Drive,  // driving: textured road in perspective, facades, poles, cars crossing; camera moves
+  Slide,  // static scene, camera on a slide rail moving slowly sideways (the paper's EVK4 set-up)
+  Fast,   // textured background with fast objects (balls, bars) crossing
+};
+SceneKind parse_scene(const std::string& name);  // "drive", "slide", "fast"; throws otherwise
+std::string scene_name(SceneKind k);
+
+/// Procedural scene, reproducible for a seed.
+std::unique_ptr<VideoSource> make_scene(SceneKind kind, int width, int height, uint64_t seed);
+
+/// A folder of PNG frames (sorted by file name) played at `fps`, converted to linear intensity
+/// (sRGB decoding, Rec. 709 luma, floored at 1/255) and interpolated linearly in time between
+/// frames. Throws std::invalid_argument naming the folder when it has no PNG or the frames differ
+/// in size.
+std::unique_ptr<VideoSource> image_sequence(const std::string& folder, double fps);
+
+// ------------------------------------------------------------------------------------------------
+// Rain and snow physics
+
+/// Marshall-Palmer drop size distribution N(D) = N0 exp(-Lambda D) (m^-3 mm^-1) for a rain rate
+/// R (mm/h): Lambda = 4.1 R^-0.21 mm^-1, N0 = 8000 m^-3 mm^-1.
+constexpr double kMarshallPalmerN0 = 8000.0;
+double marshall_palmer_lambda(double rate_mm_h);
+/// Drops per cubic metre with diameter in [d_min, d_max] mm (the integral of N(D)).
+double marshall_palmer_density(double rate_mm_h, double d_min_mm = 0.0,
+                               double d_max_mm = 1e9);
+/// Mean diameter (mm) of the distribution truncated to [d_min, d_max].
+double marshall_palmer_mean_diameter(double rate_mm_h, double d_min_mm = 0.0,
+                                     double d_max_mm = 1e9);
+/// One diameter (mm) drawn from the distribution truncated to [d_min, d_max] (inverse CDF).
+double sample_drop_diameter(double rate_mm_h, double d_min_mm, double d_max_mm,
+                            std::mt19937_64& rng);
+/// Terminal fall velocity (m/s) of a drop of diameter D (mm): 9.65 - 10.3 exp(-0.6 D)
+/// (Atlas et al. 1973), clamped at 0 for tiny drops.
+double terminal_velocity(double diameter_mm);
+/// Snowflake fall speed (m/s): about 1 m/s, weakly growing with size (Locatelli and Hobbs 1974,
+/// aggregates of unrimed dendrites: v = 0.8 D^0.16, D in mm).
+double snow_fall_velocity(double diameter_mm);
+
+enum class ParticleKind { Rain, Snow };
+
+struct ParticleOptions {
+  ParticleKind kind = ParticleKind::Rain;
+  double rate_mm_h = 50;          // rain rate (snow: water-equivalent rate)
+  double wind_x_mps = 0;          // horizontal wind across the image (camera X), m/s
+  double wind_z_mps = 0;          // wind along the optical axis, m/s
+  double near_m = 0.5, far_m = 20;  // the slab of space in front of the camera that holds drops
+  double d_min_mm = 0.5, d_max_mm = 6.0;  // diameters rendered (smaller drops are invisible)
+  double brightness = 1.0;        // scales the drop radiance (Garg and Nayar: about 0.94 of the
+                                  // environment's mean radiance plus a weak background term)
+  double attenuation_m = 60;      // visibility: a particle's contrast falls as exp(-z / this)
+  double snow_drift_mps = 0.5;    // snow: amplitude of the sideways flutter
+};
+
+/// One particle in camera coordinates at the field's current time.
+struct Particle {
+  double X, Y, Z;      // metres
+  double diameter_mm;  // D
+  double vx, vy, vz;   // m/s (vy = fall speed)
+  double phase;        // snow flutter phase
+};
+
+/// The particles inside the camera's view slab, advanced in time; drops that leave the slab are
+/// respawned at the top (or the side the wind comes from) so that the density stays at the
+/// Marshall-Palmer number density for the rate.
+class ParticleField {
+ public:
+  ParticleField(const PinholeCamera& cam, const ParticleOptions& opt, uint64_t seed);
+  /// Moves every particle to time t_s (monotonically increasing).
+  void advance_to(double t_s);
+  double time() const { return t_; }
+  const std::vector<Particle>& particles() const { return particles_; }
+  /// Renders the streaks of the exposure [t - exposure, t] (the current time t) over `clean`
+  /// (rows [y0, y1) of [height, width]): writes the composite intensity and the particle layer's
+  /// opacity alpha in [0, 1] (0 where no particle is seen). The streak of a particle is the
+  /// segment its image traces during the exposure, widened to its projected diameter and the
+  /// depth-of-field blur; its opacity is the share of the exposure the drop covers a pixel
+  /// (tau / exposure, Garg and Nayar 2007), times the attenuation with depth.
+  void render(const float* clean, float* composite, float* alpha) const;
+  const PinholeCamera& camera() const { return cam_; }
+  const ParticleOptions& options() const { return opt_; }
+
+ private:
+  PinholeCamera cam_;
+  ParticleOptions opt_;
+  std::mt19937_64 rng_;
+  double t_ = 0;
+  std::vector<Particle> particles_;
+};
+
+// ------------------------------------------------------------------------------------------------
+// Events from frames (ESIM, Rebecq et al. 2018; noise as v2e, Hu et al. 2021)
+
+struct EsimOptions {
+  double c_pos = 0.2, c_neg = 0.2;  // contrast thresholds in log intensity
+  double sigma = 0.03;              // per-pixel threshold mismatch (std. dev., fixed per pixel)
+  double refractory_us = 100;       // an event suppresses the next at the pixel for this long
+  double log_eps = 1e-3;            // log(I + eps): keeps dark pixels finite
+  double shot_noise_hz = 0;         // per pixel, v2e's shot noise (random ON/OFF events)
+  double leak_hz = 0;               // per pixel, v2e's leak events (ON)
+};
+
+/// Converts a sequence of frames into events. The first frame sets every pixel's reference
+/// level; each further frame at time t emits, for every pixel, one event per threshold crossing
+/// of its log intensity between the previous frame and this one, its time interpolated linearly
+/// in log intensity between the two frame times (microseconds, rounded down), polarity ON for a
+/// rise. Events of one call come out sorted by (t, y, x) (stable), so output is reproducible and
+/// independent of the thread count.
+class EventSimulator {
+ public:
+  EventSimulator(int width, int height, const EsimOptions& opt, uint64_t seed);
+  /// intensity: [height, width] linear, > 0. t_us must increase from call to call.
+  void add_frame(int64_t t_us, const float* intensity, EventBuffer& out);
+  int width() const { return w_; }
+  int height() const { return h_; }
+  const std::vector<float>& pos_threshold() const { return cp_; }  // [height * width]
+  const std::vector<float>& neg_threshold() const { return cn_; }
+
+ private:
+  int w_, h_;
+  EsimOptions opt_;
+  uint64_t seed_;
+  bool started_ = false;
+  int64_t t_prev_ = 0;
+  uint64_t frame_ = 0;
+  std::vector<float> cp_, cn_;       // per-pixel thresholds
+  std::vector<float> ref_;           // [h*w] log level of the last event (reference)
+  std::vector<float> last_log_;      // [h*w] log intensity of the previous frame
+  std::vector<int64_t> last_event_;  // [h*w] time of the last event (refractory)
+};
+
+/// The plain, single-threaded definition of EventSimulator::add_frame (same state, same output):
+/// what the parallel version is tested against.
+void esim_add_frame_ref(int width, int height, const EsimOptions& opt, uint64_t seed,
+                        uint64_t frame, int64_t t_prev_us, int64_t t_us, const float* intensity,
+                        const float* cp, const float* cn, float* ref, float* last_log,
+                        int64_t* last_event, EventBuffer& out);
+
+// ------------------------------------------------------------------------------------------------
+// The whole simulation (premamba simulate)
+
+enum class LabelRule {
+  Membership,  // official layout: events of the clean video + events of the rain layer alone
+               // (rendered over a uniform background); label = membership of the clean set
+  Composite,   // events of the composite video; rain where the particle layer's opacity at the
+               // pixel exceeded `alpha_threshold` in the frame interval that produced the event
+};
+
+struct SimulateOptions {
+  PinholeCamera camera;
+  SceneKind scene = SceneKind::Drive;
+  std::string images;  // PNG folder instead of a procedural scene (with images_fps)
+  double images_fps = 30;
+  std::vector<double> rates_mm_h = {5, 20, 50, 80, 125, 150};
+  ParticleKind particle = ParticleKind::Rain;
+  ParticleOptions particles;  // rate_mm_h / kind are set per run from the fields above
+  EsimOptions esim;
+  LabelRule labels = LabelRule::Membership;
+  double alpha_threshold = 0.02;
+  double duration_s = 10;
+  double frame_rate_hz = 1000;  // internal frames (0 = from the source's motion: < 1 px/step)
+  int64_t window_us = 100000;   // one EventRain file per window
+  uint64_t seed = 1;
+};
+
+/// Events of one intensity: every event labelled (0 background, 1 rain), time-sorted.
+struct SimulatedRun {
+  double rate_mm_h = 0;
+  EventBuffer events;  // merged stream with labels
+  EventBuffer clean;   // the clean video's events (raw_data), labels 0
+  double seconds = 0;  // wall time spent
+};
+
+/// Progress callback: (fraction done in [0, 1], events so far). The CLI turns it into a bar.
+using SimProgress = std::function<void(double, uint64_t)>;
+
+/// Simulates every requested intensity on the same scene (same clean events, same seed).
+std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimProgress& progress = {});
+
+}  // namespace premamba::sim
