@@ -27,8 +27,10 @@ struct SamplePrediction {
 
 /// Runs the protocol on a sample (x, y, z, p, tn of every event). `rng` draws the pre-sample
 /// pick; `perm` the stage-1 order permutation of each fragment.
+/// `network_points`, when given, gets the number of points the network saw (all fragments).
 SamplePrediction predict_sample(PreMamba& model, const Sample& s, const TestProtocolOptions& opt,
-                                std::mt19937_64& rng, OrderPermutation& perm);
+                                std::mt19937_64& rng, OrderPermutation& perm,
+                                int64_t* network_points = nullptr);
 
 /// The protocol's inner part for given pre-sampled points and fragments (golden tests feed the
 /// official random choices): coord [n, 3] float64 (x, y, t_norm), p [n], tn [n] of the events;

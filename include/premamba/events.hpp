@@ -62,6 +62,11 @@ struct EventBuffer {
   /// Keeps the events whose mask entry is non-zero. mask: [N]
   EventBuffer select(const std::vector<uint8_t>& mask) const;
 
+  /// Events at `rows`, in that order (same geometry and optional columns).
+  EventBuffer gather(const std::vector<size_t>& rows) const;
+  /// Stable sort by timestamp: events with equal t keep their order.
+  void sort_by_time();
+
   bool is_time_sorted() const;
   /// Throws std::invalid_argument naming the first bad event: column sizes differ, p not 0/1,
   /// label not in {-1,0,1}, coordinates outside a known geometry.

@@ -40,6 +40,10 @@ struct PointState {
   Serialization serial;       // [4, n] codes / orders / inverses
   std::shared_ptr<KernelMap> kmap;  // built on first use by the stage's first block
   const KernelMap& kernel_map();
+  /// The MS3M sequence layout of order row k, built on first use and shared by every block of
+  /// the stage that reads row k (enc0 and dec0 share stage 0's).
+  std::vector<std::shared_ptr<MssmSequences>> mssm;  // [rows], null until built
+  const MssmSequences& mssm_layout(int64_t k, int64_t gather_num);
 };
 
 /// Wall time per stage kind, accumulated while `enabled` (premamba derain --profile and the

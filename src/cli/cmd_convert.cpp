@@ -17,6 +17,7 @@ void register_convert(CLI::App& app, Command& run) {
   auto text_time = std::make_shared<std::string>("us");
   auto quiet = std::make_shared<bool>(false);
   auto aedat = std::make_shared<std::string>("lz4");
+  auto sort = std::make_shared<bool>(false);
   cmd->add_option("IN", *src, "input event file")->required();
   cmd->add_option("OUT", *dst, "output event file")->required();
   in->add_to(*cmd);
@@ -30,6 +31,8 @@ void register_convert(CLI::App& app, Command& run) {
   cmd->add_option("--aedat-compression", *aedat,
                   "AEDAT 4 output: none, lz4, lz4-high, zstd, zstd-high")
       ->capture_default_str();
+  cmd->add_flag("--sort", *sort,
+                "sort the events by time (stable; reads the whole input into memory)");
   cmd->add_flag("-q,--quiet", *quiet, "no progress line");
   cmd->callback([=, &run] {
     run = [=] {
@@ -49,6 +52,16 @@ void register_convert(CLI::App& app, Command& run) {
                                     "' (expected none, lz4, lz4-high, zstd or zstd-high)");
       EventBuffer chunk;
       uint64_t n = 0;
+      if (*sort) {
+        EventBuffer all = read_events(*src, ro);
+        all.sort_by_time();
+        const Geometry g = all.geometry_or_extent();
+        auto writer = open_writer(*dst, g.known() ? g : Geometry{1, 1}, wo);
+        writer->write(all);
+        writer->close();
+        if (!*quiet) fmt::print("{} events (sorted by time) -> {}\n", all.size(), *dst);
+        return 0;
+      }
       Progress prog("converting", stderr_is_terminal() && !*quiet);
       // Geometry: the input's, else (text, npy, DSEC without attributes) the extent of all
       // events, found by a first pass, since the writer of a RAW or AEDAT file needs it upfront.

@@ -16,7 +16,7 @@ namespace {
 struct DerainFlags {
   InputFlags in;
   std::string src, dst, model, emit = "background", mode = "sliding", probabilities, to = "auto";
-  std::string window = "100ms";
+  std::string window = "100ms", origin = "first";
   int windows = 5;
   double threshold = 0.5;
   uint64_t seed = 0;
@@ -67,6 +67,10 @@ void register_derain(CLI::App& app, Command& run) {
   f->in.add_to(*cmd);
   cmd->add_option("--window", f->window, "window length (the model was trained on 100 ms)")
       ->capture_default_str();
+  cmd->add_option("--origin", f->origin,
+                  "start of the first window: 'first' (the first event's time) or a timestamp "
+                  "(us, or with a unit: 0, 1.5s)")
+      ->capture_default_str();
   cmd->add_option("--windows", f->windows, "windows per sample: the current one and n-1 before it")
       ->capture_default_str();
   cmd->add_option(
@@ -116,7 +120,9 @@ void register_derain(CLI::App& app, Command& run) {
       OrderPermutation perm;
       perm.rng = &rng;
       TestProtocolOptions topt;
-      Windower windower(window_us);
+      std::optional<int64_t> origin;
+      if (f->origin != "first") origin = parse_duration_us(f->origin);
+      Windower windower(window_us, origin);
       SampleBuilder builder(f->windows);
       std::vector<Window> group;  // chunked mode
       Progress prog("deraining", stderr_is_terminal() && !f->quiet);

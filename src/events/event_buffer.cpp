@@ -1,4 +1,5 @@
 #include <algorithm>
+#include <numeric>
 #include <stdexcept>
 #include <string>
 
@@ -74,6 +75,35 @@ EventBuffer EventBuffer::select(const std::vector<uint8_t>& mask) const {
     if (has_probability()) out.prob.push_back(prob[i]);
   }
   return out;
+}
+
+EventBuffer EventBuffer::gather(const std::vector<size_t>& rows) const {
+  EventBuffer out;
+  out.geometry = geometry;
+  out.resize_events(rows.size());
+  if (has_labels()) out.label.resize(rows.size());
+  if (has_probability()) out.prob.resize(rows.size());
+  for (size_t k = 0; k < rows.size(); ++k) {
+    const size_t i = rows[k];
+    if (i >= size())
+      throw std::invalid_argument("EventBuffer::gather: row " + std::to_string(i) +
+                                  " of a buffer of " + std::to_string(size()) + " events");
+    out.x[k] = x[i];
+    out.y[k] = y[i];
+    out.t[k] = t[i];
+    out.p[k] = p[i];
+    if (has_labels()) out.label[k] = label[i];
+    if (has_probability()) out.prob[k] = prob[i];
+  }
+  return out;
+}
+
+void EventBuffer::sort_by_time() {
+  if (is_time_sorted()) return;
+  std::vector<size_t> rows(size());
+  std::iota(rows.begin(), rows.end(), size_t(0));
+  std::stable_sort(rows.begin(), rows.end(), [&](size_t a, size_t b) { return t[a] < t[b]; });
+  *this = gather(rows);
 }
 
 bool EventBuffer::is_time_sorted() const {

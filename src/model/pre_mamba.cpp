@@ -5,6 +5,7 @@
 #include <numeric>
 
 #include "premamba/model.hpp"
+#include "model/counted.hpp"
 #include "premamba/ops/submanifold_conv.hpp"
 
 namespace premamba {
@@ -65,6 +66,15 @@ const KernelMap& PointState::kernel_map() {
   return *kmap;
 }
 
+const MssmSequences& PointState::mssm_layout(int64_t k, int64_t gather_num) {
+  if (mssm.size() != size_t(serial.order.size(0))) mssm.assign(size_t(serial.order.size(0)), {});
+  auto& slot = mssm.at(size_t(k));
+  if (!slot || slot->BT != slot->B * gather_num)
+    slot = std::make_shared<MssmSequences>(
+        mssm_sequences(serial.order[k], serial.inverse[k], bt, offset, gather_num));
+  return *slot;
+}
+
 SubMConv3dImpl::SubMConv3dImpl(int64_t in, int64_t out) {
   weight = register_parameter("weight", torch::zeros({out, 3, 3, 3, in}));
   bias = register_parameter("bias", torch::zeros({out}));
@@ -94,17 +104,21 @@ void BlockImpl::forward(PointState& p) {
     // cpe: positional encoding by the submanifold conv over sparse_conv_feat
     // (PRE_Mamba.py:283-289).
     StageTimer timer(&StageProfile::cpe);
-    x = p.feat + cpe_norm->forward(cpe_linear->forward(cpe_conv->forward(p.sparse_feat, kmap)));
+    x = p.feat + counted::layer_norm(cpe_norm, counted::linear(cpe_linear, cpe_conv->forward(
+                                                                   p.sparse_feat, kmap)));
+    flops::elementwise(double(x.numel()));  // residual
   }
   {
     StageTimer timer(&StageProfile::mssm);
     const int64_t k = order_index % p.serial.order.size(0);
-    x = x +
-        attn->forward(norm1->forward(x), p.serial.order[k], p.serial.inverse[k], p.bt, p.offset);
+    x = x + attn->forward(counted::layer_norm(norm1, x), p.mssm_layout(k, attn->gather_num));
+    flops::elementwise(double(x.numel()));  // residual
   }
   {
     StageTimer timer(&StageProfile::mlp);
-    x = x + fc2->forward(torch::gelu(fc1->forward(norm2->forward(x))));
+    x = x + counted::linear(
+                fc2, counted::gelu(counted::linear(fc1, counted::layer_norm(norm2, x))));
+    flops::elementwise(double(x.numel()));  // residual
   }
   p.feat = x;
   p.sparse_feat = x;
@@ -153,9 +167,11 @@ PointState SerializedPoolingImpl::forward(const PointState& p, OrderPermutation&
       torch::arange(m, torch::kInt64).expand({q.serial.order.size(0), m}).contiguous());
   q.serial.depth = p.serial.depth - 1;
   // Features: max over cluster members of proj(feat) (bias before the max), then BN and GELU.
-  const torch::Tensor projected = proj->forward(p.feat);  // [n, out]
+  const torch::Tensor projected = counted::linear(proj, p.feat);  // [n, out]
   const torch::Tensor pooled = segment_max(projected, cluster, m);
-  q.feat = torch::gelu(norm->forward(pooled));
+  flops::elementwise(double(projected.numel()));  // the max
+  flops::batch_norm(double(pooled.numel()));
+  q.feat = counted::gelu(norm->forward(pooled));
   q.sparse_feat = q.feat;
   // Geometry of the heads; coordinates are the cluster means.
   q.coord = torch::zeros({m, 3}, p.coord.options()).index_add_(0, cluster, p.coord) /
@@ -180,8 +196,17 @@ SerializedUnpoolingImpl::SerializedUnpoolingImpl(int64_t in, int64_t skip, int64
 
 void SerializedUnpoolingImpl::forward(PointState& parent, const PointState& pooled,
                                       const torch::Tensor& cluster) {
-  const torch::Tensor up = torch::gelu(proj->forward(pooled.feat));
-  const torch::Tensor skip = torch::gelu(proj_skip->forward(parent.feat));
+  // proj / proj_skip = Sequential(Linear, BatchNorm1d).
+  const auto count_branch = [](torch::nn::Sequential s, const torch::Tensor& x) {
+    const auto& lin = *s->ptr<torch::nn::LinearImpl>(0);
+    counted::count(lin, x);
+    flops::batch_norm(double(x.size(0) * lin.options.out_features()));
+  };
+  count_branch(proj, pooled.feat);
+  count_branch(proj_skip, parent.feat);
+  const torch::Tensor up = counted::gelu(proj->forward(pooled.feat));
+  const torch::Tensor skip = counted::gelu(proj_skip->forward(parent.feat));
+  flops::elementwise(double(skip.numel()));  // the sum
   parent.feat = skip + up.index_select(0, cluster);
   parent.sparse_feat = skip;  // PRE_Mamba.py:416-454: sparse_conv_feat keeps the skip branch
 }
@@ -264,7 +289,7 @@ torch::Tensor PreMambaImpl::forward(const torch::Tensor& feat, const torch::Tens
   }
   if (trace) trace->dec0_out = p.feat;
   StageTimer timer(&StageProfile::head);
-  return seg_head->forward(p.feat);
+  return counted::linear(seg_head, p.feat);
 }
 
 }  // namespace premamba

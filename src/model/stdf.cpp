@@ -1,5 +1,7 @@
 #include "premamba/stdf.hpp"
 
+#include "model/counted.hpp"
+
 namespace premamba {
 
 namespace {
@@ -55,12 +57,19 @@ torch::Tensor StdfEmbeddingImpl::forward(const torch::Tensor& feat, const torch:
                                   .index_fill_(0, pos, 1.0)
                                   .view({seq.size(0), 1, seq.size(2)});
   const torch::Tensor tn1 = (seq.slice(1, 4, 5) + 1) * valid;   // [B, 1, L]
-  const torch::Tensor s = torch::gelu(stem->forward(xytp));     // [B, C, L]
-  const torch::Tensor a = torch::gelu(tn_stem1->forward(tn1));  // [B, 1, L]
-  const torch::Tensor b = torch::gelu(tn_stem2->forward(tn1));  // [B, C, L]
-  const torch::Tensor c = torch::gelu(t_stem->forward(t));      // [B, 1, L]
+  // Every Sequential here starts with its Conv1d (stem_final adds a BatchNorm).
+  const auto conv = [](torch::nn::Sequential m, const torch::Tensor& x) {
+    counted::count(*m->ptr<torch::nn::Conv1dImpl>(0), x);
+    return counted::gelu(m->forward(x));
+  };
+  const torch::Tensor s = conv(stem, xytp);     // [B, C, L]
+  const torch::Tensor a = conv(tn_stem1, tn1);  // [B, 1, L]
+  const torch::Tensor b = conv(tn_stem2, tn1);  // [B, C, L]
+  const torch::Tensor c = conv(t_stem, t);      // [B, 1, L]
+  flops::elementwise(double(s.numel()), 5);     // s + b + s * a + s * c
   const torch::Tensor f = s + b + s * a + s * c;
-  const torch::Tensor out = torch::gelu(stem_final->forward(f));  // [B, C, L]
+  flops::batch_norm(double(f.numel()));
+  const torch::Tensor out = conv(stem_final, f);  // [B, C, L]
   // Back to point order.
   const int64_t C = out.size(1);
   return out.transpose(1, 2).reshape({-1, C}).index_select(0, pos);  // [n, C]

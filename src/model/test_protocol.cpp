@@ -2,6 +2,8 @@
 
 #include <chrono>
 
+#include "premamba/flops.hpp"
+
 namespace premamba {
 
 torch::Tensor run_fragments(PreMamba& model, const torch::Tensor& coord, const torch::Tensor& p,
@@ -26,13 +28,15 @@ torch::Tensor run_fragments(PreMamba& model, const torch::Tensor& coord, const t
     const torch::Tensor logits =
         model->forward(feat, grid.index_select(0, f), kept_tn.index_select(0, f), offset, perm);
     if (fragment_logits) fragment_logits->push_back(logits);
+    flops::elementwise(double(logits.numel()), 4);  // softmax and the sum
     prob_sum.index_add_(0, f, torch::softmax(logits, 1));
   }
   return prob_sum;
 }
 
 SamplePrediction predict_sample(PreMamba& model, const Sample& s, const TestProtocolOptions& opt,
-                                std::mt19937_64& rng, OrderPermutation& perm) {
+                                std::mt19937_64& rng, OrderPermutation& perm,
+                                int64_t* network_points) {
   SamplePrediction out;
   const int64_t n = int64_t(s.size());
   if (n == 0) return out;
@@ -52,6 +56,10 @@ SamplePrediction predict_sample(PreMamba& model, const Sample& s, const TestProt
   const torch::Tensor kept = grid_sample_train(pre, rng);  // [m] event rows, cell order
   const VoxelCells cells = voxel_cells(coord.index_select(0, kept), opt.grid_size);
   const auto fragments = grid_sample_test(cells);
+  if (network_points) {
+    *network_points = 0;
+    for (const torch::Tensor& f : fragments) *network_points += f.size(0);
+  }
   if (stage_profile().enabled)
     stage_profile().voxelise +=
         std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();

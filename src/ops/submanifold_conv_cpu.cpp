@@ -4,6 +4,7 @@
 #include <cstring>
 #include <vector>
 
+#include "premamba/flops.hpp"
 #include "premamba/ops/submanifold_conv.hpp"
 
 namespace premamba::ops {
@@ -147,6 +148,8 @@ torch::Tensor submanifold_conv3d_cpu(const torch::Tensor& features, const Kernel
 torch::Tensor submanifold_conv3d(const torch::Tensor& features, const KernelMap& kmap,
                                  const torch::Tensor& weight, const torch::Tensor& bias) {
   check_submanifold_conv3d_args(features, kmap, weight, bias);
+  flops::sparse_conv(double(kmap.pair_count()), double(kmap.size()), double(weight.size(4)),
+                     double(weight.size(0)), bias.defined());
   return submanifold_conv3d_cpu(features, kmap, weight, bias);
 }
 

@@ -121,3 +121,43 @@ TEST(Cli, RenderGridOfLabelledSample) {
   EXPECT_GT(rain, 100u);
   EXPECT_GT(clean, 100u);
 }
+
+TEST(Cli, ConvertSortOrdersByTimeAndKeepsEveryEvent) {
+  TempDir dir;
+  // The labelled sample with its events in a scrambled order (ties in t included).
+  const EventBuffer sample = read_events(source_dir() + "/samples/rainy_street_labelled.npz");
+  std::vector<size_t> rows(sample.size());
+  for (size_t i = 0; i < rows.size(); ++i) rows[i] = (i * 7919) % rows.size();
+  ASSERT_NE(sample.size() % 7919, 0u);  // 7919 is prime: rows is a permutation
+  const EventBuffer in = sample.gather(rows);
+  ASSERT_FALSE(in.is_time_sorted());
+  const std::string src = dir.file("scrambled.npz");
+  write_events(src, in);
+  const CmdResult r = run("convert -q --sort " + src + " " + dir.file("sorted.npz"));
+  ASSERT_EQ(r.code, 0) << r.out;
+  const EventBuffer out = read_events(dir.file("sorted.npz"));
+  ASSERT_EQ(out.size(), in.size());
+  EXPECT_TRUE(out.is_time_sorted());
+  EventBuffer want = in;
+  want.sort_by_time();  // stable: the same order as the command's
+  expect_same_events(out, want);
+  ASSERT_TRUE(out.has_labels());
+  EXPECT_EQ(out.label, want.label);
+}
+
+TEST(Cli, ModelInfoCountsFlops) {
+  const std::string w = shared_dir() + "/weights/premamba_synthetic_official.pth";
+  const CmdResult r = run("--threads 2 model-info " + w);
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("parameters  264632"), std::string::npos) << r.out;
+  const size_t at = r.out.find("GFLOPs per 100K events");
+  ASSERT_NE(at, std::string::npos) << r.out;
+  // The figure before it: tens of GFLOPs for this network (docs/results.md).
+  const size_t line = r.out.rfind('\n', at) + 1;
+  const double g = std::stod(r.out.substr(line, at - line));
+  EXPECT_GT(g, 5);
+  EXPECT_LT(g, 200);
+  const CmdResult quick = run("model-info --no-flops " + w);
+  ASSERT_EQ(quick.code, 0) << quick.out;
+  EXPECT_EQ(quick.out.find("GFLOPs"), std::string::npos) << quick.out;
+}

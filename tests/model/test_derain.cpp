@@ -111,3 +111,51 @@ TEST(Derain, CommandPartitionsTheStream) {
   EXPECT_NE(std::system(cmd.c_str()), 0);
   EXPECT_FALSE(std::filesystem::exists(dir.file("x.raw")));
 }
+
+namespace {
+/// SR / NR / DA that `premamba derain` prints for a labelled input.
+struct Scores {
+  double sr = -1, nr = -1, da = -1;
+};
+Scores derain_scores(const std::string& args) {
+  const std::string cmd = std::string(PREMAMBA_CLI) + " --threads 2 derain " + args + " 2>&1";
+  std::FILE* p = ::popen(cmd.c_str(), "r");
+  std::string out;
+  char buf[4096];
+  size_t n;
+  while ((n = std::fread(buf, 1, sizeof buf, p)) > 0) out.append(buf, n);
+  EXPECT_EQ(::pclose(p), 0) << out;
+  Scores s;
+  const size_t at = out.find("labels in the input: SR ");
+  EXPECT_NE(at, std::string::npos) << out;
+  if (at != std::string::npos)
+    std::sscanf(out.c_str() + at, "labels in the input: SR %lf (background kept), NR %lf (rain "
+                "removed), DA %lf", &s.sr, &s.nr, &s.da);
+  return s;
+}
+}  // namespace
+
+// The golden inputs as recordings (five 20 ms windows from t = 0, sorted by time with
+// `convert --sort`): the sliding mode, which classifies every window as the current window of
+// its own sample as the official evaluation does, removes clearly more rain than the chunked
+// mode at the same background loss (docs/results.md has the figures; deterministic for the
+// seed and thread count).
+TEST(Derain, SlidingBeatsChunkedOnTheGoldenRecordings) {
+  TempDir dir;
+  const std::string w = shared_dir() + "/weights/premamba_synthetic_official.pth";
+  for (const std::string c : {"caseA_460x352", "caseB_346x260"}) {
+    SCOPED_TRACE(c);
+    const std::string rec = dir.file(c + ".npz");
+    const std::string conv = std::string(PREMAMBA_CLI) + " convert -q --sort " + golden_dir() +
+                             "/" + c + "_input.npz " + rec;
+    ASSERT_EQ(std::system(conv.c_str()), 0);
+    const std::string common = rec + " " + dir.file("out.npz") + " --model " + w +
+                               " --window 20ms --origin 0 --seed 0 --mode ";
+    const Scores sliding = derain_scores(common + "sliding"), chunked = derain_scores(common + "chunked");
+    EXPECT_GT(sliding.sr, 0.99);
+    EXPECT_GT(chunked.sr, 0.99);
+    EXPECT_GT(sliding.nr, chunked.nr + 0.05);
+    EXPECT_GT(sliding.da, chunked.da + 0.03);
+    EXPECT_NEAR(sliding.da, 0.5 * (sliding.sr + sliding.nr), 1e-4);
+  }
+}

@@ -1,0 +1,60 @@
+// LibTorch module calls that also count their FLOPs (premamba/flops.hpp) when counting is on.
+#pragma once
+
+#include <torch/torch.h>
+
+#include "premamba/flops.hpp"
+
+namespace premamba::counted {
+
+/// Rows of x [..., in] times the Linear.
+inline void count(const torch::nn::LinearImpl& m, const torch::Tensor& x) {
+  const auto& o = m.options;
+  flops::linear(double(x.numel() / o.in_features()), double(o.in_features()),
+                double(o.out_features()), o.bias());
+}
+/// x [B, Cin, L]; 'same' length output (as every convolution of the model).
+inline void count(const torch::nn::Conv1dImpl& m, const torch::Tensor& x) {
+  const auto& o = m.options;
+  flops::conv1d(double(x.size(0)), double(x.size(2)), double(o.in_channels()),
+                double(o.out_channels()), double(o.kernel_size()->at(0)), double(o.groups()),
+                o.bias());
+}
+
+inline torch::Tensor linear(torch::nn::Linear m, const torch::Tensor& x) {
+  count(*m, x);
+  return m->forward(x);
+}
+/// The product with a given weight [out, in] and no bias (narrowed weights of MS3M).
+inline torch::Tensor linear(const torch::Tensor& x, const torch::Tensor& weight) {
+  flops::linear(double(x.numel() / weight.size(1)), double(weight.size(1)), double(weight.size(0)),
+                false);
+  return torch::nn::functional::linear(x, weight);
+}
+inline torch::Tensor conv1d(torch::nn::Conv1d m, const torch::Tensor& x) {
+  count(*m, x);
+  return m->forward(x);
+}
+/// A Sequential holding one LayerNorm (the official norm1 / norm2).
+inline torch::Tensor layer_norm(torch::nn::Sequential m, const torch::Tensor& x) {
+  flops::layer_norm(double(x.numel()));
+  return m->forward(x);
+}
+inline torch::Tensor layer_norm(torch::nn::LayerNorm m, const torch::Tensor& x) {
+  flops::layer_norm(double(x.numel()));
+  return m->forward(x);
+}
+inline torch::Tensor gelu(const torch::Tensor& x) {
+  flops::elementwise(double(x.numel()));
+  return torch::gelu(x);
+}
+inline torch::Tensor silu(const torch::Tensor& x) {
+  flops::elementwise(double(x.numel()));
+  return torch::silu(x);
+}
+inline torch::Tensor sigmoid(const torch::Tensor& x) {
+  flops::elementwise(double(x.numel()));
+  return torch::sigmoid(x);
+}
+
+}  // namespace premamba::counted

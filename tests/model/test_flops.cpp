@@ -1,0 +1,124 @@
+// FLOP counting (premamba/flops.hpp): the ops count what they compute, and the whole network's
+// measured multiply-adds equal an independent count from the architecture's shapes.
+#include <gtest/gtest.h>
+
+#include "golden_support.hpp"
+#include "premamba/flops.hpp"
+#include "premamba/model.hpp"
+#include "premamba/ops/selective_scan.hpp"
+#include "premamba/ops/submanifold_conv.hpp"
+
+using namespace premamba;
+using namespace premamba::testing;
+
+TEST(Flops, CountOnlyInsideAScopeAndRestoreTheOuterOne) {
+  EXPECT_EQ(active_flop_count(), nullptr);
+  flops::linear(10, 4, 8, true);  // nobody listens: no effect, no crash
+  FlopCount outer, inner;
+  {
+    FlopScope a(outer);
+    flops::linear(10, 4, 8, true);
+    {
+      FlopScope b(inner);
+      flops::elementwise(100, 3);
+    }
+    flops::layer_norm(7);
+  }
+  EXPECT_EQ(active_flop_count(), nullptr);
+  EXPECT_DOUBLE_EQ(outer.linear, 2 * 10 * 4 * 8 + 10 * 8);
+  EXPECT_DOUBLE_EQ(outer.macs, 10 * 4 * 8);
+  EXPECT_DOUBLE_EQ(outer.norm, 35);
+  EXPECT_DOUBLE_EQ(outer.elementwise, 0);
+  EXPECT_DOUBLE_EQ(inner.elementwise, 300);
+  EXPECT_DOUBLE_EQ(outer.total(), outer.linear + outer.norm);
+}
+
+TEST(Flops, SubmanifoldConvCountsItsActivePairs) {
+  // A 3-site line plus an isolated site: pairs = 4 centres + 2 * 2 neighbours along x.
+  const torch::Tensor coord = torch::tensor({0, 0, 0, 1, 0, 0, 2, 0, 0, 9, 9, 9}, torch::kInt64)
+                                  .view({4, 3});
+  const torch::Tensor batch = torch::zeros({4}, torch::kInt64);
+  const KernelMap kmap(batch, coord);
+  ASSERT_EQ(kmap.pair_count(), 8);
+  const torch::Tensor x = torch::randn({4, 3});
+  const torch::Tensor w = torch::randn({5, 3, 3, 3, 3});
+  const torch::Tensor b = torch::randn({5});
+  FlopCount fc;
+  {
+    FlopScope scope(fc);
+    ops::submanifold_conv3d(x, kmap, w, b);
+  }
+  EXPECT_DOUBLE_EQ(fc.macs, 8 * 3 * 5);
+  EXPECT_DOUBLE_EQ(fc.sparse_conv, 2 * 8 * 3 * 5 + 4 * 5);
+}
+
+TEST(Flops, SelectiveScanCountsEveryStateAndStep) {
+  const int64_t Bt = 2, D = 3, L = 7, N = 4;
+  FlopCount fc;
+  {
+    FlopScope scope(fc);
+    ops::selective_scan(torch::randn({Bt, D, L}), torch::randn({Bt, D, L}), -torch::rand({D, N}),
+                        torch::randn({Bt, N, L}), torch::randn({Bt, N, L}), torch::randn({D}),
+                        torch::randn({Bt, D, L}), torch::randn({D}), true);
+  }
+  EXPECT_DOUBLE_EQ(fc.macs, double(Bt * D * L * N * 2));
+  EXPECT_DOUBLE_EQ(fc.scan, double(Bt * D * L * (7 * N + 6)));
+}
+
+namespace {
+/// Multiply-adds of one Block on n points of C channels (B = 1) from the architecture alone:
+/// cpe (sparse conv over `pairs`, Linear), MS3M (PRE_Mamba.py / mssm.py shapes; S rows of the
+/// padded single sequences), MLP.
+double block_macs(double n, double C, double pairs, double S) {
+  const double Di = 2 * C, R = std::ceil(C / 16), N = 16, k = 5;
+  const double cpe = pairs * C * C + n * C * C;
+  const double mssm = n * C * 2 * Di      // in_proj
+                      + 2 * S * C * Di    // x half of in_proj on the singles, in_proj_single
+                      + n * Di * k        // conv1d (depthwise)
+                      + S * Di * k        // conv1d_single
+                      + S * 2 * Di * k    // adapt_up (Di -> 2 Di, groups Di)
+                      + S * Di * 2 * k    // adapt_down (2 Di -> Di, groups Di)
+                      + n * Di * (R + 2 * N) + n * R * Di  // x_proj, dt_proj
+                      + n * Di * N * 2                     // scan
+                      + n * Di * C;                        // out_proj
+  const double mlp = 2 * n * C * 4 * C;
+  return cpe + mssm + mlp;
+}
+/// Rows of the padded single sequences: 5 windows x the largest window.
+double single_rows(const torch::Tensor& tn) {
+  return 5.0 * double(torch::bincount(tn.flatten().to(torch::kInt64)).max().item<int64_t>());
+}
+}  // namespace
+
+TEST(Flops, WholeNetworkMatchesTheArchitectureCount) {
+  torch::NoGradGuard no_grad;
+  PreMamba model = official_model();
+  for (const auto& c : golden_cases()) {
+    const auto in = golden_arrays(c, "single_in");
+    if (in.at("offset").numel() != 1) continue;  // the closed form below is for B = 1
+    SCOPED_TRACE(c);
+    OrderPermutation perm;  // identity: the count does not depend on it
+    ForwardTrace tr;
+    FlopCount fc;
+    {
+      FlopScope scope(fc);
+      model->forward(in.at("feat"), in.at("grid_coord"), in.at("tn"), in.at("offset"), perm, &tr);
+    }
+    const double n0 = double(in.at("feat").size(0)), n1 = double(tr.stage1.feat.size(0));
+    const double pairs0 =
+        double(KernelMap(torch::zeros({int64_t(n0)}, torch::kInt64), in.at("grid_coord").to(torch::kInt64))
+                   .pair_count());
+    const double pairs1 = double(KernelMap(tr.stage1.batch, tr.stage1.grid_coord).pair_count());
+    const double S0 = single_rows(in.at("tn")), S1 = single_rows(tr.stage1.tn);
+    const double stdf = n0 * 16 * 4 * 3 + n0 * 3 + n0 * 16 * 3 + n0 * 3 + n0 * 16 * 16 * 3;
+    const double want = stdf + 4 * block_macs(n0, 16, pairs0, S0) + 4 * block_macs(n1, 32, pairs1, S1) +
+                        n0 * 16 * 32            // pooling proj
+                        + n1 * 32 * 16 + n0 * 16 * 16  // unpooling proj, proj_skip
+                        + n0 * 16 * 2;                 // head
+    EXPECT_NEAR(fc.macs, want, 1e-9 * want);
+    EXPECT_GT(fc.total(), 2 * fc.macs);  // element-wise work on top of the products
+    EXPECT_GT(fc.scan, 0);
+    EXPECT_GT(fc.sparse_conv, 0);
+    EXPECT_GT(fc.conv1d, 0);
+  }
+}
