@@ -165,41 +165,80 @@ struct EsimOptions {
   double leak_hz = 0;               // per pixel, v2e's leak events (ON)
 };
 
-/// Converts a sequence of frames into events. The first frame sets every pixel's reference
-/// level; each further frame at time t emits, for every pixel, one event per threshold crossing
-/// of its log intensity between the previous frame and this one, its time interpolated linearly
-/// in log intensity between the two frame times (microseconds, rounded down), polarity ON for a
-/// rise. Events of one call come out sorted by (t, y, x) (stable), so output is reproducible and
-/// independent of the thread count.
-class EventSimulator {
- public:
-  EventSimulator(int width, int height, const EsimOptions& opt, uint64_t seed);
-  /// intensity: [height, width] linear, > 0. t_us must increase from call to call.
-  void add_frame(int64_t t_us, const float* intensity, EventBuffer& out);
-  int width() const { return w_; }
-  int height() const { return h_; }
-  const std::vector<float>& pos_threshold() const { return cp_; }  // [height * width]
-  const std::vector<float>& neg_threshold() const { return cn_; }
+/// "No event yet" in EsimState::last_event.
+constexpr int64_t kEsimNoEvent = INT64_MIN;
 
- private:
-  int w_, h_;
-  EsimOptions opt_;
-  uint64_t seed_;
-  bool started_ = false;
-  int64_t t_prev_ = 0;
-  uint64_t frame_ = 0;
-  std::vector<float> cp_, cn_;       // per-pixel thresholds
-  std::vector<float> ref_;           // [h*w] log level of the last event (reference)
-  std::vector<float> last_log_;      // [h*w] log intensity of the previous frame
-  std::vector<int64_t> last_event_;  // [h*w] time of the last event (refractory)
+/// Everything EventSimulator carries from one frame to the next (what esim_add_frame_ref
+/// advances). Pixel i = y * width + x.
+struct EsimState {
+  int width = 0, height = 0;
+  EsimOptions opt;
+  uint64_t seed = 0;
+  bool started = false;             // the first frame has been seen
+  int64_t t_prev = 0;               // time of the previous frame, us
+  uint64_t frame = 0;               // frames seen so far (keys the noise hash)
+  std::vector<float> cp, cn;        // [h*w] per-pixel thresholds C+ / C-
+  std::vector<double> ref;          // [h*w] reference level (log) of the next crossing
+  std::vector<double> last_log;     // [h*w] log intensity of the previous frame
+  std::vector<int64_t> last_event;  // [h*w] time of the last emitted event, or kEsimNoEvent
 };
 
-/// The plain, single-threaded definition of EventSimulator::add_frame (same state, same output):
-/// what the parallel version is tested against.
-void esim_add_frame_ref(int width, int height, const EsimOptions& opt, uint64_t seed,
-                        uint64_t frame, int64_t t_prev_us, int64_t t_us, const float* intensity,
-                        const float* cp, const float* cn, float* ref, float* last_log,
-                        int64_t* last_event, EventBuffer& out);
+/// Converts a sequence of frames into events (ESIM). L = log(I + log_eps) per pixel.
+///  - Thresholds: C+ = N(c_pos, sigma), C- = N(c_neg, sigma), clamped at >= 0.01, drawn once at
+///    construction from std::mt19937_64(seed) in pixel order (C+ then C- for each pixel).
+///  - The first frame sets ref = L (no events). Each further frame at t walks every pixel from
+///    the previous L0 (at t_prev) to the new L1: while L1 >= ref + C+, an ON event and
+///    ref += C+ (while L1 <= ref - C-, OFF and ref -= C-); reaching a level counts as crossing
+///    it. Event time: t_prev + floor((level - L0) / (L1 - L0) * (t - t_prev)), clamped to
+///    (t_prev, t] (integer us).
+///  - Refractory (ESIM / v2e): an event less than refractory_us after the pixel's last emitted
+///    event is dropped, but the reference still moves to the crossed level (so a pixel never
+///    owes events after its refractory period; the brightness change is simply lost).
+///  - Shot noise (v2e): per pixel and frame interval a Poisson(shot_noise_hz * dt) number of
+///    events at uniform integer times in (t_prev, t], ON or OFF with probability 1/2. They do
+///    not move the reference (v2e resets it to the current log intensity; we keep shot events
+///    pure additions, so they never shift the pixel's signal events). They pass the same
+///    refractory filter as signal events and reset its clock; at equal times signal comes first.
+///  - Leak (v2e): the reference drifts down by leak_hz * C+ per second, so a pixel of constant
+///    brightness emits ON events at leak_hz; crossings are computed against the drifting
+///    reference (walk from L0 to L1 + drift over the interval, then ref -= drift). The first
+///    frame then sets ref = L - u * C+ with u uniform in [0, 1) per pixel: a random leak phase,
+///    so that pixels do not leak in lockstep.
+///  - Noise randomness is a counter-based hash (splitmix64 of seed, frame index, pixel index),
+///    so it does not depend on the thread count or on the order pixels are processed in.
+/// Events of one call are appended to `out` unlabelled, sorted by (t, y, x) stably (within a
+/// pixel in crossing order): output is reproducible and independent of the thread count. If
+/// `out` has label / probability columns they are padded with unknown / 0, as append() does.
+class EventSimulator {
+ public:
+  /// Throws std::invalid_argument naming the bad value: width / height not in [1, 65536],
+  /// c_pos / c_neg not > 0, sigma / refractory_us / log_eps / noise rates negative or not finite.
+  EventSimulator(int width, int height, const EsimOptions& opt, uint64_t seed);
+  /// intensity: [height, width] linear, > -log_eps and finite (else std::invalid_argument naming
+  /// the pixel). t_us must increase strictly from call to call (else std::invalid_argument).
+  void add_frame(int64_t t_us, const float* intensity, EventBuffer& out);
+  int width() const { return s_.width; }
+  int height() const { return s_.height; }
+  const std::vector<float>& pos_threshold() const { return s_.cp; }  // [height * width]
+  const std::vector<float>& neg_threshold() const { return s_.cn; }
+  const EsimState& state() const { return s_; }
+
+ private:
+  struct Candidate {  // one event of the frame interval before ordering
+    int64_t t;
+    uint16_t x, y;
+    uint8_t p;
+  };
+  EsimState s_;
+  std::vector<std::vector<Candidate>> blocks_;  // [row blocks] events of each block, reused
+  std::vector<size_t> bins_;                    // [t - t_prev] counting-sort bins, reused
+};
+
+/// The plain, single-threaded definition of EventSimulator::add_frame (same state, same output,
+/// bit for bit): what the parallel version is tested against. Advances `state` (which a
+/// simulator's state() copy can start from); throws std::invalid_argument if t_us does not
+/// increase.
+void esim_add_frame_ref(EsimState& state, int64_t t_us, const float* intensity, EventBuffer& out);
 
 // ------------------------------------------------------------------------------------------------
 // The whole simulation (premamba simulate)
