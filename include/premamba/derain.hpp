@@ -33,7 +33,8 @@ SamplePrediction predict_sample(PreMamba& model, const Sample& s, const TestProt
                                 int64_t* network_points = nullptr);
 
 /// The protocol's inner part for given pre-sampled points and fragments (golden tests feed the
-/// official random choices): coord [n, 3] float64 (x, y, t_norm), p [n], tn [n] of the events;
+/// official random choices): coord [n, 3] float64 (x, y, t_norm), p [n] the strength (-1 / +1,
+/// polarity_strength), tn [n] of the events;
 /// presample [m] event rows kept; fragments: indices into the kept points. Returns the summed
 /// softmax [m, 2].
 torch::Tensor run_fragments(PreMamba& model, const torch::Tensor& coord, const torch::Tensor& p,

@@ -20,7 +20,7 @@ SampleTensors to_tensors(const Sample& s) {
     c[3 * i] = f[5 * i] = s.x[size_t(i)];
     c[3 * i + 1] = f[5 * i + 1] = s.y[size_t(i)];
     c[3 * i + 2] = f[5 * i + 2] = float(s.z[size_t(i)]);
-    f[5 * i + 3] = float(s.p[size_t(i)]);
+    f[5 * i + 3] = polarity_strength(s.p[size_t(i)]);
     f[5 * i + 4] = float(s.tn[size_t(i)]);
     tn[i] = s.tn[size_t(i)];
     seg[i] = s.label[size_t(i)];

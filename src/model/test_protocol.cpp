@@ -3,6 +3,7 @@
 #include <chrono>
 
 #include "premamba/flops.hpp"
+#include "premamba/tensors.hpp"
 
 namespace premamba {
 
@@ -47,8 +48,8 @@ SamplePrediction predict_sample(PreMamba& model, const Sample& s, const TestProt
     pc[3 * i + 1] = s.y[size_t(i)];
     pc[3 * i + 2] = s.z[size_t(i)];
   }
-  const torch::Tensor p =
-      torch::from_blob(const_cast<uint8_t*>(s.p.data()), {n}, torch::kUInt8).clone();
+  torch::Tensor p = torch::empty({n}, torch::kFloat32);  // [n] the official strength, -1 / +1
+  for (int64_t i = 0; i < n; ++i) p.data_ptr<float>()[i] = polarity_strength(s.p[size_t(i)]);
   const torch::Tensor tn =
       torch::from_blob(const_cast<int32_t*>(s.tn.data()), {n}, torch::kInt32).to(torch::kInt64);
   const auto t0 = std::chrono::steady_clock::now();

@@ -107,7 +107,8 @@ TEST(Samples, TensorsFollowTheOfficialCollectLayout) {
   const SampleTensors t = to_tensors(s);
   ASSERT_EQ(t.feat.sizes(), (std::vector<int64_t>{8, 5}));
   ASSERT_EQ(t.coord.sizes(), (std::vector<int64_t>{8, 3}));
-  EXPECT_EQ(t.feat[1][3].item<float>(), 1.0f);        // p
+  EXPECT_EQ(t.feat[1][3].item<float>(), 1.0f);        // strength of an ON event
+  EXPECT_EQ(t.feat[0][3].item<float>(), -1.0f);       // and of an OFF event
   EXPECT_EQ(t.feat[5][4].item<float>(), 1.0f);        // tn of the repeated window
   EXPECT_FLOAT_EQ(t.feat[3][2].item<float>(), 1.0f);  // z
   EXPECT_EQ(t.segment[1].item<int64_t>(), 1);

@@ -136,11 +136,11 @@ Scores derain_scores(const std::string& args) {
 }  // namespace
 
 // The golden inputs as recordings (five 20 ms windows from t = 0, sorted by time with
-// `convert --sort`): the sliding mode, which classifies every window as the current window of
-// its own sample as the official evaluation does, removes clearly more rain than the chunked
-// mode at the same background loss (docs/results.md has the figures; deterministic for the
-// seed and thread count).
-TEST(Derain, SlidingBeatsChunkedOnTheGoldenRecordings) {
+// `convert --sort`), derained whole in both context modes: the model keeps the background and
+// removes a share of the rain in both (docs/results.md has the figures for several seeds;
+// deterministic for the seed and thread count). The strength feature must be -1 / +1: with 0 / 1
+// (our buffers' polarity) the same runs removed much less rain in chunked mode.
+TEST(Derain, BothModesOnTheGoldenRecordings) {
   TempDir dir;
   const std::string w = shared_dir() + "/weights/premamba_synthetic_official.pth";
   for (const std::string c : {"caseA_460x352", "caseB_346x260"}) {
@@ -151,11 +151,12 @@ TEST(Derain, SlidingBeatsChunkedOnTheGoldenRecordings) {
     ASSERT_EQ(std::system(conv.c_str()), 0);
     const std::string common = rec + " " + dir.file("out.npz") + " --model " + w +
                                " --window 20ms --origin 0 --seed 0 --mode ";
-    const Scores sliding = derain_scores(common + "sliding"), chunked = derain_scores(common + "chunked");
-    EXPECT_GT(sliding.sr, 0.99);
-    EXPECT_GT(chunked.sr, 0.99);
-    EXPECT_GT(sliding.nr, chunked.nr + 0.05);
-    EXPECT_GT(sliding.da, chunked.da + 0.03);
-    EXPECT_NEAR(sliding.da, 0.5 * (sliding.sr + sliding.nr), 1e-4);
+    for (const std::string mode : {"sliding", "chunked"}) {
+      SCOPED_TRACE(mode);
+      const Scores s = derain_scores(common + mode);
+      EXPECT_GT(s.sr, 0.99);
+      EXPECT_GT(s.nr, 0.18);
+      EXPECT_NEAR(s.da, 0.5 * (s.sr + s.nr), 1e-4);
+    }
   }
 }
