@@ -38,9 +38,12 @@ struct PinholeCamera {
   double focus_m = 8.0;           // focus distance
   double pixel_pitch_m = 15e-6;   // sensor pixel size (focal length in metres = focal_px * pitch)
   /// A camera of the given size with the principal point at the centre and a 60 degree
-  /// horizontal field of view.
+  /// horizontal field of view (other fields keep their defaults). Throws std::invalid_argument
+  /// unless both sizes are > 0.
   static PinholeCamera with_size(int width, int height);
-  /// Diameter of the circle of confusion, pixels, for a point at depth z_m.
+  /// Diameter of the circle of confusion, pixels, for a point at depth z_m (thin lens):
+  /// F^2 / (N (s - F)) * |z - s| / z / pixel_pitch with F = focal_px * pixel_pitch_m,
+  /// N = aperture_f, s = focus_m. Throws std::invalid_argument for z_m <= 0.
   double blur_px(double z_m) const;
 };
 
@@ -70,13 +73,23 @@ enum class SceneKind {
 SceneKind parse_scene(const std::string& name);  // "drive", "slide", "fast"; throws otherwise
 std::string scene_name(SceneKind k);
 
-/// Procedural scene, reproducible for a seed.
+/// Procedural scene, reproducible for a seed (layout, tones and speeds come from the seed),
+/// smooth in time and anti-aliased (analytic box filtering of edges, texture octaves faded out
+/// where they would be finer than a pixel), so intensity changes come from sub-pixel motion.
+///   Drive: camera 1.65 m above a road, moving forward at 9-11 m/s (60 degree field of view at
+///     460 px: up to ~850 px/s at the bottom corners, 100-400 px/s over most of the frame).
+///   Slide: three static layers at 1.5-3 m seen by a camera sliding sideways (20-60 px/s).
+///   Fast: static textured background, balls and bars crossing at 500-1500 px/s.
+/// Throws std::invalid_argument unless width, height > 0.
 std::unique_ptr<VideoSource> make_scene(SceneKind kind, int width, int height, uint64_t seed);
 
 /// A folder of PNG frames (sorted by file name) played at `fps`, converted to linear intensity
 /// (sRGB decoding, Rec. 709 luma, floored at 1/255) and interpolated linearly in time between
-/// frames. Throws std::invalid_argument naming the folder when it has no PNG or the frames differ
-/// in size.
+/// frames. Frame k is shown at k / fps; after the last frame the last one holds; duration_s() is
+/// frames / fps. max_motion_px_s() is an estimate from the normal flow between frames (at least
+/// fps: one pixel per frame). Frames are held in memory as 16-bit linear values (2 bytes per
+/// pixel and frame). Throws std::invalid_argument naming the folder when it is missing,
+/// has no PNG or the frames differ in size, and for fps <= 0.
 std::unique_ptr<VideoSource> image_sequence(const std::string& folder, double fps);
 
 // ------------------------------------------------------------------------------------------------
@@ -87,8 +100,7 @@ std::unique_ptr<VideoSource> image_sequence(const std::string& folder, double fp
 constexpr double kMarshallPalmerN0 = 8000.0;
 double marshall_palmer_lambda(double rate_mm_h);
 /// Drops per cubic metre with diameter in [d_min, d_max] mm (the integral of N(D)).
-double marshall_palmer_density(double rate_mm_h, double d_min_mm = 0.0,
-                               double d_max_mm = 1e9);
+double marshall_palmer_density(double rate_mm_h, double d_min_mm = 0.0, double d_max_mm = 1e9);
 /// Mean diameter (mm) of the distribution truncated to [d_min, d_max].
 double marshall_palmer_mean_diameter(double rate_mm_h, double d_min_mm = 0.0,
                                      double d_max_mm = 1e9);
@@ -106,51 +118,109 @@ enum class ParticleKind { Rain, Snow };
 
 struct ParticleOptions {
   ParticleKind kind = ParticleKind::Rain;
-  double rate_mm_h = 50;          // rain rate (snow: water-equivalent rate)
-  double wind_x_mps = 0;          // horizontal wind across the image (camera X), m/s
-  double wind_z_mps = 0;          // wind along the optical axis, m/s
+  double rate_mm_h = 50;            // rain rate (snow: water-equivalent rate)
+  double wind_x_mps = 0;            // horizontal wind across the image (camera X), m/s
+  double wind_z_mps = 0;            // wind along the optical axis, m/s (-speed for a moving car)
   double near_m = 0.5, far_m = 20;  // the slab of space in front of the camera that holds drops
-  double d_min_mm = 0.5, d_max_mm = 6.0;  // diameters rendered (smaller drops are invisible)
-  double brightness = 1.0;        // scales the drop radiance (Garg and Nayar: about 0.94 of the
-                                  // environment's mean radiance plus a weak background term)
-  double attenuation_m = 60;      // visibility: a particle's contrast falls as exp(-z / this)
-  double snow_drift_mps = 0.5;    // snow: amplitude of the sideways flutter
+  double d_min_mm = 0.5, d_max_mm = 6.0;  // rain diameters (snow: sets the flake count only)
+  double brightness = 1.0;      // scales the particle radiance (see ParticleField::render)
+  double environment = 0.8;     // radiance of the environment the drop refracts (sky), linear
+  double attenuation_m = 60;    // visibility: a particle's contrast falls as exp(-z / this)
+  double snow_drift_mps = 0.5;  // snow: amplitude of the sideways flutter velocity
+  double snow_d_min_mm = 2, snow_d_max_mm = 10;  // snow: flake diameters
+  double snow_scale_mm = 2.5;  // snow: e-folding diameter of the exponential flake sizes
+  /// Culling (cost bound): particles whose brightest pixel would get an opacity below this are
+  /// not simulated (for each diameter, the slab ends at the depth where that happens); 0 keeps
+  /// every particle of the slab.
+  double min_alpha = 0.01;
+  /// Cap on the simulated particles: when the culled slab still holds more, min_alpha is raised
+  /// until it fits (the faintest particles go first).
+  size_t max_particles = 250000;
 };
 
 /// One particle in camera coordinates at the field's current time.
 struct Particle {
-  double X, Y, Z;      // metres
-  double diameter_mm;  // D
-  double vx, vy, vz;   // m/s (vy = fall speed)
-  double phase;        // snow flutter phase
+  double X, Y, Z;         // metres
+  double diameter_mm;     // D
+  double vx, vy, vz;      // m/s (vy = fall speed), instantaneous
+  double phase;           // snow flutter phase (radians)
+  double flutter_hz = 0;  // snow flutter frequency (0 for rain)
 };
 
 /// The particles inside the camera's view slab, advanced in time; drops that leave the slab are
-/// respawned at the top (or the side the wind comes from) so that the density stays at the
-/// Marshall-Palmer number density for the rate.
+/// respawned where the flow brings new ones in (the top, the side the wind comes from, the far
+/// face when moving forward), at a random point of that face weighted by the particle flux, so
+/// that the density stays at the Marshall-Palmer number density for the rate. The slab is the
+/// view frustum between near_m and far_m, widened by a margin that holds the streaks entering
+/// the frame. Everything random comes from the seed. Rain: terminal_velocity(D) plus the wind.
+/// Snow: as many flakes as rain drops at the same (water-equivalent) rate, diameters exponential
+/// (e-folding snow_scale_mm) on [snow_d_min_mm, snow_d_max_mm], falling at snow_fall_velocity(D)
+/// with a flutter vx += drift sin(2 pi f t + phase), vz += drift / 2 cos(...), f in 0.3-1.2 Hz.
+/// particles() is re-ordered by image position every 20 ms of simulated time (render speed).
 class ParticleField {
  public:
+  /// Throws std::invalid_argument for rate <= 0, near <= 0, near >= far, d_min >= d_max, camera
+  /// sizes <= 0, exposure <= 0, a focus inside the focal length, attenuation <= 0 (naming the
+  /// value).
   ParticleField(const PinholeCamera& cam, const ParticleOptions& opt, uint64_t seed);
-  /// Moves every particle to time t_s (monotonically increasing).
+  /// Moves every particle to time t_s (monotonically increasing; throws std::invalid_argument
+  /// for a time before time()).
   void advance_to(double t_s);
   double time() const { return t_; }
   const std::vector<Particle>& particles() const { return particles_; }
+  /// Replaces the particles (tests, hand-made scenes); they are advanced and respawned as usual
+  /// (one placed beyond its culling depth keeps a slab reaching its depth).
+  void set_particles(std::vector<Particle> p);
   /// Renders the streaks of the exposure [t - exposure, t] (the current time t) over `clean`
-  /// (rows [y0, y1) of [height, width]): writes the composite intensity and the particle layer's
-  /// opacity alpha in [0, 1] (0 where no particle is seen). The streak of a particle is the
-  /// segment its image traces during the exposure, widened to its projected diameter and the
-  /// depth-of-field blur; its opacity is the share of the exposure the drop covers a pixel
-  /// (tau / exposure, Garg and Nayar 2007), times the attenuation with depth.
+  /// ([height, width]): writes the composite intensity and the particle layer's opacity alpha
+  /// in [0, 1] (0 where no particle is seen). The streak of a particle is the path its image
+  /// traces during the exposure: an axis-aligned square of the drop's projected area (side
+  /// 0.886 D f / Z) swept along the segment between its projections at t - exposure and t
+  /// (sampled every 0.4 px, each sample's box stretched to the step so that they tile the
+  /// streak), box-filtered over each pixel; the square is widened to the
+  /// depth-of-field blur with the opacity scaled by (size / blurred size)^2 (energy conserving).
+  /// A pixel's opacity from one particle is the share of the exposure the drop covers it, which
+  /// is min(1, tau / exposure) on a long streak (tau = D / v, Garg and Nayar 2007), times
+  /// exp(-Z / attenuation); particles combine as alpha = 1 - prod(1 - alpha_i).
+  /// Radiance of a drop (flake) at a pixel with background B: min(1, brightness * (0.94 E +
+  /// 0.06 B)) with E = max(environment, 90th percentile of the clean frame): a drop refracts a
+  /// ~165 degree field of view, mostly the sky and the bright parts of the scene, so it is
+  /// brighter than most of its background and depends weakly on it.
+  /// composite = (1 - alpha) clean + alpha * radiance.
   void render(const float* clean, float* composite, float* alpha) const;
   const PinholeCamera& camera() const { return cam_; }
   const ParticleOptions& options() const { return opt_; }
+  /// The opacity threshold in use (options().min_alpha, raised when max_particles bound).
+  double min_alpha() const { return min_alpha_; }
+  /// The brightest pixel opacity a particle of diameter d_mm at depth z_m gets, falling along
+  /// the image's y axis with its wind (the culling rule).
+  double peak_alpha(double d_mm, double z_m) const;
+  /// The far end of the simulated slab for a diameter (far_m without culling).
+  double far_limit(double d_mm) const;
 
  private:
+  double fall_speed(double d_mm) const;
+  void build_far_table(double min_alpha);
+  double expected_count() const { return count_cdf_.empty() ? 0 : count_cdf_.back(); }
+  void build_count_table();
+  double sample_diameter(std::mt19937_64& rng) const;
+  void spawn_in_volume(Particle& p, std::mt19937_64& rng) const;
+  void respawn(Particle& p, double dt);
+  void set_velocity(Particle& p, double t) const;
+  void sort_by_image_position();
+
   PinholeCamera cam_;
   ParticleOptions opt_;
   std::mt19937_64 rng_;
   double t_ = 0;
   std::vector<Particle> particles_;
+  double min_alpha_ = 0;
+  double a0_ = 0, a1_ = 0, b0_ = 0, b1_ = 0;  // slab X/Z and Y/Z bounds (with the margin)
+  double d_lo_ = 0, d_hi_ = 0, lambda_ = 0;   // diameter range and exponential rate (1/mm)
+  double blur_k_ = 0;                         // blur_px(z) = blur_k |z - focus| / z
+  std::vector<double> far_table_;             // far limit on a diameter grid over [d_lo, d_hi]
+  std::vector<double> count_cdf_;             // particles with D below each bin edge (sampling)
+  std::vector<double> far_;                   // far end of the slab of each particle
 };
 
 // ------------------------------------------------------------------------------------------------
