@@ -109,6 +109,9 @@ struct WriteOptions {
   /// AEDAT 4 packet compression, the IOHeader enum: 0 none, 1 LZ4, 2 LZ4 high, 3 Zstd, 4 Zstd high.
   int aedat4_compression = 1;
   bool write_labels = true;  // write the label column where the format has one
+  /// npz: polarity as int8 -1 / +1 (the EventRain-27K files and the model's strength feature)
+  /// instead of uint8 0 / 1. The readers accept both.
+  bool signed_polarity = false;
   TimeUnit text_time_unit = TimeUnit::Microseconds;  // text output: integer us or float seconds
 };
 

@@ -314,41 +314,84 @@ void esim_add_frame_ref(EsimState& state, int64_t t_us, const float* intensity, 
 // The whole simulation (premamba simulate)
 
 enum class LabelRule {
-  Membership,  // official layout: events of the clean video + events of the rain layer alone
-               // (rendered over a uniform background); label = membership of the clean set
-  Composite,   // events of the composite video; rain where the particle layer's opacity at the
-               // pixel exceeded `alpha_threshold` in the frame interval that produced the event
+  /// The official layout's rule (EventRain-27K): the clean video's events (raw_data) merged with
+  /// the events of the rain layer alone (the particles rendered over a uniform grey at the clean
+  /// scene's mean intensity, no noise, the same sensor); label = 0 when the exact (x, y, t)
+  /// occurs among the clean events, else 1. Exact by construction, except that a rain event that
+  /// coincides with a clean event at the same pixel and microsecond is labelled background (the
+  /// summary counts these collisions).
+  Membership,
+  /// Events of the composite video (rain occluding the scene, as a camera sees it); an event is
+  /// rain when the particle layer's opacity at its pixel exceeded `alpha_threshold` in either
+  /// frame bounding the interval that produced it. raw_data then holds the background-labelled
+  /// events (so the official loader reproduces the labels). The summary estimates the error
+  /// against the clean video's own events (SimulatedRun::suspect_*).
+  Composite,
 };
+LabelRule parse_label_rule(const std::string& name);  // "membership", "composite"
 
 struct SimulateOptions {
-  PinholeCamera camera;
+  PinholeCamera camera;  // sensor size and the particles' camera (460x352, 60 degree FOV)
   SceneKind scene = SceneKind::Drive;
-  std::string images;  // PNG folder instead of a procedural scene (with images_fps)
+  std::string images;  // a PNG folder instead of a procedural scene (played at images_fps)
   double images_fps = 30;
   std::vector<double> rates_mm_h = {5, 20, 50, 80, 125, 150};
   ParticleKind particle = ParticleKind::Rain;
-  ParticleOptions particles;  // rate_mm_h / kind are set per run from the fields above
+  /// rate_mm_h and kind are set per run from the fields above; for the Drive scene wind_z_mps
+  /// defaults to -10 (the camera drives forward at about 10 m/s) unless set here.
+  ParticleOptions particles;
   EsimOptions esim;
   LabelRule labels = LabelRule::Membership;
   double alpha_threshold = 0.02;
   double duration_s = 10;
-  double frame_rate_hz = 1000;  // internal frames (0 = from the source's motion: < 1 px/step)
-  int64_t window_us = 100000;   // one EventRain file per window
+  /// Internal frames per second; 0 = from the source's motion bound (at most one pixel of
+  /// motion per frame), at least 1000 and at most 5000. The exposure of each internal frame is
+  /// its interval, so the streaks of consecutive frames tile a drop's path.
+  double frame_rate_hz = 0;
+  int64_t window_us = 100000;  // one EventRain file per window
+  double preview_s = -1;       // time of the preview frames (< 0: the middle of the run)
   uint64_t seed = 1;
 };
 
-/// Events of one intensity: every event labelled (0 background, 1 rain), time-sorted.
+/// Per-intensity figures (what the summary prints).
 struct SimulatedRun {
   double rate_mm_h = 0;
-  EventBuffer events;  // merged stream with labels
-  EventBuffer clean;   // the clean video's events (raw_data), labels 0
-  double seconds = 0;  // wall time spent
+  uint64_t events = 0, rain = 0, background = 0;
+  uint64_t collisions = 0;     // Membership: rain events labelled background by coincidence
+  uint64_t suspect_bg = 0;     // Composite: background-labelled events with no clean event of
+                               // the same polarity at the pixel within one frame interval
+  uint64_t suspect_rain = 0;   // Composite: rain-labelled events that have one
+  uint64_t particles = 0;      // simulated particles (after culling)
+  double seconds = 0;          // wall time of the run
+};
+
+/// A frame pair and the events around it, for the preview picture.
+struct SimPreview {
+  double rate_mm_h = 0;
+  int width = 0, height = 0;
+  int64_t t_us = 0;
+  std::vector<float> clean, rainy;  // [height, width] linear intensity
+  EventBuffer events;               // labelled events of [t - 10 ms, t + 10 ms)
+};
+
+/// Where the simulation's output goes, window by window (nothing is held for a whole run).
+struct SimulationSink {
+  /// The clean video's events of window `index` (raw_data; once, before the runs). Membership
+  /// rule only.
+  std::function<void(int64_t index, const EventBuffer& clean)> clean_window;
+  /// The labelled events of window `index` of the run at `rate` (merge_data), time-sorted, and
+  /// the events labelled background (raw_data of the composite rule).
+  std::function<void(double rate, int64_t index, const EventBuffer& labelled)> window;
+  std::function<void(const SimPreview&)> preview;
 };
 
 /// Progress callback: (fraction done in [0, 1], events so far). The CLI turns it into a bar.
 using SimProgress = std::function<void(double, uint64_t)>;
 
-/// Simulates every requested intensity on the same scene (same clean events, same seed).
-std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimProgress& progress = {});
+/// Simulates every requested intensity on the same scene: the same clean video and sensor
+/// (thresholds, noise) for all, the particles seeded per intensity. Deterministic for the seed
+/// (and independent of the thread count). Returns the per-intensity figures.
+std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationSink& sink,
+                                   const SimProgress& progress = {});
 
 }  // namespace premamba::sim

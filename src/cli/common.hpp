@@ -47,5 +47,6 @@ void register_convert(CLI::App& app, Command& run);
 void register_render(CLI::App& app, Command& run);
 void register_derain(CLI::App& app, Command& run);
 void register_model_info(CLI::App& app, Command& run);
+void register_simulate(CLI::App& app, Command& run);
 
 }  // namespace premamba::cli

@@ -19,6 +19,7 @@ int main(int argc, char** argv) {
   register_render(app, run);
   register_derain(app, run);
   register_model_info(app, run);
+  register_simulate(app, run);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -38,7 +38,13 @@ class NpzWriter final : public CollectingWriter {
     zip.add("x.npy", make_npy_column(ev.x), opt_.compress);
     zip.add("y.npy", make_npy_column(ev.y), opt_.compress);
     zip.add("t.npy", make_npy_column(ev.t), opt_.compress);
-    zip.add("p.npy", make_npy_column(ev.p), opt_.compress);
+    if (opt_.signed_polarity) {
+      std::vector<int8_t> sp(ev.p.size());
+      for (size_t i = 0; i < sp.size(); ++i) sp[i] = ev.p[i] ? 1 : -1;
+      zip.add("p.npy", make_npy_column(sp), opt_.compress);
+    } else {
+      zip.add("p.npy", make_npy_column(ev.p), opt_.compress);
+    }
     if (opt_.write_labels && ev.has_labels())
       zip.add("label.npy", make_npy_column(ev.label), opt_.compress);
     if (ev.has_probability()) zip.add("prob.npy", make_npy_column(ev.prob), opt_.compress);
