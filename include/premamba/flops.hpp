@@ -48,8 +48,7 @@ namespace flops {
 /// Dense product of `rows` rows: [rows, in] x [in, out] (+ bias).
 void linear(double rows, double in, double out, bool bias);
 /// 1-D convolution over `batch` sequences of `length` output steps, kernel k, groups g.
-void conv1d(double batch, double length, double in, double out, double k, double groups,
-            bool bias);
+void conv1d(double batch, double length, double in, double out, double k, double groups, bool bias);
 /// Submanifold conv over `pairs` active (site, tap) pairs and `rows` output rows.
 void sparse_conv(double pairs, double rows, double in, double out, bool bias);
 /// Selective scan of Bt sequences x D channels x L steps, N states (see selective_scan.hpp):

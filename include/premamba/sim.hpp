@@ -323,7 +323,10 @@ enum class LabelRule {
   Membership,
   /// Events of the composite video (rain occluding the scene, as a camera sees it); an event is
   /// rain when the particle layer's opacity at its pixel exceeded `alpha_threshold` in either
-  /// frame bounding the interval that produced it. raw_data then holds the background-labelled
+  /// frame bounding the interval that produced it and the rain's part of the pixel's
+  /// log-intensity change over that interval, |dL_composite - dL_clean|, exceeds the clean
+  /// video's own change |dL_clean| (rain is its dominant cause). raw_data then holds the
+  /// background-labelled
   /// events (so the official loader reproduces the labels). The summary estimates the error
   /// against the clean video's own events (SimulatedRun::suspect_*).
   Composite,
@@ -357,12 +360,12 @@ struct SimulateOptions {
 struct SimulatedRun {
   double rate_mm_h = 0;
   uint64_t events = 0, rain = 0, background = 0;
-  uint64_t collisions = 0;     // Membership: rain events labelled background by coincidence
-  uint64_t suspect_bg = 0;     // Composite: background-labelled events with no clean event of
-                               // the same polarity at the pixel within one frame interval
-  uint64_t suspect_rain = 0;   // Composite: rain-labelled events that have one
-  uint64_t particles = 0;      // simulated particles (after culling)
-  double seconds = 0;          // wall time of the run
+  uint64_t collisions = 0;    // Membership: rain events labelled background by coincidence
+  uint64_t suspect_bg = 0;    // Composite: background-labelled events with no clean event of
+                              // the same polarity at the pixel within one frame interval
+  uint64_t suspect_rain = 0;  // Composite: rain-labelled events that have one
+  uint64_t particles = 0;     // simulated particles (after culling)
+  double seconds = 0;         // wall time of the run
 };
 
 /// A frame pair and the events around it, for the preview picture.

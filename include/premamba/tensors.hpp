@@ -11,7 +11,9 @@ namespace premamba {
 /// The model's `strength` feature of a polarity: -1 (OFF) / +1 (ON), as the EventRain-27K files
 /// store it (the official test.py draws p > 0 as ON and p < 0 as OFF; the golden features hold
 /// -1 / +1). Our buffers keep OpenEB's 0 / 1.
-constexpr float polarity_strength(uint8_t p) { return p ? 1.0f : -1.0f; }
+constexpr float polarity_strength(uint8_t p) {
+  return p ? 1.0f : -1.0f;
+}
 
 /// pointcept's Collect(keys=(coord, segment, tn), feat_keys=(coord, strength, tn)) for one sample.
 struct SampleTensors {

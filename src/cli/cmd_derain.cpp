@@ -186,13 +186,17 @@ void register_derain(CLI::App& app, Command& run) {
       sink.out->close();
       if (sink.probs) sink.probs->close();
       prog.done(done);
-      const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
+      const double wall =
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
       if (f->profile) {
         const StageProfile& sp = stage_profile();
-        fmt::print("time {:.2f} s, {:.0f} events/s; per stage (s): voxelise {:.2f}, serialise {:.2f}, kernel map {:.2f}, "
-                   "STDF {:.2f}, cpe (sparse conv) {:.2f}, MS3M {:.2f}, MLP {:.2f}, pool {:.2f}, unpool {:.2f}, head {:.2f}\n",
-                   wall, double(sink.seen) / wall, sp.voxelise, sp.serialise, sp.kernel_map, sp.stdf, sp.cpe, sp.mssm,
-                   sp.mlp, sp.pool, sp.unpool, sp.head);
+        fmt::print(
+            "time {:.2f} s, {:.0f} events/s; per stage (s): voxelise {:.2f}, serialise {:.2f}, "
+            "kernel map {:.2f}, "
+            "STDF {:.2f}, cpe (sparse conv) {:.2f}, MS3M {:.2f}, MLP {:.2f}, pool {:.2f}, unpool "
+            "{:.2f}, head {:.2f}\n",
+            wall, double(sink.seen) / wall, sp.voxelise, sp.serialise, sp.kernel_map, sp.stdf,
+            sp.cpe, sp.mssm, sp.mlp, sp.pool, sp.unpool, sp.head);
       }
       if (!f->quiet) {
         fmt::print("{} events in, {} events out ({} emitted) -> {}\n", sink.seen, sink.written,

@@ -116,10 +116,11 @@ void register_model_info(CLI::App& app, Command& run) {
       const auto per_100k = [](double v, double count) { return v / count * 1e5 / 1e9; };
       fmt::print("            {:.2f} GFLOPs per 100K events ({:.2f} GMACs; the paper: 6.23)\n",
                  per_100k(total, n), per_100k(fc.macs, n));
-      fmt::print("            {:.2f} GFLOPs per 100K network points ({:.2f} GMACs, of which "
-                 "Linear and Conv1d layers {:.2f})\n",
-                 per_100k(total, double(points)), per_100k(fc.macs, double(points)),
-                 per_100k(fc.dense_macs, double(points)));
+      fmt::print(
+          "            {:.2f} GFLOPs per 100K network points ({:.2f} GMACs, of which "
+          "Linear and Conv1d layers {:.2f})\n",
+          per_100k(total, double(points)), per_100k(fc.macs, double(points)),
+          per_100k(fc.dense_macs, double(points)));
       fmt::print(
           "by kind     linear {:.1f} %, conv1d {:.1f} %, sparse conv {:.1f} %, selective scan "
           "{:.1f} %, norms {:.1f} %, element-wise {:.1f} %\n",

@@ -21,8 +21,8 @@ namespace {
 struct SimulateFlags {
   std::string out, rain = "5,20,50,80,125,150", scene = "drive", images, labels = "membership",
                    size = "460x352", window = "100ms", recordings;
-  double duration = 10, fps = 30, frame_rate = 0, contrast = 0.2, sigma = 0.03,
-         refractory_us = 100, shot_noise_hz = 0, leak_hz = 0, wind = 0, alpha_threshold = 0.02;
+  double duration = 10, fps = 30, frame_rate = 0, contrast = 0.2, sigma = 0.03, refractory_us = 100,
+         shot_noise_hz = 0, leak_hz = 0, wind = 0, alpha_threshold = 0.02;
   bool snow = false, quiet = false;
   uint64_t seed = 1;
 };
@@ -50,7 +50,9 @@ std::vector<double> parse_rates(const std::string& s) {
   return out;
 }
 
-std::string group_name(double rate) { return fmt::format("{}mm", int64_t(rate)); }
+std::string group_name(double rate) {
+  return fmt::format("{}mm", int64_t(rate));
+}
 
 /// Linear intensity -> 8-bit sRGB grey.
 Image grey_image(const std::vector<float>& v, int w, int h) {
@@ -181,13 +183,11 @@ void register_simulate(CLI::App& app, Command& run) {
         ro.palette = Palette::Label;
         tiles.push_back(grey_image(pv.clean, pv.width, pv.height));
         tiles.push_back(grey_image(pv.rainy, pv.width, pv.height));
-        tiles.push_back(
-            render_frame(pv.events, 0, pv.events.size(), {pv.width, pv.height}, ro));
+        tiles.push_back(render_frame(pv.events, 0, pv.events.size(), {pv.width, pv.height}, ro));
       };
       Progress prog("simulating", stderr_is_terminal() && !f->quiet);
-      const auto runs = sim::simulate(o, sink, [&](double fraction, uint64_t events) {
-        prog.update(events, fraction);
-      });
+      const auto runs = sim::simulate(
+          o, sink, [&](double fraction, uint64_t events) { prog.update(events, fraction); });
       if (recording) recording->close();
       uint64_t total = 0;
       for (const auto& r : runs) total += r.events;
@@ -204,10 +204,9 @@ void register_simulate(CLI::App& app, Command& run) {
       js["seed"] = o.seed;
       js["window_us"] = o.window_us;
       const double secs = o.duration_s;
-      std::string table =
-          "| rain (mm/h) | events/s | rain events/s | rain share | particles | " +
-          std::string(membership ? "collisions" : "suspect bg / rain") + " | time |\n" +
-          "|---|---|---|---|---|---|---|\n";
+      std::string table = "| rain (mm/h) | events/s | rain events/s | rain share | particles | " +
+                          std::string(membership ? "collisions" : "suspect bg / rain") +
+                          " | time |\n" + "|---|---|---|---|---|---|---|\n";
       for (const auto& r : runs) {
         const double share = r.events ? double(r.rain) / double(r.events) : 0;
         nlohmann::json jr = {{"rate_mm_h", r.rate_mm_h},
@@ -229,9 +228,10 @@ void register_simulate(CLI::App& app, Command& run) {
             human_count(double(r.events) / secs), human_count(double(r.rain) / secs), 100 * share,
             r.particles,
             membership ? fmt::format("{}", r.collisions)
-                       : fmt::format("{:.2f} % / {:.2f} %",
-                                     r.background ? 100.0 * double(r.suspect_bg) / double(r.background) : 0,
-                                     r.rain ? 100.0 * double(r.suspect_rain) / double(r.rain) : 0),
+                       : fmt::format(
+                             "{:.2f} % / {:.2f} %",
+                             r.background ? 100.0 * double(r.suspect_bg) / double(r.background) : 0,
+                             r.rain ? 100.0 * double(r.suspect_rain) / double(r.rain) : 0),
             human_duration(r.seconds));
       }
       {

@@ -180,7 +180,7 @@ torch::Tensor MultiScaleStateSpaceModelImpl::forward(const torch::Tensor& multi_
 
   // mssm.py:271-296: x, z = in_proj(multi) split in halves; sx uses the x half of in_proj's
   // weight on the singles; lx = in_proj_single(singles).
-  const torch::Tensor xz = counted::linear(multi_h, in_proj->weight);               // [B, L, 2Di]
+  const torch::Tensor xz = counted::linear(multi_h, in_proj->weight);         // [B, L, 2Di]
   const torch::Tensor x = xz.narrow(2, 0, Di).transpose(1, 2).contiguous();   // [B, Di, L]
   const torch::Tensor z = xz.narrow(2, Di, Di).transpose(1, 2).contiguous();  // [B, Di, L]
   const torch::Tensor sx = counted::linear(single_h, in_proj->weight.narrow(0, 0, Di))
@@ -190,11 +190,12 @@ torch::Tensor MultiScaleStateSpaceModelImpl::forward(const torch::Tensor& multi_
       counted::linear(in_proj_single, single_h).transpose(1, 2).contiguous();  // [BT, Di, BT_L]
 
   // mssm.py:298-303: 'same' convolutions (k5, pad 2, non-causal) along each sequence.
-  const torch::Tensor mc = counted::conv1d(conv1d, x);                       // [B, Di, L]
-  const torch::Tensor gate = counted::sigmoid(mc);                     // [B, Di, L]
+  const torch::Tensor mc = counted::conv1d(conv1d, x);                         // [B, Di, L]
+  const torch::Tensor gate = counted::sigmoid(mc);                             // [B, Di, L]
   const torch::Tensor sf = counted::silu(counted::conv1d(conv1d_single, sx));  // [BT, Di, BT_L]
   const torch::Tensor lf = counted::conv1d(
-      conv1d_single_adapt_down, counted::silu(counted::conv1d(conv1d_single_adapt_up, lx)));  // [BT, Di, BT_L]
+      conv1d_single_adapt_down,
+      counted::silu(counted::conv1d(conv1d_single_adapt_up, lx)));  // [BT, Di, BT_L]
 
   // mssm.py:235-252 single_transform: single rows -> [single_mask] -> [tn_inverse] (multi,
   // serialised order) -> zero-padded multi rows. Composed into one gather/scatter per point.
@@ -210,24 +211,25 @@ torch::Tensor MultiScaleStateSpaceModelImpl::forward(const torch::Tensor& multi_
   const torch::Tensor lf_ms = to_multi(lf);  // [B, Di, L]
 
   // mssm.py:317: u = SiLU(sigmoid(mc) * sf + mc).
-  flops::elementwise(double(B * Di * L), 2);  // gate * sf + mc
+  flops::elementwise(double(B * Di * L), 2);                              // gate * sf + mc
   const torch::Tensor u = counted::silu(gate * sf_ms + mc).contiguous();  // [B, Di, L]
 
   // mssm.py:193-233 ssm: x_dbl = x_proj(u) = [dt (R) | B (N) | C (N)] per step;
   // delta = dt_proj.weight @ dt (the bias enters the scan as delta_bias); B, C shared by channels.
   const torch::Tensor x_dbl = counted::linear(u.transpose(1, 2), x_proj->weight);  // [B, L, R+2N]
-  const torch::Tensor delta =
-      counted::linear(x_dbl.narrow(2, 0, R), dt_proj->weight).transpose(1, 2).contiguous();  // [B, Di, L]
-  const torch::Tensor Bm = x_dbl.narrow(2, R, N).transpose(1, 2).contiguous();         // [B, N, L]
-  const torch::Tensor Cm = x_dbl.narrow(2, R + N, N).transpose(1, 2).contiguous();     // [B, N, L]
-  const torch::Tensor A = -torch::exp(A_log);  // parameters only: not counted                                          // [Di, N]
+  const torch::Tensor delta = counted::linear(x_dbl.narrow(2, 0, R), dt_proj->weight)
+                                  .transpose(1, 2)
+                                  .contiguous();                                    // [B, Di, L]
+  const torch::Tensor Bm = x_dbl.narrow(2, R, N).transpose(1, 2).contiguous();      // [B, N, L]
+  const torch::Tensor Cm = x_dbl.narrow(2, R + N, N).transpose(1, 2).contiguous();  // [B, N, L]
+  const torch::Tensor A = -torch::exp(A_log);  // parameters only: not counted // [Di, N]
   // Causal along the multi sequence (all windows interleaved); softplus(delta + bias), y *=
   // silu(z).
   const torch::Tensor y = ops::selective_scan(u, delta, A.contiguous(), Bm, Cm, D.contiguous(), z,
                                               dt_proj->bias.contiguous(), true);  // [B, Di, L]
 
   // mssm.py:324-325: out_proj(y + local).
-  flops::elementwise(double(B * Di * L));  // y + local
+  flops::elementwise(double(B * Di * L));                         // y + local
   return counted::linear(out_proj, (y + lf_ms).transpose(1, 2));  // [B, L, C]
 }
 

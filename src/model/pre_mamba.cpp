@@ -4,8 +4,8 @@
 #include <limits>
 #include <numeric>
 
-#include "premamba/model.hpp"
 #include "model/counted.hpp"
+#include "premamba/model.hpp"
 #include "premamba/ops/submanifold_conv.hpp"
 
 namespace premamba {
@@ -104,8 +104,8 @@ void BlockImpl::forward(PointState& p) {
     // cpe: positional encoding by the submanifold conv over sparse_conv_feat
     // (PRE_Mamba.py:283-289).
     StageTimer timer(&StageProfile::cpe);
-    x = p.feat + counted::layer_norm(cpe_norm, counted::linear(cpe_linear, cpe_conv->forward(
-                                                                   p.sparse_feat, kmap)));
+    x = p.feat + counted::layer_norm(
+                     cpe_norm, counted::linear(cpe_linear, cpe_conv->forward(p.sparse_feat, kmap)));
     flops::elementwise(double(x.numel()));  // residual
   }
   {
@@ -116,8 +116,8 @@ void BlockImpl::forward(PointState& p) {
   }
   {
     StageTimer timer(&StageProfile::mlp);
-    x = x + counted::linear(
-                fc2, counted::gelu(counted::linear(fc1, counted::layer_norm(norm2, x))));
+    x = x +
+        counted::linear(fc2, counted::gelu(counted::linear(fc1, counted::layer_norm(norm2, x))));
     flops::elementwise(double(x.numel()));  // residual
   }
   p.feat = x;

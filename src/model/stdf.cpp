@@ -56,7 +56,7 @@ torch::Tensor StdfEmbeddingImpl::forward(const torch::Tensor& feat, const torch:
   const torch::Tensor valid = torch::zeros({seq.size(0) * seq.size(2)}, feat.options())
                                   .index_fill_(0, pos, 1.0)
                                   .view({seq.size(0), 1, seq.size(2)});
-  const torch::Tensor tn1 = (seq.slice(1, 4, 5) + 1) * valid;   // [B, 1, L]
+  const torch::Tensor tn1 = (seq.slice(1, 4, 5) + 1) * valid;  // [B, 1, L]
   // Every Sequential here starts with its Conv1d (stem_final adds a BatchNorm).
   const auto conv = [](torch::nn::Sequential m, const torch::Tensor& x) {
     counted::count(*m->ptr<torch::nn::Conv1dImpl>(0), x);

@@ -18,10 +18,16 @@ FlopCount& FlopCount::operator+=(const FlopCount& o) {
   return *this;
 }
 
-FlopCount* active_flop_count() { return g_active; }
+FlopCount* active_flop_count() {
+  return g_active;
+}
 
-FlopScope::FlopScope(FlopCount& sink) : previous_(g_active) { g_active = &sink; }
-FlopScope::~FlopScope() { g_active = previous_; }
+FlopScope::FlopScope(FlopCount& sink) : previous_(g_active) {
+  g_active = &sink;
+}
+FlopScope::~FlopScope() {
+  g_active = previous_;
+}
 
 namespace flops {
 

@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "premamba/sim.hpp"
+#include "sim/esim_noise.hpp"
 
 namespace premamba::sim {
 
@@ -22,23 +23,6 @@ namespace {
 // Rows per parallel task: fixed (not derived from the thread count) so that the block order,
 // hence the event order before the time sort, never depends on it.
 constexpr int kRowsPerBlock = 8;
-
-// Counter-based noise randomness, as in esim_ref.cpp (the definition; the tests tie the two).
-uint64_t mix64(uint64_t z) {  // splitmix64 output function
-  z += 0x9E3779B97F4A7C15ull;
-  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-  return z ^ (z >> 31);
-}
-uint64_t noise_key(uint64_t seed, uint64_t frame, uint64_t pixel) {
-  return mix64(mix64(mix64(seed) ^ frame) ^ pixel);
-}
-uint64_t draw(uint64_t key, uint64_t k) {
-  return mix64(key + k * 0x9E3779B97F4A7C15ull);
-}
-double unit(uint64_t r) {  // [0, 1) from the top 53 bits
-  return double(r >> 11) * 0x1.0p-53;
-}
 
 void check_option(const char* name, double v, bool positive) {
   if (!std::isfinite(v) || (positive ? !(v > 0) : v < 0))
@@ -108,7 +92,10 @@ void EventSimulator::add_frame(int64_t t_us, const float* intensity, EventBuffer
         s_.last_log[i] = L;
         s_.ref[i] = L;
         // Random leak phase (see the class comment).
-        if (o.leak_hz > 0) s_.ref[i] = L - unit(draw(noise_key(s_.seed, 0, i), 0)) * s_.cp[i];
+        if (o.leak_hz > 0)
+          s_.ref[i] =
+              L - esim_noise::unit(esim_noise::draw(esim_noise::noise_key(s_.seed, 0, i), 0)) *
+                      s_.cp[i];
         s_.last_event[i] = kEsimNoEvent;
       }
     });
@@ -120,11 +107,8 @@ void EventSimulator::add_frame(int64_t t_us, const float* intensity, EventBuffer
 
   const int64_t t_prev = s_.t_prev, dt = t_us - t_prev;
   const double leak = o.leak_hz * 1e-6 * double(dt);  // reference drift in units of C+
-  // Shot noise: Poisson(lambda) as the sum of `chunks` Poisson(mu <= 8) draws by inversion.
-  const double lambda = o.shot_noise_hz * 1e-6 * double(dt);
-  const int64_t chunks = lambda > 0 ? std::max<int64_t>(1, int64_t(std::ceil(lambda / 8))) : 0;
-  const double mu = chunks > 0 ? lambda / double(chunks) : 0.0;
-  const double p0 = std::exp(-mu);
+  const esim_noise::ShotNoise shot(o.shot_noise_hz, dt);
+  const int64_t chunks = shot.chunks;
   const double refractory = o.refractory_us;
   const uint64_t seed = s_.seed, frame = s_.frame;
 
@@ -174,27 +158,11 @@ void EventSimulator::add_frame(int64_t t_us, const float* intensity, EventBuffer
           }
           s_.ref[i] = r - D;
           const size_t nsignal = pix.size();
-          if (chunks > 0) {
-            const uint64_t key = noise_key(seed, frame, i);
-            uint64_t k = 0;
-            int64_t n = 0;
-            for (int64_t c = 0; c < chunks; ++c) {
-              const double u = unit(draw(key, k++));
-              double p = p0, F = p0;
-              int j = 0;
-              while (u > F && j < 64) {
-                ++j;
-                p *= mu / j;
-                F += p;
-              }
-              n += j;
-            }
-            for (int64_t e = 0; e < n; ++e) {
-              const uint64_t v = draw(key, k++);
-              const int64_t off = std::min<int64_t>(int64_t(unit(v) * double(dt)), dt - 1);
-              pix.push_back({t_prev + 1 + off, xs, ys, uint8_t(v & 1)});
-            }
-          }
+          if (chunks > 0)
+            shot.events(esim_noise::noise_key(seed, frame, i), t_prev, dt,
+                        [&](int64_t t, uint8_t p) {
+                          pix.push_back({t, xs, ys, p});
+                        });
           // Stable insertion sort by t: signal times already increase, so only the few noise
           // events move (and at equal times stay behind the signal ones).
           for (size_t a = std::max<size_t>(nsignal, 1); a < pix.size(); ++a) {

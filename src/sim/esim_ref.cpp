@@ -8,28 +8,11 @@
 #include <vector>
 
 #include "premamba/sim.hpp"
+#include "sim/esim_noise.hpp"
 
 namespace premamba::sim {
 
 namespace {
-
-// Counter-based noise randomness: value k of the stream of (seed, frame, pixel). Same in
-// esim.cpp (copied on purpose: this file is the definition, the tests tie the two).
-uint64_t mix64(uint64_t z) {  // splitmix64 output function
-  z += 0x9E3779B97F4A7C15ull;
-  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-  return z ^ (z >> 31);
-}
-uint64_t noise_key(uint64_t seed, uint64_t frame, uint64_t pixel) {
-  return mix64(mix64(mix64(seed) ^ frame) ^ pixel);
-}
-uint64_t draw(uint64_t key, uint64_t k) {
-  return mix64(key + k * 0x9E3779B97F4A7C15ull);
-}
-double unit(uint64_t r) {  // [0, 1) from the top 53 bits
-  return double(r >> 11) * 0x1.0p-53;
-}
 
 struct Ev {
   int64_t t;
@@ -47,7 +30,9 @@ void esim_add_frame_ref(EsimState& s, int64_t t_us, const float* intensity, Even
       const double L = std::log(double(intensity[i]) + o.log_eps);
       s.last_log[i] = L;
       s.ref[i] = L;
-      if (o.leak_hz > 0) s.ref[i] = L - unit(draw(noise_key(s.seed, 0, i), 0)) * s.cp[i];
+      if (o.leak_hz > 0)
+        s.ref[i] = L - esim_noise::unit(esim_noise::draw(esim_noise::noise_key(s.seed, 0, i), 0)) *
+                           s.cp[i];
       s.last_event[i] = kEsimNoEvent;
     }
     s.started = true;
@@ -61,11 +46,8 @@ void esim_add_frame_ref(EsimState& s, int64_t t_us, const float* intensity, Even
                                 " is not after the previous frame's " + std::to_string(s.t_prev));
   const int64_t dt = t_us - s.t_prev;
   const double leak = o.leak_hz * 1e-6 * double(dt);  // reference drift in units of C+
-  // Shot noise: Poisson(lambda) as the sum of `chunks` Poisson(mu <= 8) draws by inversion.
-  const double lambda = o.shot_noise_hz * 1e-6 * double(dt);
-  const int64_t chunks = lambda > 0 ? std::max<int64_t>(1, int64_t(std::ceil(lambda / 8))) : 0;
-  const double mu = chunks > 0 ? lambda / double(chunks) : 0.0;
-  const double p0 = std::exp(-mu);
+  const esim_noise::ShotNoise shot(o.shot_noise_hz, dt);
+  const int64_t chunks = shot.chunks;
 
   std::vector<Ev> all;
   for (int y = 0; y < h; ++y) {
@@ -97,27 +79,11 @@ void esim_add_frame_ref(EsimState& s, int64_t t_us, const float* intensity, Even
       }
       s.ref[i] = r - D;
       s.last_log[i] = L1;
-      if (chunks > 0) {
-        const uint64_t key = noise_key(s.seed, s.frame, i);
-        uint64_t k = 0;
-        int64_t n = 0;
-        for (int64_t c = 0; c < chunks; ++c) {
-          const double u = unit(draw(key, k++));
-          double p = p0, F = p0;
-          int j = 0;
-          while (u > F && j < 64) {
-            ++j;
-            p *= mu / j;
-            F += p;
-          }
-          n += j;
-        }
-        for (int64_t e = 0; e < n; ++e) {
-          const uint64_t v = draw(key, k++);
-          const int64_t off = std::min<int64_t>(int64_t(unit(v) * double(dt)), dt - 1);
-          pix.push_back({s.t_prev + 1 + off, uint16_t(x), uint16_t(y), uint8_t(v & 1)});
-        }
-      }
+      if (chunks > 0)
+        shot.events(esim_noise::noise_key(s.seed, s.frame, i), s.t_prev, dt,
+                    [&](int64_t t, uint8_t p) {
+                      pix.push_back({t, uint16_t(x), uint16_t(y), p});
+                    });
       std::stable_sort(pix.begin(), pix.end(), [](const Ev& a, const Ev& b) { return a.t < b.t; });
       for (const Ev& e : pix) {
         const int64_t last = s.last_event[i];

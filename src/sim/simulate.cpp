@@ -29,9 +29,8 @@ uint64_t mix(uint64_t a, uint64_t b) {  // splitmix64 of a combined key: indepen
 
 /// The clean frame at t, rows rendered in parallel (sources are immutable).
 void render_clean(const VideoSource& src, double t, float* out) {
-  at::parallel_for(0, src.height(), 16, [&](int64_t y0, int64_t y1) {
-    src.render(t, out, int(y0), int(y1));
-  });
+  at::parallel_for(0, src.height(), 16,
+                   [&](int64_t y0, int64_t y1) { src.render(t, out, int(y0), int(y1)); });
 }
 
 /// First event at or after time t of a time-sorted buffer.
@@ -105,9 +104,9 @@ std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationS
                                    const SimProgress& progress) {
   check_options(opt);
   PinholeCamera cam = opt.camera;
-  std::unique_ptr<VideoSource> src =
-      opt.images.empty() ? make_scene(opt.scene, cam.width, cam.height, opt.seed)
-                         : image_sequence(opt.images, opt.images_fps);
+  std::unique_ptr<VideoSource> src = opt.images.empty()
+                                         ? make_scene(opt.scene, cam.width, cam.height, opt.seed)
+                                         : image_sequence(opt.images, opt.images_fps);
   if (src->width() != cam.width || src->height() != cam.height) {
     // The images decide the sensor size; keep the 60 degree camera for the particles.
     const PinholeCamera sized = PinholeCamera::with_size(src->width(), src->height());
@@ -143,6 +142,7 @@ std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationS
 
   // Clean pass: the clean video's events, kept for the runs (membership labels, error estimate).
   std::vector<float> frame(npix), rainy(npix), alpha(npix), alpha_prev(npix);  // [H, W]
+  std::vector<float> clean_prev(npix, 1.f), rainy_prev(npix, 1.f);             // [H, W]
   EventBuffer clean;
   clean.geometry = {W, H};
   float mean0 = 0, p90 = 0;
@@ -190,8 +190,9 @@ std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationS
     po.environment = std::max(po.environment, double(p90));
     ParticleField field(cam, po, mix(opt.seed, 1000 + ri));
     EsimOptions eo = opt.esim;
-    if (opt.labels == LabelRule::Membership) eo.shot_noise_hz = eo.leak_hz = 0;  // noise is
-                                                                                 // background
+    if (opt.labels == LabelRule::Membership)
+      eo.shot_noise_hz = eo.leak_hz = 0;  // noise is
+                                          // background
     EventSimulator esim(W, H, eo, esim_seed);
     const std::vector<float> uniform(npix, mean0);
     EventBuffer pending;  // events of this run not yet flushed (membership: the rain layer's)
@@ -256,14 +257,23 @@ std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationS
         render_clean(*src, t, frame.data());
         field.render(frame.data(), rainy.data(), alpha.data());
         esim.add_frame(frame_us(k), rainy.data(), pending);
+        // The event's cause: the rain layer when the particles were seen at the pixel (opacity
+        // above the threshold in either frame) and their share of the log-intensity change over
+        // the interval is larger than the clean video's own change.
+        const double eps = opt.esim.log_eps;
         for (size_t i = before; i < pending.size(); ++i) {
           const size_t px = size_t(pending.y[i]) * size_t(W) + pending.x[i];
-          pending_label.push_back(
-              std::max(alpha[px], alpha_prev[px]) > opt.alpha_threshold ? kLabelRain
-                                                                        : kLabelBackground);
+          const double d_clean = std::log(frame[px] + eps) - std::log(clean_prev[px] + eps);
+          const double d_all = std::log(rainy[px] + eps) - std::log(rainy_prev[px] + eps);
+          const bool seen = std::max(alpha[px], alpha_prev[px]) > opt.alpha_threshold;
+          pending_label.push_back(seen && std::fabs(d_all - d_clean) > std::fabs(d_clean)
+                                      ? kLabelRain
+                                      : kLabelBackground);
         }
         if (k == preview_k) pv.rainy = rainy;
         std::swap(alpha, alpha_prev);
+        std::swap(frame, clean_prev);
+        std::swap(rainy, rainy_prev);
       }
       events_so_far += pending.size() - before;
       flush(frame_us(k) + 1);
@@ -271,8 +281,7 @@ std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationS
     }
     flush(windows * opt.window_us);
     run.particles = field.particles().size();
-    run.seconds =
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - t_run).count();
+    run.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_run).count();
     if (sink.preview) sink.preview(pv);
     runs.push_back(run);
   }

@@ -129,8 +129,10 @@ Scores derain_scores(const std::string& args) {
   const size_t at = out.find("labels in the input: SR ");
   EXPECT_NE(at, std::string::npos) << out;
   if (at != std::string::npos)
-    std::sscanf(out.c_str() + at, "labels in the input: SR %lf (background kept), NR %lf (rain "
-                "removed), DA %lf", &s.sr, &s.nr, &s.da);
+    std::sscanf(out.c_str() + at,
+                "labels in the input: SR %lf (background kept), NR %lf (rain "
+                "removed), DA %lf",
+                &s.sr, &s.nr, &s.da);
   return s;
 }
 }  // namespace

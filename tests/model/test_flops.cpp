@@ -35,8 +35,8 @@ TEST(Flops, CountOnlyInsideAScopeAndRestoreTheOuterOne) {
 
 TEST(Flops, SubmanifoldConvCountsItsActivePairs) {
   // A 3-site line plus an isolated site: pairs = 4 centres + 2 * 2 neighbours along x.
-  const torch::Tensor coord = torch::tensor({0, 0, 0, 1, 0, 0, 2, 0, 0, 9, 9, 9}, torch::kInt64)
-                                  .view({4, 3});
+  const torch::Tensor coord =
+      torch::tensor({0, 0, 0, 1, 0, 0, 2, 0, 0, 9, 9, 9}, torch::kInt64).view({4, 3});
   const torch::Tensor batch = torch::zeros({4}, torch::kInt64);
   const KernelMap kmap(batch, coord);
   ASSERT_EQ(kmap.pair_count(), 8);
@@ -72,12 +72,12 @@ namespace {
 double block_macs(double n, double C, double pairs, double S) {
   const double Di = 2 * C, R = std::ceil(C / 16), N = 16, k = 5;
   const double cpe = pairs * C * C + n * C * C;
-  const double mssm = n * C * 2 * Di      // in_proj
-                      + 2 * S * C * Di    // x half of in_proj on the singles, in_proj_single
-                      + n * Di * k        // conv1d (depthwise)
-                      + S * Di * k        // conv1d_single
-                      + S * 2 * Di * k    // adapt_up (Di -> 2 Di, groups Di)
-                      + S * Di * 2 * k    // adapt_down (2 Di -> Di, groups Di)
+  const double mssm = n * C * 2 * Di    // in_proj
+                      + 2 * S * C * Di  // x half of in_proj on the singles, in_proj_single
+                      + n * Di * k      // conv1d (depthwise)
+                      + S * Di * k      // conv1d_single
+                      + S * 2 * Di * k  // adapt_up (Di -> 2 Di, groups Di)
+                      + S * Di * 2 * k  // adapt_down (2 Di -> Di, groups Di)
                       + n * Di * (R + 2 * N) + n * R * Di  // x_proj, dt_proj
                       + n * Di * N * 2                     // scan
                       + n * Di * C;                        // out_proj
@@ -105,14 +105,14 @@ TEST(Flops, WholeNetworkMatchesTheArchitectureCount) {
       model->forward(in.at("feat"), in.at("grid_coord"), in.at("tn"), in.at("offset"), perm, &tr);
     }
     const double n0 = double(in.at("feat").size(0)), n1 = double(tr.stage1.feat.size(0));
-    const double pairs0 =
-        double(KernelMap(torch::zeros({int64_t(n0)}, torch::kInt64), in.at("grid_coord").to(torch::kInt64))
-                   .pair_count());
+    const double pairs0 = double(
+        KernelMap(torch::zeros({int64_t(n0)}, torch::kInt64), in.at("grid_coord").to(torch::kInt64))
+            .pair_count());
     const double pairs1 = double(KernelMap(tr.stage1.batch, tr.stage1.grid_coord).pair_count());
     const double S0 = single_rows(in.at("tn")), S1 = single_rows(tr.stage1.tn);
     const double stdf = n0 * 16 * 4 * 3 + n0 * 3 + n0 * 16 * 3 + n0 * 3 + n0 * 16 * 16 * 3;
-    const double want = stdf + 4 * block_macs(n0, 16, pairs0, S0) + 4 * block_macs(n1, 32, pairs1, S1) +
-                        n0 * 16 * 32            // pooling proj
+    const double want = stdf + 4 * block_macs(n0, 16, pairs0, S0) +
+                        4 * block_macs(n1, 32, pairs1, S1) + n0 * 16 * 32  // pooling proj
                         + n1 * 32 * 16 + n0 * 16 * 16  // unpooling proj, proj_skip
                         + n0 * 16 * 2;                 // head
     EXPECT_NEAR(fc.macs, want, 1e-9 * want);

@@ -22,8 +22,8 @@ using namespace premamba::testing;
 namespace {
 
 /// A short run on a small sensor (drops become sub-pixel and faint on much smaller ones).
-SimulateOptions small(SceneKind scene, std::vector<double> rates, LabelRule rule,
-                      int width = 120, int height = 90) {
+SimulateOptions small(SceneKind scene, std::vector<double> rates, LabelRule rule, int width = 120,
+                      int height = 90) {
   SimulateOptions o;
   o.camera = PinholeCamera::with_size(width, height);
   o.scene = scene;
@@ -86,8 +86,7 @@ double downward_share(const EventBuffer& ev, int width, int height) {
 
 TEST(Simulate, MembershipLabelsAreCompleteExactAndRainGrowsWithTheRate) {
   // The static camera of the slide scene: rain falls straight down in the image.
-  const SimulateOptions o =
-      small(SceneKind::Slide, {5, 50, 150}, LabelRule::Membership, 320, 240);
+  const SimulateOptions o = small(SceneKind::Slide, {5, 50, 150}, LabelRule::Membership, 320, 240);
   const Collected c = run_sim(o);
   ASSERT_EQ(c.figures.size(), 3u);
   EXPECT_EQ(c.previews, 3);
@@ -170,7 +169,8 @@ TEST(Simulate, CommandWritesTheEventRainLayout) {
   const std::string out = dir.file("sim");
   const std::string cmd = std::string(PREMAMBA_CLI) + " --threads 2 simulate -q --out " + out +
                           " --rain 20,80 --duration 0.25 --size 160x120 --scene drive --seed 2 "
-                          "--recordings npz > " + dir.file("log") + " 2>&1";
+                          "--recordings npz > " +
+                          dir.file("log") + " 2>&1";
   const int st = std::system(cmd.c_str());
   ASSERT_TRUE(WIFEXITED(st) && WEXITSTATUS(st) == 0) << cmd;
   namespace fs = std::filesystem;
