@@ -59,4 +59,30 @@ void write_png(const std::string& path, const Image& img);
 /// Reads an 8-bit RGB/RGBA/gray PNG (tests and later tools).
 Image read_png(const std::string& path);
 
+// Plots (premamba eval: ROC curves, DA per intensity), drawn with a built-in 5x7 font (digits,
+// letters shown upper-case, . , - + / % ( ) : = _ *).
+struct PlotOptions {
+  int width = 720, height = 480;
+  std::string title, xlabel, ylabel;
+  double xmin = 0, xmax = 1, ymin = 0, ymax = 1;
+};
+struct PlotSeries {
+  std::string name;
+  Rgb colour;
+  std::vector<double> x, y;
+  bool line = true;  // false: markers only (an operating point)
+};
+struct BarGroup {
+  std::string label;           // under the group ("50mm")
+  std::vector<double> values;  // one bar per series
+};
+/// The i-th colour of the plots' palette (tab10).
+Rgb series_colour(size_t i);
+Image line_plot(const std::vector<PlotSeries>& series, const PlotOptions& opt);
+Image bar_chart(const std::vector<std::string>& series, const std::vector<BarGroup>& groups,
+                const PlotOptions& opt);
+/// Text at (x, y) (top left), `scale` pixels per font pixel; width in pixels of a text.
+void draw_text(Image& img, int x, int y, const std::string& text, Rgb colour, int scale = 1);
+int text_width(const std::string& text, int scale = 1);
+
 }  // namespace premamba

@@ -147,7 +147,7 @@ TEST(Cli, ConvertSortOrdersByTimeAndKeepsEveryEvent) {
 
 TEST(Cli, ModelInfoCountsFlops) {
   const std::string w = shared_dir() + "/weights/premamba_synthetic_official.pth";
-  const CmdResult r = run("--threads 2 model-info " + w);
+  const CmdResult r = run("--threads 2 model-info --window 30ms " + w);  // 150 ms of toy
   ASSERT_EQ(r.code, 0) << r.out;
   EXPECT_NE(r.out.find("parameters  264632"), std::string::npos) << r.out;
   const size_t at = r.out.find("GFLOPs per 100K events");
