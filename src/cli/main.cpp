@@ -20,6 +20,7 @@ int main(int argc, char** argv) {
   register_derain(app, run);
   register_model_info(app, run);
   register_simulate(app, run);
+  register_filter(app, run);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
