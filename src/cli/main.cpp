@@ -21,6 +21,7 @@ int main(int argc, char** argv) {
   register_model_info(app, run);
   register_simulate(app, run);
   register_filter(app, run);
+  register_eval(app, run);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
