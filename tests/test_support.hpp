@@ -2,7 +2,10 @@
 #pragma once
 
 #include <gtest/gtest.h>
+#include <sys/wait.h>
 
+#include <array>
+#include <cstdio>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
@@ -26,6 +29,22 @@ inline std::string shared_dir() {
 }
 inline std::string real_data(const std::string& name) {
   return shared_dir() + "/data/real/" + name;
+}
+
+/// The premamba program run as a user runs it: exit code and stdout + stderr.
+struct CmdResult {
+  int code;
+  std::string out;
+};
+inline CmdResult run_cli(const std::string& args) {
+  const std::string cmd = std::string(PREMAMBA_CLI) + " " + args + " 2>&1";
+  std::FILE* p = ::popen(cmd.c_str(), "r");
+  std::string out;
+  std::array<char, 4096> buf;
+  size_t n;
+  while ((n = std::fread(buf.data(), 1, buf.size(), p)) > 0) out.append(buf.data(), n);
+  const int st = ::pclose(p);
+  return {WIFEXITED(st) ? WEXITSTATUS(st) : -1, out};
 }
 
 inline std::vector<uint8_t> file_bytes(const std::string& path) {

@@ -30,7 +30,7 @@ struct Sink {
   double threshold;
   uint64_t written = 0, seen = 0;
   // Confusion counts against the input's labels, where it has them (current-window events).
-  uint64_t rain_kept = 0, rain_removed = 0, bg_kept = 0, bg_removed = 0;
+  Confusion scores;
 
   void put(const EventBuffer& ev, const std::vector<float>& prob) {
     std::vector<uint8_t> keep(ev.size());
@@ -43,7 +43,8 @@ struct Sink {
       keep[i] = emit == "all" || (emit == "rain") == rain;
       if (ev.has_labels() && ev.label[i] != kLabelUnknown) {
         const bool is_rain = ev.label[i] == kLabelRain;
-        (is_rain ? (rain ? rain_removed : rain_kept) : (rain ? bg_removed : bg_kept))++;
+        (is_rain ? (rain ? scores.rain_removed : scores.rain_kept)
+                 : (rain ? scores.bg_removed : scores.bg_kept))++;
       }
     }
     seen += ev.size();
@@ -201,16 +202,7 @@ void register_derain(CLI::App& app, Command& run) {
       if (!f->quiet) {
         fmt::print("{} events in, {} events out ({} emitted) -> {}\n", sink.seen, sink.written,
                    f->emit, f->dst);
-        const uint64_t bg = sink.bg_kept + sink.bg_removed,
-                       rain = sink.rain_kept + sink.rain_removed;
-        if (bg + rain) {
-          const double sr = bg ? double(sink.bg_kept) / double(bg) : 0,
-                       nr = rain ? double(sink.rain_removed) / double(rain) : 0;
-          fmt::print(
-              "labels in the input: SR {:.4f} (background kept), NR {:.4f} (rain removed), DA "
-              "{:.4f}\n",
-              sr, nr, 0.5 * (sr + nr));
-        }
+        print_label_scores(sink.scores);
       }
       return 0;
     };

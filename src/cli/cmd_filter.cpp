@@ -143,15 +143,12 @@ void register_filter(CLI::App& app, Command& run) {
         fmt::print("{}: {} events in, {} kept ({:.1f} %), {} removed; {} events ({}) -> {}\n",
                    filter->describe(), seen, kept, seen ? 100.0 * double(kept) / double(seen) : 0,
                    seen - kept, written, f->emit, f->dst);
-        const uint64_t sig = signal_kept + signal_removed, noi = noise_kept + noise_removed;
-        if (sig + noi) {
-          const double sr = sig ? double(signal_kept) / double(sig) : 0,
-                       nr = noi ? double(noise_removed) / double(noi) : 0;
-          fmt::print(
-              "labels in the input: SR {:.4f} (background kept), NR {:.4f} (rain removed), DA "
-              "{:.4f}\n",
-              sr, nr, 0.5 * (sr + nr));
-        }
+        Confusion c;
+        c.bg_kept = signal_kept;
+        c.bg_removed = signal_removed;
+        c.rain_kept = noise_kept;
+        c.rain_removed = noise_removed;
+        print_label_scores(c);
       }
       return 0;
     };

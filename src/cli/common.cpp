@@ -105,4 +105,12 @@ void Progress::done(uint64_t events) {
              human_duration(el), human_count(el > 0 ? double(events) / el : 0));
 }
 
+void print_label_scores(const Confusion& c) {
+  if (!c.events()) return;
+  const Score s = official_score(c);
+  fmt::print(
+      "labels in the input: SR {:.4f} (background kept), NR {:.4f} (rain removed), DA {:.4f}\n",
+      s.sr, s.nr, s.da);
+}
+
 }  // namespace premamba::cli

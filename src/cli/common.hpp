@@ -7,6 +7,7 @@
 #include <cstdint>
 #include <string>
 
+#include "premamba/eval.hpp"
 #include "premamba/io.hpp"
 
 namespace premamba::cli {
@@ -40,6 +41,10 @@ class Progress {
   std::chrono::steady_clock::time_point start_, last_;
 };
 bool stderr_is_terminal();
+
+/// "labels in the input: SR ... NR ... DA ..." for a command's decisions on a labelled input
+/// (nothing when the input had no labels).
+void print_label_scores(const Confusion& c);
 
 using Command = std::function<int()>;
 void register_info(CLI::App& app, Command& run);

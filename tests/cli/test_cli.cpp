@@ -14,19 +14,8 @@ using namespace premamba;
 using namespace premamba::testing;
 
 namespace {
-struct CmdResult {
-  int code;
-  std::string out;
-};
 CmdResult run(const std::string& args) {
-  const std::string cmd = std::string(PREMAMBA_CLI) + " " + args + " 2>&1";
-  std::FILE* p = ::popen(cmd.c_str(), "r");
-  std::string out;
-  std::array<char, 4096> buf;
-  size_t n;
-  while ((n = std::fread(buf.data(), 1, buf.size(), p)) > 0) out.append(buf.data(), n);
-  const int st = ::pclose(p);
-  return {WIFEXITED(st) ? WEXITSTATUS(st) : -1, out};
+  return run_cli(args);
 }
 const std::string kSample = source_dir() + "/samples/rainy_street.raw";
 }  // namespace

@@ -25,13 +25,14 @@ TEST(Eval, TablesFilesAndPlotsOnASimulatedDataset) {
                             .c_str()),
             0);
   const std::string w = shared_dir() + "/weights/premamba_synthetic_official.pth";
-  const std::string cmd = cli + "eval -q " + data + " --split all --methods model,baf,stcf --model " +
-                          w + " --limit 1 --out " + out + " > " + dir.file("log") + " 2>&1";
+  const std::string cmd = cli + "eval -q " + data +
+                          " --split all --methods model,baf,stcf --model " + w +
+                          " --limit 1 --out " + out + " > " + dir.file("log") + " 2>&1";
   const int st = std::system(cmd.c_str());
   ASSERT_TRUE(WIFEXITED(st) && WEXITSTATUS(st) == 0) << cmd;
   namespace fs = std::filesystem;
-  for (const char* f : {"table.md", "results.csv", "results.json", "roc.json", "roc.png",
-                        "da_by_intensity.png"})
+  for (const char* f :
+       {"table.md", "results.csv", "results.json", "roc.json", "roc.png", "da_by_intensity.png"})
     EXPECT_TRUE(fs::exists(out + "/" + f)) << f;
   EXPECT_EQ(read_png(out + "/roc.png").width, 720);
   std::ifstream in(out + "/results.json");

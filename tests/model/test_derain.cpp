@@ -118,13 +118,9 @@ struct Scores {
   double sr = -1, nr = -1, da = -1;
 };
 Scores derain_scores(const std::string& args) {
-  const std::string cmd = std::string(PREMAMBA_CLI) + " --threads 2 derain " + args + " 2>&1";
-  std::FILE* p = ::popen(cmd.c_str(), "r");
-  std::string out;
-  char buf[4096];
-  size_t n;
-  while ((n = std::fread(buf, 1, sizeof buf, p)) > 0) out.append(buf, n);
-  EXPECT_EQ(::pclose(p), 0) << out;
+  const CmdResult r = run_cli("--threads 2 derain " + args);
+  EXPECT_EQ(r.code, 0) << r.out;
+  const std::string& out = r.out;
   Scores s;
   const size_t at = out.find("labels in the input: SR ");
   EXPECT_NE(at, std::string::npos) << out;
