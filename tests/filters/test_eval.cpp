@@ -69,3 +69,24 @@ TEST(Eval, TablesFilesAndPlotsOnASimulatedDataset) {
   // A method that does not exist is a clear error.
   EXPECT_NE(std::system((cli + "eval -q " + data + " --methods rbf > /dev/null 2>&1").c_str()), 0);
 }
+
+TEST(Eval, ALabelledRecordingIsOneGroupOfWindows) {
+  TempDir dir;
+  const std::string sample = source_dir() + "/samples/rainy_street_labelled.npz";
+  const CmdResult r =
+      run_cli("eval " + sample + " --methods stcf --window 100ms --out " + dir.file("o") + " --no-roc");
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("rainy_street_labelled.npz SR / NR / DA"), std::string::npos) << r.out;
+  std::ifstream in(dir.file("o") + "/results.json");
+  const nlohmann::json js = nlohmann::json::parse(in);
+  EXPECT_EQ(js["methods"][0]["groups"]["all"]["samples"], 10);  // 1 s of 100 ms windows
+  // No labels: a clear error.
+  const EventBuffer ev = read_events(sample);
+  EventBuffer unlabelled = ev;
+  unlabelled.label.clear();
+  write_events(dir.file("u.npz"), unlabelled);
+  const CmdResult bad = run_cli("eval " + dir.file("u.npz") + " --methods stcf");
+  EXPECT_NE(bad.code, 0);
+  EXPECT_NE(bad.out.find("no labels"), std::string::npos) << bad.out;
+}
+
