@@ -55,7 +55,9 @@ struct MethodResult {
   std::map<std::string, ScoreAccumulator> by_group;
   ScoreAccumulator all;
   double seconds = 0;
-  uint64_t events = 0;  // scored events (time per 100K events)
+  uint64_t events = 0;     // scored events (the current windows)
+  uint64_t processed = 0;  // events the method processed: the model sees every window of a
+                           // sample (n times each event in the official evaluation)
   int64_t parameters = 0;
   double flops = 0;  // measured (model only)
 };
@@ -170,6 +172,7 @@ void register_eval(CLI::App& app, Command& run) {
             r.by_group[g.name].add(c);
             r.all.add(c);
             r.events += ev.size();
+            r.processed += ev.size();
           }
         }
         return r;
@@ -222,6 +225,7 @@ void register_eval(CLI::App& app, Command& run) {
               r.by_group[g.name].add(c);
               r.all.add(c);
               r.events += cur;
+              r.processed += s.size();
               seen += cur;
               prog.update(seen, -1);
             }
@@ -252,19 +256,20 @@ void register_eval(CLI::App& app, Command& run) {
         t1 += fmt::format(" {:.3f} / {:.3f} / {:.3f} |\n", a.mean.sr, a.mean.nr, a.mean.da);
       }
       // Table 2: efficiency, measured here.
+      // Per 100K processed events (what the paper's Table 2 times: "processing 100K events").
       double slowest = 0;
       for (const auto& r : results)
-        if (r.events) slowest = std::max(slowest, r.seconds / double(r.events));
+        if (r.processed) slowest = std::max(slowest, r.seconds / double(r.processed));
       std::string t2 =
           "| method | parameters | GFLOPs / 100K events | time / 100K events (s) | relative speed "
           "|\n|---|---|---|---|---|\n";
       for (const auto& r : results) {
-        const double per = r.events ? r.seconds / double(r.events) : 0;
+        const double per = r.processed ? r.seconds / double(r.processed) : 0;
         t2 += fmt::format("| {} | {} | {} | {:.4f} | {:.1f}x |\n", r.method,
                           r.method == "model" ? fmt::format("{:.2f} K", double(r.parameters) / 1e3)
                                               : std::string("0"),
-                          r.method == "model" && r.events
-                              ? fmt::format("{:.2f}", r.flops / double(r.events) * 1e5 / 1e9)
+                          r.method == "model" && r.processed
+                              ? fmt::format("{:.2f}", r.flops / double(r.processed) * 1e5 / 1e9)
                               : std::string("-"),
                           per * 1e5, per > 0 ? slowest / per : 0.0);
       }
