@@ -130,8 +130,7 @@ torch::Tensor selective_scan(const torch::Tensor& u, const torch::Tensor& delta,
   if (D_skip.defined()) check_arg(D_skip, "D", {D});
   if (z.defined()) check_arg(z, "z", {Bt, D, L});
   if (delta_bias.defined()) check_arg(delta_bias, "delta_bias", {D});
-  flops::selective_scan(double(Bt), double(D), double(L), double(N), z.defined(),
-                        D_skip.defined());
+  flops::selective_scan(double(Bt), double(D), double(L), double(N), z.defined(), D_skip.defined());
   // Only a CPU kernel exists; a CUDA one would be chosen here from u.device().
   return selective_scan_cpu(u, delta, A, B, C, D_skip, z, delta_bias, delta_softplus);
 }

@@ -73,8 +73,8 @@ TEST(Eval, TablesFilesAndPlotsOnASimulatedDataset) {
 TEST(Eval, ALabelledRecordingIsOneGroupOfWindows) {
   TempDir dir;
   const std::string sample = source_dir() + "/samples/rainy_street_labelled.npz";
-  const CmdResult r =
-      run_cli("eval " + sample + " --methods stcf --window 100ms --out " + dir.file("o") + " --no-roc");
+  const CmdResult r = run_cli("eval " + sample + " --methods stcf --window 100ms --out " +
+                              dir.file("o") + " --no-roc");
   ASSERT_EQ(r.code, 0) << r.out;
   EXPECT_NE(r.out.find("rainy_street_labelled.npz SR / NR / DA"), std::string::npos) << r.out;
   std::ifstream in(dir.file("o") + "/results.json");
@@ -89,4 +89,3 @@ TEST(Eval, ALabelledRecordingIsOneGroupOfWindows) {
   EXPECT_NE(bad.code, 0);
   EXPECT_NE(bad.out.find("no labels"), std::string::npos) << bad.out;
 }
-
