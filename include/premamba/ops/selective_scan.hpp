@@ -13,8 +13,9 @@
 //
 // clang-format on
 //
-// Three entry points, as every op in ops/ (see ../shared/DESIGN.md):
+// The forward, as every op in ops/ (see ../shared/DESIGN.md):
 //   selective_scan_ref  plain loops with double accumulation: the definition, used by the tests;
+//                       reads float32 or float64 and returns the input dtype;
 //   selective_scan_cpu  the fast CPU kernel: float32 like the CUDA kernel, parallel over the
 //                       (sequence, channel) pairs, the recurrence of each in one sequential
 //                       pass over L, its softplus, exponentials and SiLU vectorised (about
@@ -22,19 +23,29 @@
 //   selective_scan      the API boundary: validates the arguments (TORCH_CHECK) and dispatches
 //                       (CPU only for now; a `selective_scan_cuda` would sit beside the cpu one).
 // The ref and cpu functions assume validated arguments (they are called through selective_scan
-// or by tests that validated them).
+// or by tests that validated them). `selective_scan` itself is forward only (no autograd graph).
 //
-// Forward only, no autograd. Adding training later: a `SelectiveScanFunction`
-// (torch::autograd::Function) wraps `selective_scan`, saves its inputs and, in backward, calls a
-// `selective_scan_bwd_{ref,cpu}` pair that recomputes the states h_t of each (sequence, channel)
-// pair forward (or from chunk checkpoints, as the CUDA kernel does) and runs the adjoint
-// recurrence backward in time, with dy_t = dout_t * silu(z_t) and a_t = exp(dt_t A):
+// The backward:
+//   selective_scan_bwd_ref   plain loops in double: the definition of the gradients. Per
+//                            (sequence, channel) pair it recomputes the states h_t forward and
+//                            runs the adjoint recurrence backward in time (below);
+//   selective_scan_autograd  a `SelectiveScanFunction` (torch::autograd::Function,
+//                            selective_scan_autograd.cpp): forward is `selective_scan` for float32
+//                            (bit for bit) and the validated `selective_scan_ref` for float64
+//                            (used by the gradient checks); it saves its inputs and, in backward,
+//                            calls selective_scan_bwd_ref.
+// Not yet: a fast `selective_scan_bwd_cpu` (parallel over pairs, float32, states from chunk
+// checkpoints as the CUDA kernel does) tested against the ref; the autograd wrapper would switch
+// to it for float32. The ref/cpu split stays: the ref backward is what the fast one is tested
+// against.
+//
+// The adjoint recurrence, with dy_t = dout_t * silu(z_t) and a_t = exp(dt_t A):
 //   g_t = C_t dy_t + a_{t+1} g_{t+1}                  (dL/dh_t, g_L = 0)
 //   dC_t += h_t dy_t,  dB_t += g_t dt_t u_t,  du_t = sum_n g_t dt_t B_t + D dy_t,
-//   ddt_t = sum_n g_t (A a_t h_{t-1} + B_t u_t),  dA += g_t dt_t a_t h_{t-1},
-// dz_t = dout_t y_t silu'(z_t), then through softplus into delta and delta_bias (B and C
-// gradients sum over channels).
-// The ref/cpu split stays: the ref backward is the definition the fast one is tested against.
+//   ddt_t = sum_n g_t (A a_t h_{t-1} + B_t u_t),  dA += g_t dt_t a_t h_{t-1},  dD += dy_t u_t,
+// dz_t = dout_t y_t silu'(z_t) (y_t before the gate), then ddelta_t = ddt_t softplus'(delta_t +
+// delta_bias) (ddt_t itself without softplus; the same threshold 20) and ddelta_bias sums ddelta
+// over sequences and steps (B and C gradients sum over channels, A and D over sequences).
 #pragma once
 
 #include <torch/torch.h>
@@ -51,7 +62,8 @@ torch::Tensor selective_scan(const torch::Tensor& u, const torch::Tensor& delta,
                              const torch::Tensor& D_skip, const torch::Tensor& z,
                              const torch::Tensor& delta_bias, bool delta_softplus = true);
 
-/// The definition: nested loops, double accumulation of h and y, result rounded to float32.
+/// The definition: nested loops, double accumulation of h and y, result in the input dtype
+/// (float32 or float64).
 torch::Tensor selective_scan_ref(const torch::Tensor& u, const torch::Tensor& delta,
                                  const torch::Tensor& A, const torch::Tensor& B,
                                  const torch::Tensor& C, const torch::Tensor& D_skip,
@@ -64,5 +76,29 @@ torch::Tensor selective_scan_cpu(const torch::Tensor& u, const torch::Tensor& de
                                  const torch::Tensor& C, const torch::Tensor& D_skip,
                                  const torch::Tensor& z, const torch::Tensor& delta_bias,
                                  bool delta_softplus = true);
+
+/// Gradients of a scan; the optional ones are undefined where the input was absent.
+struct SelectiveScanGrads {
+  torch::Tensor du, ddelta, dA, dB, dC, dD, dz, ddelta_bias;
+};
+
+/// The definition of the backward: given the forward's (validated) inputs and dout [Bt, D, L],
+/// the gradients of sum(out * dout) with respect to every input. Plain loops in double; float32
+/// or float64 inputs, the gradients in the input dtype.
+SelectiveScanGrads selective_scan_bwd_ref(const torch::Tensor& u, const torch::Tensor& delta,
+                                          const torch::Tensor& A, const torch::Tensor& B,
+                                          const torch::Tensor& C, const torch::Tensor& D_skip,
+                                          const torch::Tensor& z, const torch::Tensor& delta_bias,
+                                          bool delta_softplus, const torch::Tensor& dout);
+
+/// The scan with autograd (SelectiveScanFunction), same arguments as `selective_scan`.
+/// float32 inputs: the forward is `selective_scan` (same checks, same result bit for bit);
+/// float64 inputs (all of them float64): the forward is `selective_scan_ref`, validated alike.
+/// Backward: selective_scan_bwd_ref (no fast backward yet).
+torch::Tensor selective_scan_autograd(const torch::Tensor& u, const torch::Tensor& delta,
+                                      const torch::Tensor& A, const torch::Tensor& B,
+                                      const torch::Tensor& C, const torch::Tensor& D_skip,
+                                      const torch::Tensor& z, const torch::Tensor& delta_bias,
+                                      bool delta_softplus = true);
 
 }  // namespace premamba::ops

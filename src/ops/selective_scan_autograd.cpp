@@ -1,0 +1,97 @@
+// SelectiveScanFunction: the selective scan as a torch::autograd::Function. Forward runs the
+// validated float32 `selective_scan` (or the double definition for float64 inputs); backward
+// runs selective_scan_bwd_ref (a fast `_cpu` backward is a later step).
+#include <torch/torch.h>
+
+#include "premamba/ops/selective_scan.hpp"
+
+namespace premamba::ops {
+
+namespace {
+
+using torch::autograd::AutogradContext;
+using torch::autograd::variable_list;
+
+// The float64 path's argument checks (the float32 ones live in `selective_scan`).
+void check_arg64(const torch::Tensor& t, const char* name, c10::IntArrayRef sizes) {
+  TORCH_CHECK(t.defined(), "selective_scan_autograd: ", name, " is undefined");
+  TORCH_CHECK(t.scalar_type() == torch::kFloat64, "selective_scan_autograd: ", name,
+              " must be float64 like u, got ", t.scalar_type());
+  TORCH_CHECK(t.device().is_cpu(), "selective_scan_autograd: ", name, " must be on the CPU, got ",
+              t.device());
+  TORCH_CHECK(t.sizes() == sizes, "selective_scan_autograd: ", name, " must have shape ", sizes,
+              ", got ", t.sizes());
+}
+
+torch::Tensor forward_any(const torch::Tensor& u, const torch::Tensor& delta,
+                          const torch::Tensor& A, const torch::Tensor& B, const torch::Tensor& C,
+                          const torch::Tensor& D_skip, const torch::Tensor& z,
+                          const torch::Tensor& delta_bias, bool delta_softplus) {
+  if (!(u.defined() && u.scalar_type() == torch::kFloat64))
+    return selective_scan(u, delta, A, B, C, D_skip, z, delta_bias, delta_softplus);
+  TORCH_CHECK(u.dim() == 3, "selective_scan_autograd: u must be [Bt, D, L], got ", u.sizes());
+  TORCH_CHECK(A.defined() && A.dim() == 2, "selective_scan_autograd: A must be [D, N], got ",
+              A.defined() ? A.sizes() : c10::IntArrayRef{});
+  const int64_t Bt = u.size(0), D = u.size(1), L = u.size(2), N = A.size(1);
+  check_arg64(u, "u", {Bt, D, L});
+  check_arg64(delta, "delta", {Bt, D, L});
+  check_arg64(A, "A", {D, N});
+  check_arg64(B, "B", {Bt, N, L});
+  check_arg64(C, "C", {Bt, N, L});
+  if (D_skip.defined()) check_arg64(D_skip, "D", {D});
+  if (z.defined()) check_arg64(z, "z", {Bt, D, L});
+  if (delta_bias.defined()) check_arg64(delta_bias, "delta_bias", {D});
+  return selective_scan_ref(u, delta, A, B, C, D_skip, z, delta_bias, delta_softplus);
+}
+
+// LibTorch 1.13's Function::apply cannot take undefined tensors, so selective_scan_autograd
+// passes an absent optional input as an empty bool tensor: real arguments are floating point
+// (validated), so the placeholder cannot be mistaken for one.
+bool absent(const torch::Tensor& t) {
+  return t.scalar_type() == torch::kBool && t.numel() == 0;
+}
+
+class SelectiveScanFunction : public torch::autograd::Function<SelectiveScanFunction> {
+ public:
+  static torch::Tensor forward(AutogradContext* ctx, const torch::Tensor& u,
+                               const torch::Tensor& delta, const torch::Tensor& A,
+                               const torch::Tensor& B, const torch::Tensor& C,
+                               const torch::Tensor& D_skip, const torch::Tensor& z,
+                               const torch::Tensor& delta_bias, bool delta_softplus) {
+    // Absent optional inputs arrive as empty placeholders (see selective_scan_autograd).
+    const torch::Tensor sk = absent(D_skip) ? torch::Tensor() : D_skip;
+    const torch::Tensor zz = absent(z) ? torch::Tensor() : z;
+    const torch::Tensor db = absent(delta_bias) ? torch::Tensor() : delta_bias;
+    torch::Tensor out = forward_any(u, delta, A, B, C, sk, zz, db, delta_softplus);
+    ctx->save_for_backward({u, delta, A, B, C, D_skip, z, delta_bias});
+    ctx->saved_data["delta_softplus"] = delta_softplus;
+    return out;
+  }
+
+  static variable_list backward(AutogradContext* ctx, variable_list grad_outputs) {
+    const variable_list s = ctx->get_saved_variables();
+    const bool delta_softplus = ctx->saved_data["delta_softplus"].toBool();
+    torch::Tensor dout = grad_outputs[0];
+    if (!dout.defined()) dout = torch::zeros_like(s[0]);
+    const auto opt = [](const torch::Tensor& t) { return absent(t) ? torch::Tensor() : t; };
+    const SelectiveScanGrads g = selective_scan_bwd_ref(s[0], s[1], s[2], s[3], s[4], opt(s[5]),
+                                                        opt(s[6]), opt(s[7]), delta_softplus, dout);
+    return {g.du, g.ddelta, g.dA, g.dB, g.dC, g.dD, g.dz, g.ddelta_bias, torch::Tensor()};
+  }
+};
+
+}  // namespace
+
+torch::Tensor selective_scan_autograd(const torch::Tensor& u, const torch::Tensor& delta,
+                                      const torch::Tensor& A, const torch::Tensor& B,
+                                      const torch::Tensor& C, const torch::Tensor& D_skip,
+                                      const torch::Tensor& z, const torch::Tensor& delta_bias,
+                                      bool delta_softplus) {
+  const auto placeholder = [](const torch::Tensor& t) {
+    return t.defined() ? t : torch::empty({0}, torch::kBool);
+  };
+  return SelectiveScanFunction::apply(u, delta, A, B, C, placeholder(D_skip), placeholder(z),
+                                      placeholder(delta_bias), delta_softplus);
+}
+
+}  // namespace premamba::ops

@@ -1,0 +1,170 @@
+// Selective scan backward: the autograd wrapper's gradients (selective_scan_bwd_ref) against
+// central finite differences of the double-precision forward, and its float32 forward against
+// `selective_scan`.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <array>
+#include <cmath>
+#include <string>
+#include <tuple>
+
+#include "premamba/ops/selective_scan.hpp"
+
+namespace {
+
+using premamba::ops::selective_scan;
+using premamba::ops::selective_scan_autograd;
+using premamba::ops::selective_scan_bwd_ref;
+using premamba::ops::selective_scan_ref;
+
+constexpr int kInputs = 8;
+const std::array<const char*, kInputs> kNames = {"u", "delta", "A", "B",
+                                                 "C", "D",     "z", "delta_bias"};
+
+/// u, delta, A, B, C, D, z, delta_bias; absent optional ones undefined.
+using Inputs = std::array<torch::Tensor, kInputs>;
+
+Inputs random_inputs(int64_t Bt, int64_t D, int64_t L, int64_t N, bool with_D, bool with_z,
+                     bool with_bias, torch::ScalarType dtype, uint64_t seed) {
+  torch::manual_seed(seed);
+  const auto o = torch::TensorOptions().dtype(dtype);
+  Inputs s;
+  s[0] = torch::randn({Bt, D, L}, o);
+  s[1] = torch::randn({Bt, D, L}, o) * 0.5;
+  s[2] = -torch::exp(torch::randn({D, N}, o) * 0.5 + 0.5);  // A < 0
+  s[3] = torch::randn({Bt, N, L}, o);
+  s[4] = torch::randn({Bt, N, L}, o);
+  if (with_D) s[5] = torch::randn({D}, o);
+  if (with_z) s[6] = torch::randn({Bt, D, L}, o) * 2;
+  if (with_bias) s[7] = torch::randn({D}, o) * 0.5 - 1;
+  return s;
+}
+
+/// Without softplus, dt = delta + delta_bias must stay > 0 (as the model's would): with A < 0 a
+/// negative dt makes the states grow as exp(|dt A|) per step.
+void keep_dt_positive(Inputs& s) {
+  s[1] = s[1].abs() + 0.1;
+  if (s[7].defined()) s[7] = s[7].abs() * 0.2;
+}
+
+torch::Tensor run(const Inputs& s, bool softplus) {
+  return selective_scan_autograd(s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], softplus);
+}
+
+// (with D, with z, with delta_bias, delta_softplus)
+class SelectiveScanBackwardCases
+    : public ::testing::TestWithParam<std::tuple<bool, bool, bool, bool>> {};
+
+TEST_P(SelectiveScanBackwardCases, GradientsMatchFiniteDifferences) {
+  const auto [with_D, with_z, with_bias, softplus] = GetParam();
+  const int64_t Bt = 2, D = 3, L = 7, N = 4;
+  const uint64_t seed = 17 + 8 * uint64_t(with_D) + 4 * uint64_t(with_z) + 2 * uint64_t(with_bias) +
+                        uint64_t(softplus);
+  Inputs s = random_inputs(Bt, D, L, N, with_D, with_z, with_bias, torch::kFloat64, seed);
+  if (!softplus) keep_dt_positive(s);
+  // Loss = sum(out * w) with a random weight, so that dout is not uniform.
+  const torch::Tensor w = torch::randn({Bt, D, L}, torch::kFloat64);
+
+  Inputs leaves;
+  for (int i = 0; i < kInputs; ++i)
+    if (s[size_t(i)].defined()) leaves[size_t(i)] = s[size_t(i)].clone().requires_grad_(true);
+  (run(leaves, softplus) * w).sum().backward();
+
+  const double eps = 1e-6;
+  for (int i = 0; i < kInputs; ++i) {
+    const torch::Tensor& x = s[size_t(i)];
+    if (!x.defined()) {
+      continue;
+    }
+    const torch::Tensor grad = leaves[size_t(i)].grad();
+    ASSERT_TRUE(grad.defined()) << kNames[size_t(i)];
+    ASSERT_EQ(grad.sizes(), x.sizes()) << kNames[size_t(i)];
+    ASSERT_EQ(grad.scalar_type(), torch::kFloat64) << kNames[size_t(i)];
+    const torch::Tensor flat = x.view({-1});
+    const torch::Tensor grad_flat = grad.contiguous().view({-1});
+    const auto ga = grad_flat.accessor<double, 1>();
+    for (int64_t k = 0; k < flat.numel(); ++k) {
+      const double x0 = flat[k].item<double>();
+      Inputs p = s;
+      p[size_t(i)] = x.clone();
+      auto pf = p[size_t(i)].view({-1});
+      pf[k] = x0 + eps;
+      const double fp = (run(p, softplus) * w).sum().item<double>();
+      pf[k] = x0 - eps;
+      const double fm = (run(p, softplus) * w).sum().item<double>();
+      const double fd = (fp - fm) / (2 * eps);
+      EXPECT_NEAR(ga[k], fd, 1e-6 * std::max(1.0, std::abs(fd)))
+          << kNames[size_t(i)] << "[" << k << "]";
+    }
+  }
+  // Absent inputs get no gradient.
+  const auto g =
+      selective_scan_bwd_ref(s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], softplus, w);
+  EXPECT_EQ(g.dD.defined(), with_D);
+  EXPECT_EQ(g.dz.defined(), with_z);
+  EXPECT_EQ(g.ddelta_bias.defined(), with_bias);
+}
+
+INSTANTIATE_TEST_SUITE_P(SelectiveScanBackward, SelectiveScanBackwardCases,
+                         ::testing::Values(std::make_tuple(true, true, true, true),
+                                           std::make_tuple(true, true, true, false),
+                                           std::make_tuple(false, false, false, true),
+                                           std::make_tuple(false, false, false, false),
+                                           std::make_tuple(true, false, true, true),
+                                           std::make_tuple(false, true, false, true),
+                                           std::make_tuple(false, true, true, false)));
+
+TEST(SelectiveScanBackward, Float32ForwardEqualsSelectiveScan) {
+  for (const bool softplus : {true, false}) {
+    Inputs s = random_inputs(2, 5, 33, 16, true, true, true, torch::kFloat32, 5);
+    if (!softplus) keep_dt_positive(s);
+    const torch::Tensor expected =
+        selective_scan(s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], softplus);
+    Inputs leaves = s;
+    leaves[0] = s[0].clone().requires_grad_(true);
+    const torch::Tensor out = run(leaves, softplus);
+    EXPECT_TRUE(out.requires_grad());
+    ASSERT_EQ(out.scalar_type(), torch::kFloat32);
+    EXPECT_TRUE(torch::equal(out.detach(), expected)) << "softplus " << softplus;
+  }
+}
+
+TEST(SelectiveScanBackward, Float32GradientsCloseToFloat64) {
+  const Inputs s64 = random_inputs(2, 3, 7, 4, true, true, true, torch::kFloat64, 9);
+  const torch::Tensor dout = torch::randn({2, 3, 7}, torch::kFloat64);
+  Inputs s32;
+  for (int i = 0; i < kInputs; ++i) s32[size_t(i)] = s64[size_t(i)].to(torch::kFloat32);
+  const auto g64 = selective_scan_bwd_ref(s64[0], s64[1], s64[2], s64[3], s64[4], s64[5], s64[6],
+                                          s64[7], true, dout);
+  const auto g32 = selective_scan_bwd_ref(s32[0], s32[1], s32[2], s32[3], s32[4], s32[5], s32[6],
+                                          s32[7], true, dout.to(torch::kFloat32));
+  const std::array<std::pair<torch::Tensor, torch::Tensor>, kInputs> pairs = {
+      {{g64.du, g32.du},
+       {g64.ddelta, g32.ddelta},
+       {g64.dA, g32.dA},
+       {g64.dB, g32.dB},
+       {g64.dC, g32.dC},
+       {g64.dD, g32.dD},
+       {g64.dz, g32.dz},
+       {g64.ddelta_bias, g32.ddelta_bias}}};
+  for (int i = 0; i < kInputs; ++i) {
+    const auto& [a, b] = pairs[size_t(i)];
+    ASSERT_TRUE(b.defined()) << kNames[size_t(i)];
+    EXPECT_EQ(b.scalar_type(), torch::kFloat32) << kNames[size_t(i)];
+    const double scale = std::max(1.0, a.abs().max().item<double>());
+    EXPECT_LE((b.to(torch::kFloat64) - a).abs().max().item<double>(), 1e-5 * scale)
+        << kNames[size_t(i)];
+  }
+}
+
+TEST(SelectiveScanBackward, Float64ArgumentsValidated) {
+  Inputs s = random_inputs(1, 2, 3, 4, true, true, true, torch::kFloat64, 3);
+  s[3] = s[3].to(torch::kFloat32);  // B float32 beside float64 u
+  EXPECT_THROW(run(s, true), c10::Error);
+  s = random_inputs(1, 2, 3, 4, true, true, true, torch::kFloat64, 3);
+  s[4] = torch::zeros({1, 4, 5}, torch::kFloat64);  // C with the wrong L
+  EXPECT_THROW(run(s, true), c10::Error);
+}
+
+}  // namespace
