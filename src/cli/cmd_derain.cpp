@@ -33,7 +33,7 @@ struct Sink {
   Confusion scores;
 
   void put(const EventBuffer& ev, const std::vector<float>& prob) {
-    std::vector<uint8_t> keep(ev.size());
+    std::vector<uint8_t> keep(ev.size()), removed(ev.size());
     EventBuffer labelled = ev;
     labelled.prob = prob;
     labelled.label.resize(ev.size());
@@ -41,12 +41,9 @@ struct Sink {
       const bool rain = prob[i] > threshold;
       labelled.label[i] = rain ? kLabelRain : kLabelBackground;
       keep[i] = emit == "all" || (emit == "rain") == rain;
-      if (ev.has_labels() && ev.label[i] != kLabelUnknown) {
-        const bool is_rain = ev.label[i] == kLabelRain;
-        (is_rain ? (rain ? scores.rain_removed : scores.rain_kept)
-                 : (rain ? scores.bg_removed : scores.bg_kept))++;
-      }
+      removed[i] = rain;
     }
+    if (ev.has_labels()) scores += confusion(ev.label, removed);
     seen += ev.size();
     if (probs) probs->write(labelled);
     EventBuffer sel = emit == "all" ? labelled : ev.select(keep);

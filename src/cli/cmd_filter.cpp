@@ -100,19 +100,15 @@ void register_filter(CLI::App& app, Command& run) {
       std::unique_ptr<EventWriter> writer;
       std::vector<uint8_t> keep, mask;
       uint64_t seen = 0, kept = 0, written = 0;
-      uint64_t noise_removed = 0, noise_kept = 0, signal_kept = 0, signal_removed = 0;
+      Confusion scores;  // against the input's labels, where it has them
       while (reader->read_chunk(chunk, size_t(1) << 20)) {
         if (!writer) writer = open_writer(f->dst, g, wo);
         filter->classify(chunk, keep);
         const size_t n = chunk.size();
         if (chunk.has_labels()) {
-          for (size_t i = 0; i < n; ++i) {
-            if (chunk.label[i] == kLabelUnknown) continue;
-            if (chunk.label[i] == kLabelRain)
-              (keep[i] ? noise_kept : noise_removed)++;
-            else
-              (keep[i] ? signal_kept : signal_removed)++;
-          }
+          std::vector<uint8_t> removed(n);
+          for (size_t i = 0; i < n; ++i) removed[i] = !keep[i];
+          scores += confusion(chunk.label, removed);
         }
         size_t nk = 0;
         for (size_t i = 0; i < n; ++i) nk += keep[i];
@@ -143,12 +139,7 @@ void register_filter(CLI::App& app, Command& run) {
         fmt::print("{}: {} events in, {} kept ({:.1f} %), {} removed; {} events ({}) -> {}\n",
                    filter->describe(), seen, kept, seen ? 100.0 * double(kept) / double(seen) : 0,
                    seen - kept, written, f->emit, f->dst);
-        Confusion c;
-        c.bg_kept = signal_kept;
-        c.bg_removed = signal_removed;
-        c.rain_kept = noise_kept;
-        c.rain_removed = noise_removed;
-        print_label_scores(c);
+        print_label_scores(scores);
       }
       return 0;
     };
