@@ -79,6 +79,10 @@ class BlockImpl : public torch::nn::Module {
   void forward(PointState& p);
 
   int64_t order_index;
+  /// DropPath rate of the attn and mlp branches in training mode (timm DropPath on the [n, C]
+  /// features, so one draw per point: PRE_Mamba.py:288-304); set_drop_path sets the official
+  /// linear rule.
+  double drop_path = 0.0;
   // cpe = Sequential(SubMConv3d, Linear, LayerNorm) in the official code.
   SubMConv3d cpe_conv{nullptr};
   torch::nn::Linear cpe_linear{nullptr};

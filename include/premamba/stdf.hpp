@@ -12,6 +12,8 @@ namespace premamba {
 class StdfEmbeddingImpl : public torch::nn::Module {
  public:
   explicit StdfEmbeddingImpl(int64_t channels = 16);
+  /// Dropout after stem_final in training mode (PRE_Mamba.py:513, 567: nn.Dropout(0.3)).
+  double dropout = 0.3;
   /// feat [n, 5] (x, y, t_norm, p, tn) in point order; order [n] the z-order serialisation
   /// (row 0) of the points; offset [B] cumulative points per sample. Returns [n, C] in point order.
   torch::Tensor forward(const torch::Tensor& feat, const torch::Tensor& order,

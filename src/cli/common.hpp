@@ -55,5 +55,6 @@ void register_model_info(CLI::App& app, Command& run);
 void register_simulate(CLI::App& app, Command& run);
 void register_filter(CLI::App& app, Command& run);
 void register_eval(CLI::App& app, Command& run);
+void register_train(CLI::App& app, Command& run);
 
 }  // namespace premamba::cli

@@ -60,6 +60,14 @@ torch::Tensor segment_max(const torch::Tensor& x, const torch::Tensor& segment, 
   return out;
 }
 
+// timm drop_path on x [n, C]: rows zeroed with probability p, the others scaled by 1 / (1 - p).
+static torch::Tensor drop_path_rows(const torch::Tensor& x, double p, bool training) {
+  if (!training || p <= 0) return x;
+  const double keep = 1.0 - p;
+  const torch::Tensor mask = torch::empty({x.size(0), 1}, x.options()).bernoulli_(keep);
+  return x * (keep > 0 ? mask / keep : mask);
+}
+
 const KernelMap& PointState::kernel_map() {
   StageTimer timer(&StageProfile::kernel_map);
   if (!kmap) kmap = std::make_shared<KernelMap>(batch, grid_coord);
@@ -111,13 +119,16 @@ void BlockImpl::forward(PointState& p) {
   {
     StageTimer timer(&StageProfile::mssm);
     const int64_t k = order_index % p.serial.order.size(0);
-    x = x + attn->forward(counted::layer_norm(norm1, x), p.mssm_layout(k, attn->gather_num));
+    x = x + drop_path_rows(attn->forward(counted::layer_norm(norm1, x),
+                                         p.mssm_layout(k, attn->gather_num)),
+                           drop_path, is_training());
     flops::elementwise(double(x.numel()));  // residual
   }
   {
     StageTimer timer(&StageProfile::mlp);
-    x = x +
-        counted::linear(fc2, counted::gelu(counted::linear(fc1, counted::layer_norm(norm2, x))));
+    x = x + drop_path_rows(counted::linear(fc2, counted::gelu(counted::linear(
+                                                    fc1, counted::layer_norm(norm2, x)))),
+                           drop_path, is_training());
     flops::elementwise(double(x.numel()));  // residual
   }
   p.feat = x;

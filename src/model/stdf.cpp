@@ -69,7 +69,8 @@ torch::Tensor StdfEmbeddingImpl::forward(const torch::Tensor& feat, const torch:
   flops::elementwise(double(s.numel()), 5);     // s + b + s * a + s * c
   const torch::Tensor f = s + b + s * a + s * c;
   flops::batch_norm(double(f.numel()));
-  const torch::Tensor out = conv(stem_final, f);  // [B, C, L]
+  const torch::Tensor out =
+      torch::dropout(conv(stem_final, f), dropout, is_training());  // [B, C, L]
   // Back to point order.
   const int64_t C = out.size(1);
   return out.transpose(1, 2).reshape({-1, C}).index_select(0, pos);  // [n, C]

@@ -1,0 +1,262 @@
+// Training PRE-Mamba (`premamba train`): the objective, the official training augmentations,
+// the OneCycle schedule, the configuration and the trainer loop. Defaults are the official
+// synthetic config (configs/event_rain/PRE_Mamba.py + configs/_base_/default_runtime.py).
+#pragma once
+
+#include <torch/torch.h>
+
+#include <cstdint>
+#include <functional>
+#include <optional>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "premamba/model.hpp"
+#include "premamba/windows.hpp"
+
+namespace premamba {
+
+// ---------------------------------------------------------------------------------------------
+// Objective
+
+/// pointcept CrossEntropyLoss(ignore_index): mean over the points whose target is not `ignore`.
+/// logits [n, C] floating, target [n] int64. 0 (with a graph) when no point is labelled.
+torch::Tensor cross_entropy_ignore(const torch::Tensor& logits, const torch::Tensor& target,
+                                 int64_t ignore = -1);
+
+/// How the frequency regularisation is computed (docs/architecture.md, "Objective").
+enum class FrequencyMode {
+  /// Paper Eq. 6 on the rain probability P against the labels Y of each sample, the points in
+  /// serialisation order 0 (z-order) with ignored points left out:
+  ///   d_i = |F(P)_i - F(Y)_i| (full 1D FFT, i < L), loss = mean_i (d_i / max(max_j d_j, eps) +
+  ///   eps')^2, eps = 1e-6, eps' = 1e-8; averaged over the samples. Differentiable.
+  Paper,
+  /// As Paper with d_i = ||F(P)_i| - |F(Y)_i|| (amplitudes only).
+  Amplitude,
+  /// The value of the official FrequencyLoss (losses/misc.py:39-71): argmax labels under
+  /// no_grad, an FFT over a length-1 axis (the identity) and an elementwise max, so it is
+  /// mean((d / (max(d, 1e-6) + 1e-8))^2) with d = |argmax - target| over ALL points (its
+  /// ignore_index -1 masks nothing): the error rate. No gradient.
+  Official,
+};
+FrequencyMode parse_frequency_mode(const std::string& s);  // "paper", "amplitude", "official"
+
+/// The frequency term. logits [n, 2], target [n] int64 (-1 ignored), order [n] int64: the points
+/// in serialisation order (batch-major, as Serialization::order[0]); offset [B] cumulative point
+/// counts of the batch. For Paper/Amplitude the per-sample losses are summed (divide by the
+/// number of samples for the mean; the trainer divides by the global batch size).
+torch::Tensor frequency_loss_sum(const torch::Tensor& logits, const torch::Tensor& target,
+                                 const torch::Tensor& order, const torch::Tensor& offset,
+                                 FrequencyMode mode);
+
+/// Lovasz-softmax (Berman et al. 2018; pointcept losses/lovasz.py, mode "multiclass", classes
+/// "present", per_image False) over the labelled points. logits [n, C] -> scalar.
+torch::Tensor lovasz_softmax_loss(const torch::Tensor& logits, const torch::Tensor& target,
+                                  int64_t ignore = -1);
+
+struct LossOptions {
+  double ce_weight = 1.0;
+  double frequency_weight = 1.0;  // lambda
+  FrequencyMode frequency = FrequencyMode::Paper;
+  double lovasz_weight = 0.0;  // the EVK4 config uses 1.0
+};
+
+/// The terms of one step (values for logging; `total` carries the graph).
+struct LossTerms {
+  torch::Tensor total;
+  double ce = 0, frequency = 0, lovasz = 0, frequency_official = 0;
+};
+
+/// The objective of a (local) batch, normalised by global counts so that data-parallel ranks can
+/// sum their gradients: CE as sum over labelled points / `global_labelled`, the frequency term as
+/// sum over samples / `global_samples` (with one rank these are the official means). Lovasz is
+/// computed over the local batch (not decomposable). The official frequency value is always
+/// reported.
+LossTerms training_loss(const torch::Tensor& logits, const torch::Tensor& target,
+                        const torch::Tensor& order, const torch::Tensor& offset,
+                        const LossOptions& opt, int64_t global_labelled, int64_t global_samples);
+
+// ---------------------------------------------------------------------------------------------
+// Training samples
+
+/// The official training transforms (pointcept/datasets/transform.py), in this order:
+/// RandomRotate(angle [-1, 1] pi, axis z = the time axis, center (0, 0, 0), p 0.5),
+/// RandomScale(0.9, 1.1, isotropic), RandomFlip(p 0.5 per axis x, y), RandomJitter(sigma 0.005,
+/// clip 0.02), GridSample(grid 0.1, train mode: one random point per cell), SphereCrop(sample
+/// rate 0.8, random centre). `point_max` > 0 caps SphereCrop further (pointcept's point_max; not
+/// in the official config: a CPU training budget).
+struct AugmentOptions {
+  bool augment = true;  // false: the val pipeline (GridSample only)
+  double rotate_p = 0.5, rotate_angle = 1.0;  // angle drawn in [-a, a] * pi
+  double scale_lo = 0.9, scale_hi = 1.1;
+  double flip_p = 0.5;
+  double jitter_sigma = 0.005, jitter_clip = 0.02;
+  double grid_size = 0.1;
+  double crop_rate = 0.8;  // <= 0 or >= 1: no crop
+  int64_t point_max = 0;   // 0: no cap
+};
+
+/// One sample as the network takes it (Collect(keys=(coord, grid_coord, segment, tn),
+/// feat_keys=(coord, strength, tn))).
+struct TrainSample {
+  torch::Tensor feat;        // [n, 5] float32 x, y, z, strength (-1/+1), tn
+  torch::Tensor grid_coord;  // [n, 3] int64
+  torch::Tensor tn;          // [n] int64
+  torch::Tensor segment;     // [n] int64 label, -1 unknown
+  int64_t events = 0;        // input events before voxelisation
+};
+
+/// Applies the transforms to a 4D sample with draws from `rng` (deterministic for a seed).
+TrainSample make_train_sample(const Sample& s, const AugmentOptions& opt, std::mt19937_64& rng);
+
+/// Offset-concatenated batch (pointcept's point_collate_fn).
+struct TrainBatch {
+  torch::Tensor feat, grid_coord, tn, segment;  // concatenated
+  torch::Tensor offset;                         // [B] int64 cumulative counts
+  int64_t events = 0;
+  int64_t size() const { return offset.defined() ? offset.size(0) : 0; }
+};
+TrainBatch collate(const std::vector<TrainSample>& samples);
+
+// ---------------------------------------------------------------------------------------------
+// Schedule
+
+/// torch.optim.lr_scheduler.OneCycleLR (anneal "cos", three_phase False, cycle_momentum on beta1
+/// of Adam-type optimisers), one instance for all parameter groups. lr(step, g) and beta1(step)
+/// for step = 0 .. total_steps - 1 (step 0 = the lr of the first optimiser step, as after
+/// torch's construction-time step()).
+class OneCycleSchedule {
+ public:
+  OneCycleSchedule() = default;
+  OneCycleSchedule(std::vector<double> max_lr, int64_t total_steps, double pct_start = 0.05,
+                   double div_factor = 10.0, double final_div_factor = 1000.0,
+                   double base_momentum = 0.85, double max_momentum = 0.95,
+                   bool cycle_momentum = true);
+  double lr(int64_t step, size_t group) const;
+  double beta1(int64_t step) const;
+  int64_t total_steps() const { return total_; }
+  const std::vector<double>& max_lr() const { return max_lr_; }
+  double initial_lr(size_t g) const { return max_lr_.at(g) / div_; }
+  double min_lr(size_t g) const { return initial_lr(g) / final_div_; }
+  double pct_start() const { return pct_; }
+  double base_momentum() const { return base_m_; }
+  double max_momentum() const { return max_m_; }
+  bool cycle_momentum() const { return cycle_; }
+  /// end_step of the warm-up phase (float, as torch stores it) and of the annealing phase.
+  double warmup_end() const { return pct_ * double(total_) - 1.0; }
+  double anneal_end() const { return double(total_) - 1.0; }
+
+ private:
+  double phase_value(int64_t step, double w0, double w1, double a1) const;
+  std::vector<double> max_lr_;
+  int64_t total_ = 1;
+  double pct_ = 0.05, div_ = 10, final_div_ = 1000, base_m_ = 0.85, max_m_ = 0.95;
+  bool cycle_ = true;
+};
+
+// ---------------------------------------------------------------------------------------------
+// Configuration
+
+struct TrainConfig {
+  // Data: EventRain-27K roots (synthetic or EVK4 layout, as `premamba simulate` writes).
+  std::vector<std::string> train_roots, val_roots;
+  std::string train_split = "train", val_split = "val";
+  int num_windows = 5;  // gather_num
+  // Optimisation (official: lr_per_sample 8e-5 x batch 6).
+  int64_t batch_size = 6;      // global batch (all ranks)
+  int64_t accumulate = 1;      // shards per process and step (gradient accumulation)
+  int64_t epochs = 50;         // trainer epochs (the official 200 epochs / eval_epoch 50 = 50
+                               // epochs over a 4x looped dataset)
+  int64_t data_loop = 1;       // the dataset is repeated this many times per epoch
+  int64_t max_steps = 0;       // > 0: stop after this many optimiser steps (smoke runs)
+  double lr = 4.8e-4, weight_decay = 5e-3, block_lr_scale = 0.1;
+  double pct_start = 0.05, div_factor = 10, final_div_factor = 1000;
+  double drop_path = 0.3;
+  double stdf_dropout = 0.3;  // the Dropout(0.3) after STDF's stem (PRE_Mamba.py:513)
+  AugmentOptions augment;
+  LossOptions loss;
+  int64_t eval_every = 1;  // epochs between validations (0: never)
+  int64_t max_val_samples = 0;  // 0: the whole val split
+  int64_t seed = 1024;
+  std::string out_dir = "exp/premamba";
+  std::string finetune;  // checkpoint to start from (weights only)
+  bool resume = false;   // continue from <out_dir>/model/model_last.pth
+  bool progress = true;
+  // Distributed (world_size 1: single process).
+  int world_size = 1, rank = 0;
+  std::string master = "127.0.0.1:29500";
+};
+
+/// The config as JSON (every field; nested objects "augment" and "loss").
+std::string config_to_json(const TrainConfig& c);
+/// Reads JSON over the defaults; unknown keys throw std::invalid_argument naming the key.
+TrainConfig config_from_json(const std::string& text, const std::string& origin,
+                             TrainConfig base = {});
+/// Sets one field by its JSON path ("loss.frequency_weight=0.5", "augment.point_max=20000"),
+/// as CLI `--set` overrides do.
+void config_set(TrainConfig& c, const std::string& assignment);
+
+// ---------------------------------------------------------------------------------------------
+// Trainer
+
+/// The official parameter groups: group 0 every parameter whose name lacks "block" (lr), group 1
+/// those with "block" (lr * block_lr_scale), in named_parameters order.
+struct ParamGroups {
+  std::vector<std::string> names[2];
+  std::vector<torch::Tensor> params[2];
+};
+ParamGroups official_param_groups(torch::nn::Module& model);
+
+/// Sets every Block's DropPath rate as the official init_backbone does: linspace(0, rate, 6)
+/// over the encoder blocks, linspace(0, rate, 2) reversed over the decoder blocks.
+void set_drop_path(PreMamba& model, double rate);
+
+struct EpochRecord {
+  int64_t epoch = 0, steps = 0;
+  double loss = 0, ce = 0, frequency = 0, lovasz = 0, frequency_official = 0;
+  double events_per_s = 0, points_per_s = 0, seconds = 0;
+  std::optional<double> val_sr, val_nr, val_da;
+};
+
+/// Validation scores of the argmax on the current window's points (tn = 0) of the val pipeline.
+struct ValScores {
+  double sr = 0, nr = 0, da = 0;
+  int64_t points = 0;
+};
+
+class Trainer {
+ public:
+  explicit Trainer(TrainConfig cfg);
+  ~Trainer();
+  /// Runs the epochs (from the resumed epoch), validating, logging (<out>/log.jsonl,
+  /// <out>/curves.png) and checkpointing (<out>/model/model_last.pth, model_best.pth).
+  void run();
+  /// One optimiser step. `shards`: this process's parts of the global batch, run one after the
+  /// other with their gradients accumulated (rank r of W processes holds shard r; one process
+  /// with `accumulate` = W holds all W, which gives the same step). The loss normalisers
+  /// (labelled points, samples) are summed over all shards of all ranks first. Returns the
+  /// loss terms of the whole global batch.
+  LossTerms step(const std::vector<TrainBatch>& shards);
+  ValScores validate();
+  PreMamba& model() { return model_; }
+  torch::optim::AdamW& optimizer() { return *optim_; }
+  int64_t global_step() const { return global_step_; }
+  const TrainConfig& config() const { return cfg_; }
+  /// Writes the official checkpoint layout (+ our resume state) to `path` (temp + rename).
+  void save(const std::string& path, int64_t epoch, double best_da) const;
+  /// Restores a save(): model, optimiser, schedule position; returns (epoch, best_da).
+  std::pair<int64_t, double> load(const std::string& path);
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+  TrainConfig cfg_;
+  PreMamba model_{nullptr};
+  std::unique_ptr<torch::optim::AdamW> optim_;
+  ParamGroups groups_;
+  OneCycleSchedule schedule_;
+  int64_t global_step_ = 0;
+};
+
+}  // namespace premamba

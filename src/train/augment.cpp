@@ -1,0 +1,123 @@
+// The official training transforms (pointcept/datasets/transform.py) on a 4D sample, and the
+// offset-concatenating collate.
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+
+#include "premamba/cloud.hpp"
+#include "premamba/tensors.hpp"
+#include "premamba/train.hpp"
+
+namespace premamba {
+
+TrainSample make_train_sample(const Sample& s, const AugmentOptions& opt, std::mt19937_64& rng) {
+  const int64_t n = int64_t(s.size());
+  TORCH_CHECK(n > 0, "make_train_sample: the sample has no events (window ", s.window_index, ")");
+  std::uniform_real_distribution<double> uni(0.0, 1.0);
+  std::normal_distribution<double> normal(0.0, 1.0);
+  std::vector<double> c(static_cast<size_t>(3 * n));  // [n, 3] x, y, z
+  for (int64_t i = 0; i < n; ++i) {
+    c[size_t(3 * i)] = s.x[size_t(i)];
+    c[size_t(3 * i + 1)] = s.y[size_t(i)];
+    c[size_t(3 * i + 2)] = s.z[size_t(i)];
+  }
+  if (opt.augment) {
+    // RandomRotate(angle=[-1, 1], axis="z", center=[0, 0, 0], p=0.5): z is the time axis, so the
+    // rotation turns the image plane about pixel (0, 0).
+    if (uni(rng) <= opt.rotate_p) {
+      const double a = (2 * uni(rng) - 1) * opt.rotate_angle * M_PI;
+      const double ca = std::cos(a), sa = std::sin(a);
+      for (int64_t i = 0; i < n; ++i) {
+        const double x = c[size_t(3 * i)], y = c[size_t(3 * i + 1)];
+        c[size_t(3 * i)] = ca * x - sa * y;
+        c[size_t(3 * i + 1)] = sa * x + ca * y;
+      }
+    }
+    // RandomScale([0.9, 1.1]), one factor for all three axes.
+    const double scale = opt.scale_lo + (opt.scale_hi - opt.scale_lo) * uni(rng);
+    for (double& v : c) v *= scale;
+    // RandomFlip(p=0.5): x, then y.
+    for (int axis = 0; axis < 2; ++axis)
+      if (uni(rng) < opt.flip_p)
+        for (int64_t i = 0; i < n; ++i) c[size_t(3 * i + axis)] = -c[size_t(3 * i + axis)];
+    // RandomJitter(sigma, clip) on every coordinate.
+    for (double& v : c)
+      v += std::clamp(opt.jitter_sigma * normal(rng), -opt.jitter_clip, opt.jitter_clip);
+  }
+  // GridSample(grid_size, mode="train"): one random point per cell.
+  const torch::Tensor coord =
+      torch::from_blob(c.data(), {n, 3}, torch::kFloat64).clone();  // [n, 3]
+  const VoxelCells cells = voxel_cells(coord, opt.grid_size);
+  torch::Tensor rows = grid_sample_train(cells, rng);  // [m]
+  // SphereCrop(sample_rate, mode="random"): the nearest points to a random kept point.
+  int64_t m = rows.size(0);
+  int64_t keep = m;
+  if (opt.crop_rate > 0 && opt.crop_rate < 1) keep = int64_t(opt.crop_rate * double(m));
+  if (opt.point_max > 0) keep = std::min(keep, opt.point_max);
+  if (keep < m && keep > 0) {
+    const int64_t* pr = rows.data_ptr<int64_t>();
+    const int64_t centre = pr[std::uniform_int_distribution<int64_t>(0, m - 1)(rng)];
+    std::vector<double> d2(static_cast<size_t>(m));
+    for (int64_t j = 0; j < m; ++j) {
+      double acc = 0;
+      for (int k = 0; k < 3; ++k) {
+        const double e = c[size_t(3 * pr[j] + k)] - c[size_t(3 * centre + k)];
+        acc += e * e;
+      }
+      d2[size_t(j)] = acc;
+    }
+    std::vector<int64_t> idx(static_cast<size_t>(m));
+    std::iota(idx.begin(), idx.end(), 0);
+    std::stable_sort(idx.begin(), idx.end(),
+                     [&](int64_t a, int64_t b) { return d2[size_t(a)] < d2[size_t(b)]; });
+    idx.resize(size_t(keep));
+    rows = rows.index_select(
+        0, torch::from_blob(idx.data(), {keep}, torch::kInt64).clone());  // argsort order
+    m = keep;
+  }
+  TrainSample out;
+  out.events = n;
+  out.grid_coord = cells.grid_coord.index_select(0, rows);  // [m, 3]
+  // The crop does not re-minimise the grid (the official SphereCrop keeps grid_coord as is).
+  out.feat = torch::empty({m, 5}, torch::kFloat32);  // [m, 5]
+  out.tn = torch::empty({m}, torch::kInt64);
+  out.segment = torch::empty({m}, torch::kInt64);
+  const int64_t* pr = rows.data_ptr<int64_t>();
+  float* pf = out.feat.data_ptr<float>();
+  int64_t* pt = out.tn.data_ptr<int64_t>();
+  int64_t* ps = out.segment.data_ptr<int64_t>();
+  for (int64_t j = 0; j < m; ++j) {
+    const size_t i = size_t(pr[j]);
+    for (int k = 0; k < 3; ++k) pf[5 * j + k] = float(c[3 * i + size_t(k)]);
+    pf[5 * j + 3] = polarity_strength(s.p[i]);
+    pf[5 * j + 4] = float(s.tn[i]);
+    pt[j] = s.tn[i];
+    ps[j] = s.label.empty() ? -1 : s.label[i];
+  }
+  return out;
+}
+
+TrainBatch collate(const std::vector<TrainSample>& samples) {
+  TORCH_CHECK(!samples.empty(), "collate: empty batch");
+  TrainBatch b;
+  std::vector<torch::Tensor> f, g, t, s;
+  std::vector<int64_t> off;
+  int64_t total = 0;
+  for (const TrainSample& x : samples) {
+    f.push_back(x.feat);
+    g.push_back(x.grid_coord);
+    t.push_back(x.tn);
+    s.push_back(x.segment);
+    total += x.feat.size(0);
+    off.push_back(total);
+    b.events += x.events;
+  }
+  b.feat = torch::cat(f);
+  b.grid_coord = torch::cat(g);
+  b.tn = torch::cat(t);
+  b.segment = torch::cat(s);
+  b.offset = torch::tensor(off, torch::kInt64);
+  return b;
+}
+
+}  // namespace premamba
