@@ -96,9 +96,13 @@ void check_submanifold_conv3d_args(const torch::Tensor& features, const KernelMa
   TORCH_CHECK(weight.size(4) == features.size(1), "submanifold_conv3d: weight ", weight.sizes(),
               " expects Cin = ", weight.size(4), " but features ", features.sizes(), " has ",
               features.size(1));
-  TORCH_CHECK(features.scalar_type() == torch::kFloat32 && weight.scalar_type() == torch::kFloat32,
-              "submanifold_conv3d: features and weight must be float32, got ",
-              features.scalar_type(), " and ", weight.scalar_type());
+  const auto dtype = features.scalar_type();
+  TORCH_CHECK((dtype == torch::kFloat32 || dtype == torch::kFloat64) &&
+                  weight.scalar_type() == dtype && (!bias.defined() || bias.scalar_type() == dtype),
+              "submanifold_conv3d: features, weight and bias must all be float32 (or all float64), "
+              "got ",
+              features.scalar_type(), ", ", weight.scalar_type(), " and ",
+              bias.defined() ? toString(bias.scalar_type()) : "no bias");
   TORCH_CHECK(features.device().is_cpu() && weight.device().is_cpu(),
               "submanifold_conv3d: only CPU tensors are supported (features on ", features.device(),
               ", weight on ", weight.device(), ")");
@@ -106,8 +110,6 @@ void check_submanifold_conv3d_args(const torch::Tensor& features, const KernelMa
     TORCH_CHECK(bias.dim() == 1 && bias.size(0) == weight.size(0), "submanifold_conv3d: bias ",
                 bias.sizes(), " does not match Cout = ", weight.size(0), " of weight ",
                 weight.sizes());
-    TORCH_CHECK(bias.scalar_type() == torch::kFloat32,
-                "submanifold_conv3d: bias must be float32, got ", bias.scalar_type());
     TORCH_CHECK(bias.device().is_cpu(), "submanifold_conv3d: bias on ", bias.device(),
                 ", only CPU is supported");
   }
@@ -116,6 +118,8 @@ void check_submanifold_conv3d_args(const torch::Tensor& features, const KernelMa
 torch::Tensor submanifold_conv3d_cpu(const torch::Tensor& features, const KernelMap& kmap,
                                      const torch::Tensor& weight, const torch::Tensor& bias) {
   check_submanifold_conv3d_args(features, kmap, weight, bias);
+  TORCH_CHECK(features.scalar_type() == torch::kFloat32,
+              "submanifold_conv3d_cpu: float32 only, got ", features.scalar_type());
   const int64_t n = features.size(0), cin = features.size(1), cout = weight.size(0);
   constexpr int K = KernelMap::kVolume;
   const torch::Tensor in = features.detach().contiguous();  // [n, Cin]
