@@ -1,6 +1,6 @@
 // SelectiveScanFunction: the selective scan as a torch::autograd::Function. Forward runs the
 // validated float32 `selective_scan` (or the double definition for float64 inputs); backward
-// runs selective_scan_bwd_ref (a fast `_cpu` backward is a later step).
+// runs selective_scan_bwd_cpu (float32) or selective_scan_bwd_ref (float64).
 #include <torch/torch.h>
 
 #include "premamba/ops/selective_scan.hpp"
@@ -74,8 +74,10 @@ class SelectiveScanFunction : public torch::autograd::Function<SelectiveScanFunc
     torch::Tensor dout = grad_outputs[0];
     if (!dout.defined()) dout = torch::zeros_like(s[0]);
     const auto opt = [](const torch::Tensor& t) { return absent(t) ? torch::Tensor() : t; };
-    const SelectiveScanGrads g = selective_scan_bwd_ref(s[0], s[1], s[2], s[3], s[4], opt(s[5]),
-                                                        opt(s[6]), opt(s[7]), delta_softplus, dout);
+    const auto bwd =
+        s[0].scalar_type() == torch::kFloat32 ? selective_scan_bwd_cpu : selective_scan_bwd_ref;
+    const SelectiveScanGrads g =
+        bwd(s[0], s[1], s[2], s[3], s[4], opt(s[5]), opt(s[6]), opt(s[7]), delta_softplus, dout);
     return {g.du, g.ddelta, g.dA, g.dB, g.dC, g.dD, g.dz, g.ddelta_bias, torch::Tensor()};
   }
 };

@@ -33,11 +33,11 @@
 //                            selective_scan_autograd.cpp): forward is `selective_scan` for float32
 //                            (bit for bit) and the validated `selective_scan_ref` for float64
 //                            (used by the gradient checks); it saves its inputs and, in backward,
-//                            calls selective_scan_bwd_ref.
-// Not yet: a fast `selective_scan_bwd_cpu` (parallel over pairs, float32, states from chunk
-// checkpoints as the CUDA kernel does) tested against the ref; the autograd wrapper would switch
-// to it for float32. The ref/cpu split stays: the ref backward is what the fast one is tested
-// against.
+//                            calls selective_scan_bwd_cpu (float32) or _bwd_ref (float64).
+//   selective_scan_bwd_cpu   the fast float32 backward (selective_scan_bwd_cpu.cpp), tested
+//                            against the ref; the autograd wrapper uses it for float32. It keeps
+//                            every step's state (L * N floats per task) where the CUDA kernel
+//                            would recompute from chunk checkpoints.
 //
 // The adjoint recurrence, with dy_t = dout_t * silu(z_t) and a_t = exp(dt_t A):
 //   g_t = C_t dy_t + a_{t+1} g_{t+1}                  (dL/dh_t, g_L = 0)
@@ -91,10 +91,20 @@ SelectiveScanGrads selective_scan_bwd_ref(const torch::Tensor& u, const torch::T
                                           const torch::Tensor& z, const torch::Tensor& delta_bias,
                                           bool delta_softplus, const torch::Tensor& dout);
 
+/// The fast backward, float32 (same arguments as the ref, validated forward arguments): parallel
+/// over (sequence, block of 8 channels), states recomputed per channel into per-task buffers, the
+/// sums over channels and sequences reduced in a fixed order (thread-count independent). Agrees
+/// with the ref to float32 rounding.
+SelectiveScanGrads selective_scan_bwd_cpu(const torch::Tensor& u, const torch::Tensor& delta,
+                                          const torch::Tensor& A, const torch::Tensor& B,
+                                          const torch::Tensor& C, const torch::Tensor& D_skip,
+                                          const torch::Tensor& z, const torch::Tensor& delta_bias,
+                                          bool delta_softplus, const torch::Tensor& dout);
+
 /// The scan with autograd (SelectiveScanFunction), same arguments as `selective_scan`.
 /// float32 inputs: the forward is `selective_scan` (same checks, same result bit for bit);
 /// float64 inputs (all of them float64): the forward is `selective_scan_ref`, validated alike.
-/// Backward: selective_scan_bwd_ref (no fast backward yet).
+/// Backward: selective_scan_bwd_cpu for float32, selective_scan_bwd_ref for float64.
 torch::Tensor selective_scan_autograd(const torch::Tensor& u, const torch::Tensor& delta,
                                       const torch::Tensor& A, const torch::Tensor& B,
                                       const torch::Tensor& C, const torch::Tensor& D_skip,
