@@ -58,15 +58,14 @@ struct StageProfile {
 };
 StageProfile& stage_profile();
 
-/// Elementwise max of the rows of x [n, C] per segment id [n] (int64, < m): [m, C]
-/// (torch_scatter.segment_csr 'max' of the official pooling).
-torch::Tensor segment_max(const torch::Tensor& x, const torch::Tensor& segment, int64_t m);
-
 /// spconv SubMConv3d(C, C, 3, bias) with KRSC weights [C, 3, 3, 3, C].
 class SubMConv3dImpl : public torch::nn::Module {
  public:
   SubMConv3dImpl(int64_t in, int64_t out);
+  /// Forward only (no graph), for callers that hold the map by reference.
   torch::Tensor forward(const torch::Tensor& x, const KernelMap& kmap);
+  /// With autograd (ops::submanifold_conv3d_autograd): the graph keeps `kmap` alive.
+  torch::Tensor forward(const torch::Tensor& x, std::shared_ptr<const KernelMap> kmap);
   torch::Tensor weight, bias;
 };
 TORCH_MODULE(SubMConv3d);

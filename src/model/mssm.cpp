@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "model/counted.hpp"
+#include "premamba/ops/row_gather.hpp"
 #include "premamba/ops/selective_scan.hpp"
 
 namespace premamba {
@@ -201,8 +202,8 @@ torch::Tensor MultiScaleStateSpaceModelImpl::forward(const torch::Tensor& multi_
   // serialised order) -> zero-padded multi rows. Composed into one gather/scatter per point.
   auto to_multi = [&](const torch::Tensor& single) {  // [BT, Di, BT_L] -> [B, Di, L]
     const torch::Tensor rows = single.transpose(1, 2).reshape({BT * BT_L, Di});  // [BT*BT_L, Di]
-    return torch::zeros({B * L, Di}, rows.options())
-        .index_copy_(0, seq.multi_row_of_point, rows.index_select(0, seq.single_row_of_point))
+    return ops::scatter_rows(ops::gather_rows(rows, seq.single_row_of_point),
+                             seq.multi_row_of_point, B * L)
         .view({B, L, Di})
         .transpose(1, 2)
         .contiguous();
@@ -225,8 +226,9 @@ torch::Tensor MultiScaleStateSpaceModelImpl::forward(const torch::Tensor& multi_
   const torch::Tensor A = -torch::exp(A_log);  // parameters only: not counted // [Di, N]
   // Causal along the multi sequence (all windows interleaved); softplus(delta + bias), y *=
   // silu(z).
-  const torch::Tensor y = ops::selective_scan(u, delta, A.contiguous(), Bm, Cm, D.contiguous(), z,
-                                              dt_proj->bias.contiguous(), true);  // [B, Di, L]
+  const torch::Tensor y =
+      ops::selective_scan_autograd(u, delta, A.contiguous(), Bm, Cm, D.contiguous(), z,
+                                   dt_proj->bias.contiguous(), true);  // [B, Di, L]
 
   // mssm.py:324-325: out_proj(y + local).
   flops::elementwise(double(B * Di * L));                         // y + local
@@ -253,15 +255,13 @@ torch::Tensor MultiScaleStateSpaceModelBlockImpl::forward(const torch::Tensor& f
   const int64_t C = channels;
   // PRE_Mamba.py:186-200: multi rows feat[sp_inds] and single rows feat[sp_inds[sptn_inds]],
   // scattered into zero-padded sequences.
-  const torch::Tensor multi = torch::zeros({seq.B * seq.L, C}, feat.options())
-                                  .index_copy_(0, seq.multi_row_of_point, feat)
+  const torch::Tensor multi = ops::scatter_rows(feat, seq.multi_row_of_point, seq.B * seq.L)
                                   .view({seq.B, seq.L, C});  // [B, L, C]
-  const torch::Tensor single = torch::zeros({seq.BT * seq.BT_L, C}, feat.options())
-                                   .index_copy_(0, seq.single_row_of_point, feat)
+  const torch::Tensor single = ops::scatter_rows(feat, seq.single_row_of_point, seq.BT * seq.BT_L)
                                    .view({seq.BT, seq.BT_L, C});  // [BT, BT_L, C]
   const torch::Tensor out = mamba->forward(multi, single, seq);   // [B, L, C]
   // PRE_Mamba.py:205-209: drop the padded rows ([multi_mask]) and undo the order ([sp_inverse]).
-  return out.reshape({seq.B * seq.L, C}).index_select(0, seq.multi_row_of_point);  // [n, C]
+  return ops::gather_rows(out.reshape({seq.B * seq.L, C}), seq.multi_row_of_point);  // [n, C]
 }
 
 torch::Tensor MultiScaleStateSpaceModelBlockImpl::forward(const torch::Tensor& feat,

@@ -6,6 +6,7 @@
 
 #include "model/counted.hpp"
 #include "premamba/model.hpp"
+#include "premamba/ops/segment_reduce.hpp"
 #include "premamba/ops/submanifold_conv.hpp"
 
 namespace premamba {
@@ -43,23 +44,6 @@ torch::nn::LayerNorm layer_norm(int64_t c) {
 }
 }  // namespace
 
-torch::Tensor segment_max(const torch::Tensor& x, const torch::Tensor& segment, int64_t m) {
-  // Forward only for now (training adds its autograd function with the backward).
-  TORCH_CHECK(x.dim() == 2 && x.dtype() == torch::kFloat32,
-              "segment_max: x must be [n, C] float32");
-  const torch::Tensor xc = x.contiguous();
-  const int64_t n = xc.size(0), C = xc.size(1);
-  torch::Tensor out = torch::full({m, C}, -std::numeric_limits<float>::infinity(), torch::kFloat32);
-  const float* px = xc.data_ptr<float>();           // [n, C]
-  const int64_t* ps = segment.data_ptr<int64_t>();  // [n]
-  float* po = out.data_ptr<float>();                // [m, C]
-  for (int64_t i = 0; i < n; ++i) {
-    float* row = po + ps[i] * C;
-    for (int64_t c = 0; c < C; ++c) row[c] = std::max(row[c], px[i * C + c]);
-  }
-  return out;
-}
-
 const KernelMap& PointState::kernel_map() {
   StageTimer timer(&StageProfile::kernel_map);
   if (!kmap) kmap = std::make_shared<KernelMap>(batch, grid_coord);
@@ -84,6 +68,11 @@ torch::Tensor SubMConv3dImpl::forward(const torch::Tensor& x, const KernelMap& k
   return ops::submanifold_conv3d(x, kmap, weight, bias);
 }
 
+torch::Tensor SubMConv3dImpl::forward(const torch::Tensor& x,
+                                      std::shared_ptr<const KernelMap> kmap) {
+  return ops::submanifold_conv3d_autograd(x, std::move(kmap), weight, bias);
+}
+
 BlockImpl::BlockImpl(int64_t c, int64_t order, int64_t gather_num) : order_index(order) {
   auto cpe = container(*this, "cpe");
   cpe_conv = cpe->register_module("0", SubMConv3d(c, c));
@@ -98,14 +87,15 @@ BlockImpl::BlockImpl(int64_t c, int64_t order, int64_t gather_num) : order_index
 }
 
 void BlockImpl::forward(PointState& p) {
-  const KernelMap& kmap = p.kernel_map();  // built once per stage, reused by its blocks
+  p.kernel_map();  // built once per stage, reused by its blocks (the graph holds a reference)
   torch::Tensor x;
   {
     // cpe: positional encoding by the submanifold conv over sparse_conv_feat
     // (PRE_Mamba.py:283-289).
     StageTimer timer(&StageProfile::cpe);
-    x = p.feat + counted::layer_norm(
-                     cpe_norm, counted::linear(cpe_linear, cpe_conv->forward(p.sparse_feat, kmap)));
+    x = p.feat +
+        counted::layer_norm(cpe_norm,
+                            counted::linear(cpe_linear, cpe_conv->forward(p.sparse_feat, p.kmap)));
     flops::elementwise(double(x.numel()));  // residual
   }
   {
@@ -167,9 +157,9 @@ PointState SerializedPoolingImpl::forward(const PointState& p, OrderPermutation&
       torch::arange(m, torch::kInt64).expand({q.serial.order.size(0), m}).contiguous());
   q.serial.depth = p.serial.depth - 1;
   // Features: max over cluster members of proj(feat) (bias before the max), then BN and GELU.
-  const torch::Tensor projected = counted::linear(proj, p.feat);  // [n, out]
-  const torch::Tensor pooled = segment_max(projected, cluster, m);
-  flops::elementwise(double(projected.numel()));  // the max
+  const torch::Tensor projected = counted::linear(proj, p.feat);                  // [n, out]
+  const torch::Tensor pooled = ops::segment_max_autograd(projected, cluster, m);  // [m, out]
+  flops::elementwise(double(projected.numel()));                                  // the max
   flops::batch_norm(double(pooled.numel()));
   q.feat = counted::gelu(norm->forward(pooled));
   q.sparse_feat = q.feat;
