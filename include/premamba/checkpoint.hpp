@@ -1,9 +1,12 @@
 // PyTorch checkpoints (`torch.save` zip archives: data.pkl + data/<key> storages) read without
 // Python: the official PRE-Mamba `.pth` files ({"epoch", "state_dict", "optimizer", "scheduler"},
-// tensors saved on cuda:0, keys prefixed "module."), mapped to CPU tensors.
+// tensors saved on cuda:0, keys prefixed "module."), mapped to CPU tensors; and written in the
+// same layout, so that training checkpoints of premamba load in the official Python code too.
 #pragma once
 
 #include <torch/torch.h>
+
+#include "premamba/pickle_value.hpp"
 
 #include <string>
 #include <utility>
@@ -32,5 +35,48 @@ void load_into(torch::nn::Module& module, const Checkpoint& ck, const std::strin
 /// an unknown pickle opcode, a storage missing from the archive or of the wrong size, no
 /// state_dict. A bare state dict (torch.save(model.state_dict())) is accepted too.
 Checkpoint load_checkpoint(const std::string& path);
+
+/// Everything a training run saves and resumes from. The layout is the official one
+/// ({"epoch", "state_dict", "optimizer", "scheduler", "scaler", "best_metric_value"}) plus
+/// "premamba" for our own resume data, so torch.load of PyTorch 1.13+ reads our files.
+struct TrainingCheckpoint {
+  int64_t epoch = 0;
+  /// Model parameters and buffers, keys without the prefix; written as "module." + key (the
+  /// official DDP-trained files' keys).
+  std::vector<std::pair<std::string, torch::Tensor>> state_dict;
+  /// torch.optim.AdamW.state_dict(): {"state": {param_index: {"step": tensor(float scalar),
+  /// "exp_avg": T, "exp_avg_sq": T}}, "param_groups": [{"lr", "betas": (b1, b2), "eps",
+  /// "weight_decay", "amsgrad", "foreach": None, "maximize", "capturable", "initial_lr",
+  /// "max_lr", "min_lr", "base_momentum", "max_momentum", "params": [indices]}]}. nullptr: None.
+  pickle::ValuePtr optimizer;
+  /// OneCycleLR.state_dict(): {"total_steps", "_schedule_phases": [{"end_step", "start_lr",
+  /// "end_lr", "start_momentum", "end_momentum"}], "cycle_momentum", "use_beta1", "base_lrs",
+  /// "last_epoch", "_step_count", "verbose", "_get_lr_called_within_step", "_last_lr"}.
+  pickle::ValuePtr scheduler;
+  double best_metric_value = 0;
+  /// Free-form resume data (RNG state, config, ...). nullptr: not written.
+  pickle::ValuePtr extra;
+  /// load_training_checkpoint(): the whole data.pkl tree (keys of other programs included).
+  pickle::ValuePtr root;
+};
+
+/// The module's parameters then buffers (named_parameters / named_buffers order).
+std::vector<std::pair<std::string, torch::Tensor>> state_dict_of(const torch::nn::Module& module);
+
+/// Writes `ck` as torch.save would (zip: <archive>/data.pkl, <archive>/data/<key> stored and
+/// 64-byte aligned, <archive>/version "3"), through a temporary file renamed into place.
+/// Throws std::invalid_argument (naming path and element) for a value Python could not load,
+/// IoError naming the path when writing fails.
+void save_checkpoint(const std::string& path, const TrainingCheckpoint& ck);
+
+/// Reads a training checkpoint back: epoch, state_dict (prefix "module." removed), optimizer,
+/// scheduler, best_metric_value, extra (each nullptr / default when absent) and the root tree.
+TrainingCheckpoint load_training_checkpoint(const std::string& path);
+
+/// Any value tree as a torch.save archive named `archive` inside the zip, and its reverse
+/// (what torch.load would return, tensors on the CPU, unknown objects kept opaque).
+void save_pickle(const std::string& path, const pickle::Value& root,
+                 const std::string& archive = "archive");
+pickle::ValuePtr load_pickle(const std::string& path);
 
 }  // namespace premamba

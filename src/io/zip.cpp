@@ -160,32 +160,63 @@ std::vector<uint8_t> zip_read(const ByteSource& src, const ZipEntry& z) {
   return out;
 }
 
-void ZipBuilder::add(const std::string& name, const std::vector<uint8_t>& data, bool compress) {
+void ZipBuilder::add(const std::string& name, const std::vector<uint8_t>& data, bool compress,
+                     uint32_t align) {
+  if (!compress) return add_stored(name, data.data(), data.size(), align);
   ZipEntry z;
   z.name = name;
   z.size = data.size();
   z.crc32 = uint32_t(crc32(0L, data.data(), uInt(data.size())));
   z.local_header_offset = out_.size();
   std::vector<uint8_t> comp;
-  if (compress) {
-    z_stream s{};
-    deflateInit2(&s, Z_DEFAULT_COMPRESSION, Z_DEFLATED, -MAX_WBITS, 8, Z_DEFAULT_STRATEGY);
-    comp.resize(deflateBound(&s, uLong(data.size())));
-    s.next_in = const_cast<uint8_t*>(data.data());
-    s.avail_in = uInt(data.size());
-    s.next_out = comp.data();
-    s.avail_out = uInt(comp.size());
-    deflate(&s, Z_FINISH);
-    comp.resize(s.total_out);
-    deflateEnd(&s);
-    z.method = 8;
-  } else {
-    comp = data;
-    z.method = 0;
-  }
+  z_stream s{};
+  deflateInit2(&s, Z_DEFAULT_COMPRESSION, Z_DEFLATED, -MAX_WBITS, 8, Z_DEFAULT_STRATEGY);
+  comp.resize(deflateBound(&s, uLong(data.size())));
+  s.next_in = const_cast<uint8_t*>(data.data());
+  s.avail_in = uInt(data.size());
+  s.next_out = comp.data();
+  s.avail_out = uInt(comp.size());
+  deflate(&s, Z_FINISH);
+  comp.resize(s.total_out);
+  deflateEnd(&s);
+  z.method = 8;
   z.compressed_size = comp.size();
-  if (z.compressed_size >= 0xFFFFFFFFu || z.local_header_offset >= 0xFFFFFFFFu)
-    throw std::length_error(name + ": zip members above 4 GiB are not supported for writing");
+  local_header(z, 0);
+  out_.insert(out_.end(), comp.begin(), comp.end());
+  entries_.push_back(z);
+}
+
+void ZipBuilder::add_stored(const std::string& name, const uint8_t* data, size_t n,
+                            uint32_t align) {
+  ZipEntry z;
+  z.name = name;
+  z.size = z.compressed_size = n;
+  // crc32() takes uInt lengths: feed large members in pieces.
+  uLong crc = crc32(0L, Z_NULL, 0);
+  for (size_t k = 0; k < n; k += (1u << 30))
+    crc = crc32(crc, data + k, uInt(std::min<size_t>(n - k, 1u << 30)));
+  z.crc32 = uint32_t(crc);
+  z.local_header_offset = out_.size();
+  z.method = 0;
+  uint32_t pad = 0;
+  if (align > 1) {
+    const uint64_t bare = out_.size() + 30 + name.size() + 4;  // with the extra field's header
+    pad = uint32_t((align - bare % align) % align);
+  }
+  local_header(z, align > 1 ? 4 + pad : 0);
+  if (align > 1) {
+    append_le<uint16_t>(out_, 0x4246);  // "FB"
+    append_le<uint16_t>(out_, uint16_t(pad));
+    out_.insert(out_.end(), pad, uint8_t('Z'));
+  }
+  out_.insert(out_.end(), data, data + n);
+  entries_.push_back(z);
+}
+
+void ZipBuilder::local_header(const ZipEntry& z, uint32_t extra_len) {
+  if (z.compressed_size >= 0xFFFFFFFFu || z.size >= 0xFFFFFFFFu ||
+      z.local_header_offset >= 0xFFFFFFFFu)
+    throw std::length_error(z.name + ": zip members above 4 GiB are not supported for writing");
   append_le<uint32_t>(out_, kLocalSig);
   append_le<uint16_t>(out_, 20);  // version needed
   append_le<uint16_t>(out_, 0);   // flags
@@ -195,11 +226,9 @@ void ZipBuilder::add(const std::string& name, const std::vector<uint8_t>& data, 
   append_le<uint32_t>(out_, z.crc32);
   append_le<uint32_t>(out_, uint32_t(z.compressed_size));
   append_le<uint32_t>(out_, uint32_t(z.size));
-  append_le<uint16_t>(out_, uint16_t(name.size()));
-  append_le<uint16_t>(out_, 0);
-  out_.insert(out_.end(), name.begin(), name.end());
-  out_.insert(out_.end(), comp.begin(), comp.end());
-  entries_.push_back(z);
+  append_le<uint16_t>(out_, uint16_t(z.name.size()));
+  append_le<uint16_t>(out_, uint16_t(extra_len));
+  out_.insert(out_.end(), z.name.begin(), z.name.end());
 }
 
 std::vector<uint8_t> ZipBuilder::finish() {

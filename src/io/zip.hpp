@@ -26,10 +26,16 @@ std::vector<uint8_t> zip_read(const ByteSource& src, const ZipEntry& e);
 /// Builds a zip image in memory.
 class ZipBuilder {
  public:
-  void add(const std::string& name, const std::vector<uint8_t>& data, bool compress);
+  /// `align` > 0 (stored members only): pads the local header with an extra field (id "FB", as
+  /// torch.save does) so that the member's data starts at a multiple of `align` (e.g. 64).
+  void add(const std::string& name, const std::vector<uint8_t>& data, bool compress,
+           uint32_t align = 0);
+  /// Stored member from a raw buffer (no copy into a vector first).
+  void add_stored(const std::string& name, const uint8_t* data, size_t n, uint32_t align = 0);
   std::vector<uint8_t> finish();
 
  private:
+  void local_header(const ZipEntry& z, uint32_t extra_len);
   std::vector<uint8_t> out_;
   std::vector<ZipEntry> entries_;
 };

@@ -1,5 +1,7 @@
 #include "premamba/checkpoint.hpp"
 
+#include <cstring>
+#include <filesystem>
 #include <set>
 #include <sstream>
 
@@ -73,7 +75,9 @@ void load_into(torch::nn::Module& module, const Checkpoint& ck, const std::strin
   throw std::invalid_argument(msg);
 }
 
-Checkpoint load_checkpoint(const std::string& path) {
+namespace {
+
+pickle::ValuePtr read_root(const std::string& path) {
   auto src = open_file_source(path);
   const auto entries = io::zip_list(*src);  // "not a zip archive" errors name the file
   const io::ZipEntry* pkl = nullptr;
@@ -104,29 +108,122 @@ Checkpoint load_checkpoint(const std::string& path) {
     std::memcpy(t.data_ptr(), bytes.data(), bytes.size());
     return t;
   };
-  const auto root = pickle::unpickle(program, path + ":" + pkl->name, load);
+  return pickle::unpickle(program, path + ":" + pkl->name, load);
+}
 
-  Checkpoint ck;
-  ck.path = path;
-  pickle::ValuePtr sd = root->get("state_dict");
-  if (!sd) sd = root;  // a bare state dict
-  if (auto e = root->get("epoch"); e && e->kind == pickle::Value::Kind::Int) ck.epoch = e->i;
-  if (sd->kind != pickle::Value::Kind::Dict)
+std::vector<std::pair<std::string, torch::Tensor>> read_state_dict(const std::string& path,
+                                                                   const pickle::Value& sd) {
+  if (sd.kind != pickle::Value::Kind::Dict)
     throw FormatError(path, "data.pkl",
-                      "expected a dict with a state_dict, found a " + sd->describe());
-  for (size_t k = 0; k + 1 < sd->items.size(); k += 2) {
-    const auto& key = sd->items[k];
-    const auto& val = sd->items[k + 1];
+                      "expected a dict with a state_dict, found a " + sd.describe());
+  std::vector<std::pair<std::string, torch::Tensor>> out;
+  for (size_t k = 0; k + 1 < sd.items.size(); k += 2) {
+    const auto& key = sd.items[k];
+    const auto& val = sd.items[k + 1];
     if (key->kind != pickle::Value::Kind::String || val->kind != pickle::Value::Kind::Tensor)
       throw FormatError(
           path, "state_dict entry " + std::to_string(k / 2),
           "expected str -> tensor, found " + key->describe() + " -> " + val->describe());
     std::string name = key->s;
     if (name.rfind("module.", 0) == 0) name.erase(0, 7);  // DataParallel / DDP prefix
-    ck.state_dict.emplace_back(std::move(name), val->tensor);
+    out.emplace_back(std::move(name), val->tensor);
   }
-  if (ck.state_dict.empty()) throw FormatError(path, "state_dict", "is empty");
+  if (out.empty()) throw FormatError(path, "state_dict", "is empty");
+  return out;
+}
+
+}  // namespace
+
+pickle::ValuePtr load_pickle(const std::string& path) {
+  return read_root(path);
+}
+
+Checkpoint load_checkpoint(const std::string& path) {
+  const auto root = read_root(path);
+  Checkpoint ck;
+  ck.path = path;
+  pickle::ValuePtr sd = root->get("state_dict");
+  if (!sd) sd = root;  // a bare state dict
+  if (auto e = root->get("epoch"); e && e->kind == pickle::Value::Kind::Int) ck.epoch = e->i;
+  ck.state_dict = read_state_dict(path, *sd);
   return ck;
+}
+
+TrainingCheckpoint load_training_checkpoint(const std::string& path) {
+  TrainingCheckpoint ck;
+  ck.root = read_root(path);
+  const auto& root = *ck.root;
+  if (root.kind != pickle::Value::Kind::Dict || !root.get("state_dict"))
+    throw FormatError(path, "data.pkl",
+                      "expected a dict with a state_dict, found a " + root.describe());
+  ck.state_dict = read_state_dict(path, *root.get("state_dict"));
+  auto field = [&](const char* key) -> pickle::ValuePtr {
+    auto v = root.get(key);
+    return v && v->kind != pickle::Value::Kind::None ? v : nullptr;
+  };
+  try {
+    if (auto e = field("epoch")) ck.epoch = e->as_int();
+    if (auto b = field("best_metric_value")) ck.best_metric_value = b->as_float();
+  } catch (const std::invalid_argument& e) {
+    throw FormatError(path, "data.pkl", std::string("epoch / best_metric_value: ") + e.what());
+  }
+  ck.optimizer = field("optimizer");
+  ck.scheduler = field("scheduler");
+  ck.extra = field("premamba");
+  return ck;
+}
+
+std::vector<std::pair<std::string, torch::Tensor>> state_dict_of(const torch::nn::Module& module) {
+  std::vector<std::pair<std::string, torch::Tensor>> out;
+  for (const auto& p : module.named_parameters(true)) out.emplace_back(p.key(), p.value());
+  for (const auto& b : module.named_buffers(true)) out.emplace_back(b.key(), b.value());
+  return out;
+}
+
+void save_pickle(const std::string& path, const pickle::Value& root, const std::string& archive) {
+  if (archive.empty() || archive.find('/') != std::string::npos)
+    throw std::invalid_argument(path + ": archive name '" + archive + "' must be one path part");
+  pickle::Pickled p;
+  try {
+    p = pickle::dump(root);
+  } catch (const std::invalid_argument& e) {
+    throw std::invalid_argument(path + ": " + e.what());
+  }
+  io::ZipBuilder z;
+  // Order and alignment as torch.save: data.pkl, the storages (64-byte aligned), version.
+  z.add_stored(archive + "/data.pkl", p.program.data(), p.program.size(), 64);
+  for (const auto& [key, t] : p.storages)
+    z.add_stored(archive + "/data/" + key, static_cast<const uint8_t*>(t.data_ptr()),
+                 size_t(t.numel()) * t.element_size(), 64);
+  const std::string version = "3\n";
+  z.add_stored(archive + "/version", reinterpret_cast<const uint8_t*>(version.data()),
+               version.size(), 64);
+  const auto image = z.finish();
+  io::AtomicFile f(path);
+  f.write(image.data(), image.size());
+  f.commit();
+}
+
+void save_checkpoint(const std::string& path, const TrainingCheckpoint& ck) {
+  using namespace pickle;
+  auto sd = ordered_dict();
+  for (const auto& [k, t] : ck.state_dict) {
+    if (!t.defined())
+      throw std::invalid_argument(path + ": state_dict entry '" + k + "' is undefined");
+    sd->items.push_back(str("module." + k));
+    sd->items.push_back(tensor(t));
+  }
+  auto root = dict();
+  root->set("epoch", integer(ck.epoch));
+  root->set("state_dict", sd);
+  root->set("optimizer", ck.optimizer ? ck.optimizer : none());
+  root->set("scheduler", ck.scheduler ? ck.scheduler : none());
+  root->set("scaler", none());  // no AMP grad scaler (the official key, None when unused)
+  root->set("best_metric_value", real(ck.best_metric_value));
+  if (ck.extra) root->set("premamba", ck.extra);
+  std::string stem = std::filesystem::path(path).stem().string();  // torch names it so
+  if (stem.empty() || stem.find_first_of("/\\") != std::string::npos) stem = "archive";
+  save_pickle(path, *root, stem);
 }
 
 }  // namespace premamba

@@ -14,11 +14,6 @@ ValuePtr make(Value::Kind k) {
   v->kind = k;
   return v;
 }
-ValuePtr make_int(int64_t i) {
-  auto v = make(Value::Kind::Int);
-  v->i = i;
-  return v;
-}
 
 torch::ScalarType storage_dtype(const std::string& name) {
   static const std::unordered_map<std::string, torch::ScalarType> m = {
@@ -73,16 +68,16 @@ class Machine {
           push(v);
           break;
         }
-        case 0x4b: push(make_int(take(1)[0])); break;  // BININT1
-        case 0x4d: {                                   // BININT2
+        case 0x4b: push(integer(take(1)[0])); break;  // BININT1
+        case 0x4d: {                                  // BININT2
           const uint8_t* p = take(2);
-          push(make_int(p[0] | (p[1] << 8)));
+          push(integer(p[0] | (p[1] << 8)));
           break;
         }
         case 0x4a: {  // BININT
           int32_t v;
           std::memcpy(&v, take(4), 4);
-          push(make_int(v));
+          push(integer(v));
           break;
         }
         case 0x8a: {  // LONG1
@@ -92,7 +87,7 @@ class Machine {
           uint64_t u = 0;
           for (size_t k = 0; k < n; ++k) u |= uint64_t(p[k]) << (8 * k);
           if (n && n < 8 && (p[n - 1] & 0x80)) u |= ~uint64_t(0) << (8 * n);  // sign-extend
-          push(make_int(int64_t(u)));
+          push(integer(int64_t(u)));
           break;
         }
         case 0x47: {  // BINFLOAT: big-endian double
@@ -287,7 +282,9 @@ class Machine {
     const auto& a = args->items;
     if (f == "collections.OrderedDict" || f == "builtins.dict" || f == "__builtin__.dict") {
       if (!a.empty()) fail(at, f + " with arguments is not supported");
-      return make(Value::Kind::Dict);
+      auto d = make(Value::Kind::Dict);
+      d->ordered = f == "collections.OrderedDict";  // written back the same way
+      return d;
     }
     if (f == "torch._utils._rebuild_tensor_v2") {
       if (a.size() < 4 || a[0]->kind != Value::Kind::Storage || a[2]->kind != Value::Kind::Tuple ||
@@ -340,7 +337,7 @@ class Machine {
       if (code == "i8" && raw.size() == 8) {
         int64_t x;
         std::memcpy(&x, raw.data(), 8);
-        return make_int(x);
+        return integer(x);
       }
     }
     auto o = make(Value::Kind::Object);  // anything else: kept opaque
@@ -366,6 +363,127 @@ ValuePtr Value::get(const std::string& key) const {
   for (size_t k = 0; k + 1 < items.size(); k += 2)
     if (items[k]->kind == Kind::String && items[k]->s == key) return items[k + 1];
   return nullptr;
+}
+
+ValuePtr Value::get(int64_t key) const {
+  if (kind != Kind::Dict) return nullptr;
+  for (size_t k = 0; k + 1 < items.size(); k += 2)
+    if (items[k]->kind == Kind::Int && items[k]->i == key) return items[k + 1];
+  return nullptr;
+}
+
+ValuePtr Value::at(const std::string& key) const {
+  if (auto v = get(key)) return v;
+  throw std::out_of_range("no key '" + key + "' in a " + describe());
+}
+
+Value& Value::set(ValuePtr key, ValuePtr value) {
+  if (kind != Kind::Dict) throw std::invalid_argument("set() on a " + describe());
+  if (!key || !value) throw std::invalid_argument("set() with a null key or value");
+  for (size_t k = 0; k + 1 < items.size(); k += 2) {
+    const Value& o = *items[k];
+    if (o.kind == key->kind && ((o.kind == Kind::String && o.s == key->s) ||
+                                ((o.kind == Kind::Int || o.kind == Kind::Bool) && o.i == key->i))) {
+      items[k + 1] = std::move(value);
+      return *this;
+    }
+  }
+  items.push_back(std::move(key));
+  items.push_back(std::move(value));
+  return *this;
+}
+
+Value& Value::set(const std::string& key, ValuePtr value) {
+  return set(str(key), std::move(value));
+}
+
+Value& Value::push_back(ValuePtr value) {
+  if (kind != Kind::List) throw std::invalid_argument("push_back() on a " + describe());
+  if (!value) throw std::invalid_argument("push_back() of a null value");
+  items.push_back(std::move(value));
+  return *this;
+}
+
+namespace {
+[[noreturn]] void wrong_kind(const Value& v, const char* want) {
+  throw std::invalid_argument(std::string("expected ") + want + ", found a " + v.describe());
+}
+}  // namespace
+
+int64_t Value::as_int() const {
+  if (kind != Kind::Int && kind != Kind::Bool) wrong_kind(*this, "an int");
+  return i;
+}
+double Value::as_float() const {
+  if (kind == Kind::Float) return f;
+  if (kind == Kind::Int || kind == Kind::Bool) return double(i);
+  if (kind == Kind::Tensor && tensor.numel() == 1) return tensor.item<double>();
+  wrong_kind(*this, "a float");
+}
+bool Value::as_bool() const {
+  if (kind != Kind::Int && kind != Kind::Bool) wrong_kind(*this, "a bool");
+  return i != 0;
+}
+const std::string& Value::as_str() const {
+  if (kind != Kind::String && kind != Kind::Bytes) wrong_kind(*this, "a str");
+  return s;
+}
+const torch::Tensor& Value::as_tensor() const {
+  if (kind != Kind::Tensor) wrong_kind(*this, "a tensor");
+  return tensor;
+}
+
+ValuePtr none() {
+  return make(Value::Kind::None);
+}
+ValuePtr boolean(bool b) {
+  auto v = make(Value::Kind::Bool);
+  v->i = b;
+  return v;
+}
+ValuePtr integer(int64_t i) {
+  auto v = make(Value::Kind::Int);
+  v->i = i;
+  return v;
+}
+ValuePtr real(double f) {
+  auto v = make(Value::Kind::Float);
+  v->f = f;
+  return v;
+}
+ValuePtr str(std::string s) {
+  auto v = make(Value::Kind::String);
+  v->s = std::move(s);
+  return v;
+}
+ValuePtr bytes(std::string b) {
+  auto v = make(Value::Kind::Bytes);
+  v->s = std::move(b);
+  return v;
+}
+ValuePtr tensor(torch::Tensor t) {
+  if (!t.defined()) throw std::invalid_argument("pickle::tensor() of an undefined tensor");
+  auto v = make(Value::Kind::Tensor);
+  v->tensor = std::move(t);
+  return v;
+}
+ValuePtr tuple(std::vector<ValuePtr> items) {
+  auto v = make(Value::Kind::Tuple);
+  v->items = std::move(items);
+  return v;
+}
+ValuePtr list(std::vector<ValuePtr> items) {
+  auto v = make(Value::Kind::List);
+  v->items = std::move(items);
+  return v;
+}
+ValuePtr dict() {
+  return make(Value::Kind::Dict);
+}
+ValuePtr ordered_dict() {
+  auto v = make(Value::Kind::Dict);
+  v->ordered = true;
+  return v;
 }
 
 std::string Value::describe() const {

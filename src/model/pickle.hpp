@@ -1,7 +1,8 @@
 // A minimal Python pickle reader for PyTorch checkpoints (`torch.save`'s data.pkl, protocol 2):
 // enough of the pickle machine to rebuild dicts, lists, tuples, numbers, strings, tensors
 // (torch._utils._rebuild_tensor_v2 / _rebuild_parameter over the archive's storages) and to keep
-// any other object (optimizer, scheduler, numpy scalars) as an opaque value.
+// any other object (optimizer, scheduler, numpy scalars) as an opaque value; and the writer
+// (protocol 2, the opcodes torch.save emits) for the same tree.
 #pragma once
 
 #include <torch/torch.h>
@@ -11,39 +12,9 @@
 #include <string>
 #include <vector>
 
+#include "premamba/pickle_value.hpp"
+
 namespace premamba::pickle {
-
-struct Value;
-using ValuePtr = std::shared_ptr<Value>;
-
-struct Value {
-  enum class Kind {
-    None,
-    Bool,
-    Int,
-    Float,
-    String,
-    Bytes,
-    Tuple,
-    List,
-    Dict,
-    Global,
-    Storage,
-    Tensor,
-    Object
-  };
-  Kind kind = Kind::None;
-  int64_t i = 0;                // Bool, Int
-  double f = 0;                 // Float
-  std::string s;                // String, Bytes; Global / Object: "module.name"
-  std::vector<ValuePtr> items;  // Tuple, List; Dict: key0, value0, key1, value1, ...
-  torch::Tensor tensor;         // Storage (1-d, flat), Tensor
-  ValuePtr args, state;         // Object: constructor arguments and BUILD state
-
-  /// Dict lookup by string key; nullptr if absent or not a dict.
-  ValuePtr get(const std::string& key) const;
-  std::string describe() const;  // for error messages: "dict", "tensor [16, 2]", ...
-};
 
 /// Loads storage `key` (the persistent id's third field) as a flat tensor of `dtype`.
 using StorageLoader =
@@ -52,5 +23,18 @@ using StorageLoader =
 /// Runs the pickle program `bytes`. `file` names it in errors (FormatError with the byte offset).
 ValuePtr unpickle(const std::vector<uint8_t>& bytes, const std::string& file,
                   const StorageLoader& load_storage);
+
+/// A pickle program and the storages its tensors refer to (key "0", "1", ... in order of
+/// appearance; each a flat contiguous CPU tensor whose bytes go to <archive>/data/<key>).
+struct Pickled {
+  std::vector<uint8_t> program;
+  std::vector<std::pair<std::string, torch::Tensor>> storages;
+};
+
+/// Writes `root` as torch.save does (protocol 2). Tensors become _rebuild_tensor_v2 over a
+/// contiguous CPU copy. Throws std::invalid_argument naming the offending element's path in the
+/// tree ("root['optimizer']['state'][3]") for what Python could not load: a cycle, an unhashable
+/// dict key, a bare storage, invalid UTF-8, an unsupported tensor dtype.
+Pickled dump(const Value& root);
 
 }  // namespace premamba::pickle
