@@ -41,9 +41,9 @@ TEST(RowGather, GradientsAreEachOthersAdjoint) {
       auto pf = p.view({-1});
       const double v = pf[k].item<double>(), eps = 1e-6;
       pf[k] = v + eps;
-      const double fp = (f(p) * w).sum().item<double>();
+      const double fp = (f(p) * w).sum().item().toDouble();
       pf[k] = v - eps;
-      const double fm = (f(p) * w).sum().item<double>();
+      const double fm = (f(p) * w).sum().item().toDouble();
       EXPECT_NEAR(g[k].item<double>(), (fp - fm) / (2 * eps), 1e-8) << k;
     }
   };

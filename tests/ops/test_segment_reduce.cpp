@@ -65,9 +65,9 @@ void check_fd(F f, const torch::Tensor& x0, const torch::Tensor& w) {
     auto pf = p.view({-1});
     const double v = pf[k].item<double>();
     pf[k] = v + eps;
-    const double fp = (f(p) * w).sum().item<double>();
+    const double fp = (f(p) * w).sum().item().toDouble();
     pf[k] = v - eps;
-    const double fm = (f(p) * w).sum().item<double>();
+    const double fm = (f(p) * w).sum().item().toDouble();
     EXPECT_NEAR(g[k].item<double>(), (fp - fm) / (2 * eps), 1e-7) << k;
   }
 }
@@ -79,8 +79,9 @@ TEST(SegmentMax, GradientMatchesFiniteDifferences) {
   torch::manual_seed(3);
   const torch::Tensor x =
       (torch::randperm(n * C, torch::kInt64).to(torch::kFloat64) * 0.01).view({n, C});
-  const torch::Tensor w = torch::randn({m, C}, torch::kFloat64);
-  w[4].zero_();  // the empty segment's -inf would make inf * 0 terms
+  // Empty segments (4 and any other) get weight 0: their -inf is clamped, then multiplied by 0.
+  const torch::Tensor nonempty = (torch::bincount(seg, {}, m) > 0).to(torch::kFloat64);  // [m]
+  const torch::Tensor w = torch::randn({m, C}, torch::kFloat64) * nonempty.unsqueeze(1);
   check_fd([&](const torch::Tensor& t) { return segment_max_autograd(t, seg, m).clamp_min(-1e9); },
            x, w);
 }
