@@ -28,6 +28,9 @@ pkg_check_modules(LZ4 REQUIRED IMPORTED_TARGET liblz4)
 pkg_check_modules(ZSTD REQUIRED IMPORTED_TARGET libzstd)
 pkg_check_modules(BLOSC REQUIRED IMPORTED_TARGET blosc)
 find_program(FLATC flatc REQUIRED)
+# Gloo headers for c10d's ProcessGroupGloo (libtorch_cpu has the c10d code; Debian: libgloo-dev).
+find_path(GLOO_INCLUDE_DIR gloo/config.h REQUIRED)  # only checked: a system include dir
+find_library(GLOO_LIBRARY gloo REQUIRED)
 
 # AEDAT 4 flatbuffer schema -> generated header in the build tree (our own schema, src/io/aedat4.fbs).
 set(FBS ${CMAKE_CURRENT_SOURCE_DIR}/src/io/aedat4.fbs)
@@ -51,8 +54,10 @@ target_include_directories(premamba
   PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src ${FBS_OUT} ${HDF5_INCLUDE_DIRS})
 target_link_libraries(premamba
   PUBLIC ${TORCH_LIBRARIES}
-  PRIVATE ZLIB::ZLIB PNG::PNG ${HDF5_C_LIBRARIES} PkgConfig::LZ4 PkgConfig::ZSTD PkgConfig::BLOSC fmt::fmt)
+  PRIVATE ZLIB::ZLIB PNG::PNG ${HDF5_C_LIBRARIES} PkgConfig::LZ4 PkgConfig::ZSTD PkgConfig::BLOSC fmt::fmt
+          ${GLOO_LIBRARY})
 target_compile_definitions(premamba PRIVATE ${HDF5_DEFINITIONS})
+# Torch's config already defines USE_C10D_GLOO; the gloo headers sit in /usr/include (system).
 
 file(GLOB PREMAMBA_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/cli/*.cpp)
 add_executable(premamba_cli ${PREMAMBA_CLI_SOURCES})
