@@ -23,7 +23,7 @@ namespace premamba {
 /// pointcept CrossEntropyLoss(ignore_index): mean over the points whose target is not `ignore`.
 /// logits [n, C] floating, target [n] int64. 0 (with a graph) when no point is labelled.
 torch::Tensor cross_entropy_ignore(const torch::Tensor& logits, const torch::Tensor& target,
-                                 int64_t ignore = -1);
+                                   int64_t ignore = -1);
 
 /// How the frequency regularisation is computed (docs/architecture.md, "Objective").
 enum class FrequencyMode {
@@ -87,7 +87,7 @@ LossTerms training_loss(const torch::Tensor& logits, const torch::Tensor& target
 /// rate 0.8, random centre). `point_max` > 0 caps SphereCrop further (pointcept's point_max; not
 /// in the official config: a CPU training budget).
 struct AugmentOptions {
-  bool augment = true;  // false: the val pipeline (GridSample only)
+  bool augment = true;                        // false: the val pipeline (GridSample only)
   double rotate_p = 0.5, rotate_angle = 1.0;  // angle drawn in [-a, a] * pi
   double scale_lo = 0.9, scale_hi = 1.1;
   double flip_p = 0.5;
@@ -164,19 +164,19 @@ struct TrainConfig {
   std::string train_split = "train", val_split = "val";
   int num_windows = 5;  // gather_num
   // Optimisation (official: lr_per_sample 8e-5 x batch 6).
-  int64_t batch_size = 6;      // global batch (all ranks)
-  int64_t accumulate = 1;      // shards per process and step (gradient accumulation)
-  int64_t epochs = 50;         // trainer epochs (the official 200 epochs / eval_epoch 50 = 50
-                               // epochs over a 4x looped dataset)
-  int64_t data_loop = 1;       // the dataset is repeated this many times per epoch
-  int64_t max_steps = 0;       // > 0: stop after this many optimiser steps (smoke runs)
+  int64_t batch_size = 6;  // global batch (all ranks)
+  int64_t accumulate = 1;  // shards per process and step (gradient accumulation)
+  int64_t epochs = 50;     // trainer epochs (the official 200 epochs / eval_epoch 50 = 50
+                           // epochs over a 4x looped dataset)
+  int64_t data_loop = 1;   // the dataset is repeated this many times per epoch
+  int64_t max_steps = 0;   // > 0: stop after this many optimiser steps (smoke runs)
   double lr = 4.8e-4, weight_decay = 5e-3, block_lr_scale = 0.1;
   double pct_start = 0.05, div_factor = 10, final_div_factor = 1000;
   double drop_path = 0.3;
   double stdf_dropout = 0.3;  // the Dropout(0.3) after STDF's stem (PRE_Mamba.py:513)
   AugmentOptions augment;
   LossOptions loss;
-  int64_t eval_every = 1;  // epochs between validations (0: never)
+  int64_t eval_every = 1;       // epochs between validations (0: never)
   int64_t max_val_samples = 0;  // 0: the whole val split
   int64_t seed = 1024;
   std::string out_dir = "exp/premamba";
@@ -243,6 +243,9 @@ class Trainer {
   torch::optim::AdamW& optimizer() { return *optim_; }
   int64_t global_step() const { return global_step_; }
   const TrainConfig& config() const { return cfg_; }
+  /// Receives the progress lines (iteration, loss terms, lr, events/s, ETA) when
+  /// config().progress is on; the library itself never prints (the CLI sets stderr).
+  std::function<void(const std::string&)> on_progress;
   /// Writes the official checkpoint layout (+ our resume state) to `path` (temp + rename).
   void save(const std::string& path, int64_t epoch, double best_da) const;
   /// Restores a save(): model, optimiser, schedule position; returns (epoch, best_da).

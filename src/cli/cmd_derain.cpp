@@ -60,8 +60,9 @@ void register_derain(CLI::App& app, Command& run) {
   auto f = std::make_shared<DerainFlags>();
   cmd->add_option("IN", f->src, "input event file")->required();
   cmd->add_option("OUT", f->dst, "output event file (format by extension, or --to)")->required();
-  cmd->add_option("--model,-m", f->model, "checkpoint (.pth), e.g. the official synthetic weights")
-      ->required();
+  cmd->add_option("--model,-m", f->model,
+                  "checkpoint (.pth); default: the shipped models/premamba_sim.pth (trained on "
+                  "premamba simulate), or the official synthetic weights");
   f->in.add_to(*cmd);
   cmd->add_option("--window", f->window, "window length (the model was trained on 100 ms)")
       ->capture_default_str();
@@ -101,6 +102,7 @@ void register_derain(CLI::App& app, Command& run) {
       stage_profile() = StageProfile{};
       stage_profile().enabled = f->profile;
       const auto t_start = std::chrono::steady_clock::now();
+      if (f->model.empty()) f->model = default_model_path();
       const Checkpoint ck = load_checkpoint(f->model);
       PreMamba model;
       load_into(*model, ck);

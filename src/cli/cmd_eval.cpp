@@ -110,6 +110,12 @@ void register_eval(CLI::App& app, Command& run) {
       }
       const bool want_model = std::find(methods.begin(), methods.end(), "model") != methods.end();
       if (want_model && f->model.empty()) {
+        try {
+          f->model = default_model_path();
+        } catch (const std::invalid_argument&) {
+        }
+      }
+      if (want_model && f->model.empty()) {
         if (f->methods == "all") {
           methods.erase(std::find(methods.begin(), methods.end(), "model"));
         } else {

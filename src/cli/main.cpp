@@ -22,6 +22,7 @@ int main(int argc, char** argv) {
   register_simulate(app, run);
   register_filter(app, run);
   register_eval(app, run);
+  register_train(app, run);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -109,9 +109,9 @@ void BlockImpl::forward(PointState& p) {
   {
     StageTimer timer(&StageProfile::mssm);
     const int64_t k = order_index % p.serial.order.size(0);
-    x = x + drop_path_rows(attn->forward(counted::layer_norm(norm1, x),
-                                         p.mssm_layout(k, attn->gather_num)),
-                           drop_path, is_training());
+    x = x + drop_path_rows(
+                attn->forward(counted::layer_norm(norm1, x), p.mssm_layout(k, attn->gather_num)),
+                drop_path, is_training());
     flops::elementwise(double(x.numel()));  // residual
   }
   {

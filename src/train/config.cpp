@@ -170,8 +170,7 @@ std::string config_to_json(const TrainConfig& c) {
   return to_json(c).dump(2);
 }
 
-TrainConfig config_from_json(const std::string& text, const std::string& origin,
-                             TrainConfig base) {
+TrainConfig config_from_json(const std::string& text, const std::string& origin, TrainConfig base) {
   json j;
   try {
     j = json::parse(text);

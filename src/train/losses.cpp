@@ -29,7 +29,7 @@ FrequencyMode parse_frequency_mode(const std::string& s) {
 }
 
 torch::Tensor cross_entropy_ignore(const torch::Tensor& logits, const torch::Tensor& target,
-                                 int64_t ignore) {
+                                   int64_t ignore) {
   check_logits(logits, target, "cross_entropy_loss");
   const torch::Tensor valid = target != ignore;
   if (!valid.any().item<bool>()) return logits.sum() * 0.0;
@@ -61,8 +61,8 @@ torch::Tensor frequency_loss_sum(const torch::Tensor& logits, const torch::Tenso
     torch::Tensor idx = order.slice(0, begin, po[b]);
     idx = idx.index({target.index_select(0, idx) != -1});
     if (idx.size(0) == 0) continue;
-    const torch::Tensor P = prob.index_select(0, idx);                                  // [L]
-    const torch::Tensor Y = target.index_select(0, idx).to(logits.scalar_type());       // [L]
+    const torch::Tensor P = prob.index_select(0, idx);                             // [L]
+    const torch::Tensor Y = target.index_select(0, idx).to(logits.scalar_type());  // [L]
     torch::Tensor d;
     if (mode == FrequencyMode::Paper) {
       d = torch::fft::fft(P - Y).abs();  // |F(P) - F(Y)| = |F(P - Y)|
@@ -108,9 +108,8 @@ LossTerms training_loss(const torch::Tensor& logits, const torch::Tensor& target
                         const LossOptions& opt, int64_t global_labelled, int64_t global_samples) {
   LossTerms t;
   namespace F = torch::nn::functional;
-  const torch::Tensor ce_sum =
-      F::cross_entropy(logits, target,
-                       F::CrossEntropyFuncOptions().ignore_index(-1).reduction(torch::kSum));
+  const torch::Tensor ce_sum = F::cross_entropy(
+      logits, target, F::CrossEntropyFuncOptions().ignore_index(-1).reduction(torch::kSum));
   const torch::Tensor ce = ce_sum / double(std::max<int64_t>(global_labelled, 1));
   t.total = opt.ce_weight * ce;
   t.ce = ce.item<double>();

@@ -4,6 +4,8 @@
 
 #include <cstdio>
 
+#include <fstream>
+
 #include "golden_support.hpp"
 #include "premamba/derain.hpp"
 #include "premamba/io.hpp"
@@ -110,6 +112,21 @@ TEST(Derain, CommandPartitionsTheStream) {
                           " > /dev/null 2>&1";
   EXPECT_NE(std::system(cmd.c_str()), 0);
   EXPECT_FALSE(std::filesystem::exists(dir.file("x.raw")));
+  // Without --model: $PREMAMBA_MODEL (here the official weights) gives the same result as
+  // passing it; a PREMAMBA_MODEL that does not exist is named in the error.
+  const std::string base =
+      std::string(PREMAMBA_CLI) + " --threads 2 derain -q " + dir.file("in.raw") + " ";
+  const std::string tail = " --mode chunked --windows 3 > " + dir.file("log.txt") + " 2>&1";
+  ASSERT_EQ(std::system(("PREMAMBA_MODEL=" + w + " " + base + dir.file("bg3.raw") + tail).c_str()),
+            0);
+  expect_same_events(read_events(dir.file("bg3.raw")), bg);
+  EXPECT_NE(std::system(
+                ("PREMAMBA_MODEL=" + dir.file("gone.pth") + " " + base + dir.file("bg4.raw") + tail)
+                    .c_str()),
+            0);
+  std::ifstream log(dir.file("log.txt"));
+  const std::string text((std::istreambuf_iterator<char>(log)), std::istreambuf_iterator<char>());
+  EXPECT_NE(text.find("gone.pth"), std::string::npos) << text;
 }
 
 namespace {

@@ -95,8 +95,9 @@ TEST(Augment, GeometricTransformsActOnTheImagePlane) {
   for (size_t i = 0; i < s.size(); ++i)
     in.insert({std::lround(std::hypot(s.x[i], s.y[i]) * 100), std::lround(s.z[i] * 1e5)});
   for (int64_t j = 0; j < 500; ++j)
-    out.insert({std::lround(std::hypot(t.feat[j][0].item<float>(), t.feat[j][1].item<float>()) * 100),
-                std::lround(t.feat[j][2].item<float>() * 1e5)});
+    out.insert(
+        {std::lround(std::hypot(t.feat[j][0].item<float>(), t.feat[j][1].item<float>()) * 100),
+         std::lround(t.feat[j][2].item<float>() * 1e5)});
   EXPECT_EQ(in, out);
   // The same seed gives the same sample; another seed another.
   std::mt19937_64 a(9), b(9), c(10);

@@ -40,8 +40,8 @@ TEST(Losses, CrossEntropyIgnoresUnlabelledPoints) {
   const torch::Tensor logits = random_logits(6, 1);
   const torch::Tensor target = torch::tensor({0, 1, -1, 1, -1, 0}, torch::kInt64);
   const torch::Tensor keep = torch::tensor({0, 1, 3, 5}, torch::kInt64);
-  const torch::Tensor expected = torch::nn::functional::cross_entropy(
-      logits.index_select(0, keep), target.index_select(0, keep));
+  const torch::Tensor expected = torch::nn::functional::cross_entropy(logits.index_select(0, keep),
+                                                                      target.index_select(0, keep));
   EXPECT_NEAR(cross_entropy_ignore(logits, target).item<double>(), expected.item<double>(), 1e-12);
   // No labelled point: 0, still differentiable.
   torch::Tensor l = random_logits(3, 2).requires_grad_(true);
@@ -77,8 +77,9 @@ TEST(Losses, FrequencyPaperMatchesEquationSixByHand) {
   }
   double expected = 0;
   for (double v : d) expected += std::pow(v / dmax + 1e-8, 2) / 4;
-  EXPECT_NEAR(frequency_loss_sum(logits, target, order, offset, FrequencyMode::Paper).item<double>(),
-              expected, 1e-12);
+  EXPECT_NEAR(
+      frequency_loss_sum(logits, target, order, offset, FrequencyMode::Paper).item<double>(),
+      expected, 1e-12);
 }
 
 TEST(Losses, FrequencyGradientsMatchFiniteDifferences) {
@@ -115,8 +116,7 @@ TEST(Losses, LovaszEqualsJaccardLossOfHardPredictions) {
   // present class, averaged.
   const torch::Tensor target = torch::tensor({0, 0, 1, 1, 1, -1, 0}, torch::kInt64);
   const torch::Tensor pred = torch::tensor({0, 1, 1, 1, 0, 1, 0}, torch::kInt64);
-  const torch::Tensor logits =
-      torch::nn::functional::one_hot(pred, 2).to(torch::kFloat64) * 100.0;
+  const torch::Tensor logits = torch::nn::functional::one_hot(pred, 2).to(torch::kFloat64) * 100.0;
   // Class 0 (labelled points only): pred {0,1,1,1,0,_,0} target {0,0,1,1,1,_,0}: I = 2 (0, 6),
   // U = 4 (0, 1, 4, 6); class 1: I = 2 (2, 3), U = 4 (1, 2, 3, 4).
   EXPECT_NEAR(lovasz_softmax_loss(logits, target).item<double>(), 0.5, 1e-9);
@@ -133,9 +133,10 @@ TEST(Losses, TrainingLossNormalisesByGlobalCounts) {
   LossOptions opt;
   const LossTerms local = training_loss(logits, target, order, offset, opt, 8, 2);
   EXPECT_NEAR(local.ce, cross_entropy_ignore(logits, target).item<double>(), 1e-12);
-  EXPECT_NEAR(local.frequency,
-              frequency_loss_sum(logits, target, order, offset, FrequencyMode::Paper).item<double>() / 2,
-              1e-12);
+  EXPECT_NEAR(
+      local.frequency,
+      frequency_loss_sum(logits, target, order, offset, FrequencyMode::Paper).item<double>() / 2,
+      1e-12);
   EXPECT_NEAR(local.total.item<double>(), local.ce + local.frequency, 1e-12);
   // Twice the global counts (another rank holds as much): half of each term.
   const LossTerms half = training_loss(logits, target, order, offset, opt, 16, 4);

@@ -17,8 +17,8 @@ TEST(OneCycle, FollowsTorchOneCycleLR) {
   EXPECT_DOUBLE_EQ(s.lr(0, 1), 4.8e-6);   // the block group
   EXPECT_DOUBLE_EQ(s.lr(99, 0), 4.8e-8);  // min = initial / final_div
   // Half-way through annealing: the mean of peak and minimum.
-  EXPECT_NEAR(s.lr(4 + 95 / 2, 0), 4.8e-8 + (4.8e-4 - 4.8e-8) / 2 * (std::cos(M_PI * 47.0 / 95) + 1),
-              1e-18);
+  EXPECT_NEAR(s.lr(4 + 95 / 2, 0),
+              4.8e-8 + (4.8e-4 - 4.8e-8) / 2 * (std::cos(M_PI * 47.0 / 95) + 1), 1e-18);
   EXPECT_NEAR(s.lr(2, 0), 4.8e-4 + (4.8e-5 - 4.8e-4) / 2 * (std::cos(M_PI * 0.5) + 1), 1e-18);
   // beta1 cycles inversely: 0.95 -> 0.85 at the peak -> 0.95.
   EXPECT_DOUBLE_EQ(s.beta1(0), 0.95);

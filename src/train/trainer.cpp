@@ -1,0 +1,423 @@
+// Trainer: the official DefaultTrainer loop (pointcept/engines/train.py) in C++: AdamW with the
+// `block` parameter group, OneCycle per iteration, offset-concatenated batches, validation,
+// JSONL log and curves, checkpoints, data-parallel ranks.
+#include <fmt/format.h>
+#include <nlohmann/json.hpp>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <numeric>
+#include <stdexcept>
+
+#include "premamba/checkpoint.hpp"
+#include "premamba/cloud.hpp"
+#include "premamba/distributed.hpp"
+#include "premamba/eventrain.hpp"
+#include "premamba/train.hpp"
+#include "premamba/viz.hpp"
+
+namespace premamba {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace {
+
+// Independent, reproducible streams from (seed, a, b, c) (splitmix64 over the words).
+uint64_t mix(uint64_t x) {
+  x += 0x9E3779B97F4A7C15ull;
+  x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ull;
+  x = (x ^ (x >> 27)) * 0x94D049BB133111EBull;
+  return x ^ (x >> 31);
+}
+uint64_t stream_seed(int64_t seed, uint64_t a, uint64_t b = 0, uint64_t c = 0) {
+  return mix(mix(mix(mix(uint64_t(seed)) ^ a) ^ b) ^ c);
+}
+
+struct SampleRef {
+  size_t dataset = 0, index = 0;
+};
+
+double peak_rss_mib() {
+  std::ifstream f("/proc/self/status");
+  std::string line;
+  while (std::getline(f, line))
+    if (line.rfind("VmHWM:", 0) == 0) return std::stod(line.substr(6)) / 1024.0;
+  return 0;
+}
+
+}  // namespace
+
+struct Trainer::Impl {
+  std::vector<EventRainDataset> train, val;
+  std::vector<SampleRef> train_refs, val_refs;
+  std::unique_ptr<DataParallel> dp;
+  std::ofstream log;
+};
+
+Trainer::~Trainer() = default;
+
+Trainer::Trainer(TrainConfig cfg) : impl_(std::make_unique<Impl>()), cfg_(std::move(cfg)) {
+  if (cfg_.train_roots.empty())
+    throw std::invalid_argument("train: no training data (train_roots is empty)");
+  for (const std::string& root : cfg_.train_roots)
+    impl_->train.emplace_back(root, cfg_.train_split);
+  for (const std::string& root : cfg_.val_roots) impl_->val.emplace_back(root, cfg_.val_split);
+  for (size_t d = 0; d < impl_->train.size(); ++d)
+    for (size_t i = 0; i < impl_->train[d].size(); ++i) impl_->train_refs.push_back({d, i});
+  for (size_t d = 0; d < impl_->val.size(); ++d)
+    for (size_t i = 0; i < impl_->val[d].size(); ++i) impl_->val_refs.push_back({d, i});
+  if (impl_->train_refs.empty())
+    throw std::invalid_argument("train: the '" + cfg_.train_split + "' split of " +
+                                cfg_.train_roots.front() + " has no windows");
+  if (cfg_.world_size > 1)
+    impl_->dp = std::make_unique<DataParallel>(cfg_.world_size, cfg_.rank, cfg_.master);
+
+  // LibTorch 1.13's oneDNN (mkldnn) conv1d backward returns garbage weight gradients for STDF's
+  // convolutions now and then (values ~1e36, different from run to run; found by the resume
+  // test). Training runs its convolutions on the native kernels instead.
+  at::globalContext().setUserEnabledMkldnn(false);
+  torch::manual_seed(uint64_t(cfg_.seed));  // parameter initialisation
+  model_ = PreMamba();
+  set_drop_path(model_, cfg_.drop_path);
+  model_->embedding->dropout = cfg_.stdf_dropout;
+  if (!cfg_.finetune.empty()) load_into(*model_, load_checkpoint(cfg_.finetune));
+  if (impl_->dp) {
+    // Every rank starts from rank 0's parameters and buffers.
+    std::vector<torch::Tensor> state;
+    for (auto& p : model_->parameters()) state.push_back(p.data());
+    for (auto& b : model_->buffers()) state.push_back(b);
+    impl_->dp->broadcast(state, 0);
+  }
+  model_->train();
+
+  groups_ = official_param_groups(*model_);
+  const double lr_block = cfg_.lr * cfg_.block_lr_scale;
+  std::vector<torch::optim::OptimizerParamGroup> pg;
+  for (int g = 0; g < 2; ++g) {
+    auto opt = std::make_unique<torch::optim::AdamWOptions>(g == 0 ? cfg_.lr : lr_block);
+    opt->weight_decay(cfg_.weight_decay);
+    pg.emplace_back(groups_.params[g], std::move(opt));
+  }
+  optim_ = std::make_unique<torch::optim::AdamW>(
+      pg, torch::optim::AdamWOptions(cfg_.lr).weight_decay(cfg_.weight_decay));
+  const int64_t steps_per_epoch =
+      int64_t(impl_->train_refs.size()) * cfg_.data_loop / cfg_.batch_size;
+  if (steps_per_epoch < 1)
+    throw std::invalid_argument(
+        fmt::format("train: {} training samples x data_loop {} do not fill one batch of {}",
+                    impl_->train_refs.size(), cfg_.data_loop, cfg_.batch_size));
+  schedule_ = OneCycleSchedule({cfg_.lr, lr_block}, steps_per_epoch * cfg_.epochs, cfg_.pct_start,
+                               cfg_.div_factor, cfg_.final_div_factor);
+}
+
+LossTerms Trainer::step(const std::vector<TrainBatch>& shards) {
+  TORCH_CHECK(!shards.empty(), "Trainer::step: no shards");
+  // The schedule sets lr and beta1 of the step (OneCycleLR with cycle_momentum, use_beta1).
+  const int64_t s = std::min(global_step_, schedule_.total_steps() - 1);
+  for (size_t g = 0; g < optim_->param_groups().size(); ++g) {
+    auto& o = static_cast<torch::optim::AdamWOptions&>(optim_->param_groups()[g].options());
+    o.lr(schedule_.lr(s, g));
+    o.betas({schedule_.beta1(s), std::get<1>(o.betas())});
+  }
+  // Global normalisers: labelled points and samples of the whole global batch.
+  double counts[2] = {0, 0};
+  for (const TrainBatch& b : shards) {
+    counts[0] += double((b.segment != -1).sum().item<int64_t>());
+    counts[1] += double(b.size());
+  }
+  if (impl_->dp) {
+    counts[0] = impl_->dp->all_reduce_sum(counts[0]);
+    counts[1] = impl_->dp->all_reduce_sum(counts[1]);
+  }
+  optim_->zero_grad();
+  LossTerms sum;
+  sum.total = torch::zeros({});
+  double official_points = 0;
+  for (size_t k = 0; k < shards.size(); ++k) {
+    const TrainBatch& b = shards[k];
+    // Shard index across ranks: rank r of W holds shard r; one process with accumulate A holds
+    // shards 0..A-1. Dropout / DropPath and the stage-1 order draws depend only on it.
+    const uint64_t shard = uint64_t(cfg_.rank) * shards.size() + k;
+    torch::manual_seed(stream_seed(cfg_.seed, 0x70726e67, uint64_t(global_step_), shard));
+    std::mt19937_64 perm_rng(stream_seed(cfg_.seed, 0x7065726d, uint64_t(global_step_), shard));
+    OrderPermutation perm;
+    perm.rng = &perm_rng;
+    const torch::Tensor logits =
+        model_->forward(b.feat, b.grid_coord, b.tn, b.offset, perm);  // [n, 2]
+    const torch::Tensor order =
+        serialize(b.grid_coord, batch_from_offset(b.offset), {CurveOrder::Z}).order[0];
+    const LossTerms t = training_loss(logits, b.segment, order, b.offset, cfg_.loss,
+                                      int64_t(counts[0]), int64_t(counts[1]));
+    t.total.backward();
+    sum.total = sum.total + t.total.detach();
+    sum.ce += t.ce;
+    sum.frequency += t.frequency;
+    sum.lovasz += t.lovasz / double(shards.size());
+    sum.frequency_official += t.frequency_official * double(b.feat.size(0));
+    official_points += double(b.feat.size(0));
+  }
+  if (impl_->dp) {
+    // Each rank's loss is normalised by the global counts, so the gradient is the sum.
+    std::vector<torch::Tensor> grads;
+    for (auto& p : model_->parameters())
+      if (p.grad().defined()) grads.push_back(p.grad());
+    impl_->dp->all_reduce_mean(grads);
+    for (auto& g : grads) g.mul_(double(cfg_.world_size));
+    sum.total = torch::tensor(impl_->dp->all_reduce_sum(sum.total.item<double>()));
+    sum.ce = impl_->dp->all_reduce_sum(sum.ce);
+    sum.frequency = impl_->dp->all_reduce_sum(sum.frequency);
+    sum.lovasz = impl_->dp->all_reduce_sum(sum.lovasz) / cfg_.world_size;
+    sum.frequency_official = impl_->dp->all_reduce_sum(sum.frequency_official);
+    official_points = impl_->dp->all_reduce_sum(official_points);
+  }
+  sum.frequency_official /= std::max(official_points, 1.0);
+  optim_->step();
+  ++global_step_;
+  return sum;
+}
+
+ValScores Trainer::validate() {
+  ValScores v;
+  if (impl_->val_refs.empty()) return v;
+  torch::NoGradGuard no_grad;
+  model_->eval();
+  AugmentOptions opt = cfg_.augment;
+  opt.augment = false;  // the val pipeline: GridSample (train mode) only
+  opt.crop_rate = 0;
+  opt.point_max = 0;
+  uint64_t bg = 0, bg_kept = 0, rain = 0, rain_removed = 0;
+  size_t count = impl_->val_refs.size();
+  if (cfg_.max_val_samples > 0) count = std::min(count, size_t(cfg_.max_val_samples));
+  // Ranks split the val samples; counts are summed.
+  for (size_t j = size_t(cfg_.rank); j < count; j += size_t(cfg_.world_size)) {
+    // Evenly spread over the split when it is capped.
+    const size_t idx = j * impl_->val_refs.size() / count;
+    const SampleRef& r = impl_->val_refs[idx];
+    const Sample s = impl_->val[r.dataset].load_sample(r.index, cfg_.num_windows);
+    if (s.size() == 0) continue;
+    std::mt19937_64 rng(stream_seed(cfg_.seed, 0x76616c, idx));
+    const TrainBatch b = collate({make_train_sample(s, opt, rng)});
+    std::mt19937_64 perm_rng(stream_seed(cfg_.seed, 0x7670, idx));
+    OrderPermutation perm;
+    perm.rng = &perm_rng;
+    const torch::Tensor pred =
+        model_->forward(b.feat, b.grid_coord, b.tn, b.offset, perm).argmax(1);
+    const int64_t* pp = pred.data_ptr<int64_t>();
+    const int64_t* ps = b.segment.data_ptr<int64_t>();
+    const int64_t* pt = b.tn.data_ptr<int64_t>();
+    for (int64_t i = 0; i < pred.size(0); ++i) {
+      if (pt[i] != 0 || ps[i] < 0) continue;  // the current window's labelled points
+      if (ps[i] == 0) {
+        ++bg;
+        bg_kept += pp[i] == 0;
+      } else {
+        ++rain;
+        rain_removed += pp[i] == 1;
+      }
+    }
+  }
+  double c[4] = {double(bg), double(bg_kept), double(rain), double(rain_removed)};
+  if (impl_->dp)
+    for (double& x : c) x = impl_->dp->all_reduce_sum(x);
+  v.sr = c[0] > 0 ? c[1] / c[0] : 0;
+  v.nr = c[2] > 0 ? c[3] / c[2] : 0;
+  v.da = (v.sr + v.nr) / 2;
+  v.points = int64_t(c[0] + c[2]);
+  model_->train();
+  return v;
+}
+
+namespace {
+
+void plot_curves(const fs::path& log_path, const fs::path& png) {
+  std::ifstream f(log_path);
+  std::string line;
+  PlotSeries loss{"LOSS", series_colour(0), {}, {}}, ce{"CE", series_colour(1), {}, {}},
+      freq{"FREQUENCY", series_colour(2), {}, {}}, da{"VAL DA", series_colour(3), {}, {}};
+  double xmax = 1, ymax = 1e-9;
+  while (std::getline(f, line)) {
+    const json j = json::parse(line, nullptr, false);
+    if (j.is_discarded()) continue;
+    const double x = j.value("step", 0.0);
+    xmax = std::max(xmax, x);
+    if (j.value("type", "") == "step") {
+      loss.x.push_back(x), loss.y.push_back(j.value("loss", 0.0));
+      ce.x.push_back(x), ce.y.push_back(j.value("ce", 0.0));
+      freq.x.push_back(x), freq.y.push_back(j.value("frequency", 0.0));
+      ymax = std::max({ymax, loss.y.back()});
+    } else if (j.value("type", "") == "epoch" && j.contains("val_da")) {
+      da.x.push_back(x), da.y.push_back(j["val_da"].get<double>());
+    }
+  }
+  PlotOptions opt;
+  opt.title = "PREMAMBA TRAIN";
+  opt.xlabel = "STEP";
+  opt.ylabel = "LOSS, VAL DA";
+  opt.xmax = xmax;
+  opt.ymax = std::max(1.0, std::ceil(ymax * 10) / 10);
+  std::vector<PlotSeries> series = {loss, ce, freq};
+  if (!da.x.empty()) {
+    da.line = da.x.size() > 1;
+    series.push_back(da);
+  }
+  write_png(png.string(), line_plot(series, opt));
+}
+
+}  // namespace
+
+void Trainer::run() {
+  const fs::path out = cfg_.out_dir;
+  const bool main_rank = cfg_.rank == 0;
+  fs::create_directories(out / "model");
+  int64_t start_epoch = 0;
+  double best_da = -1;
+  const fs::path last = out / "model" / "model_last.pth";
+  if (cfg_.resume) {
+    if (!fs::exists(last))
+      throw std::invalid_argument("--resume: no checkpoint at " + last.string());
+    std::tie(start_epoch, best_da) = load(last.string());
+  }
+  if (main_rank) {
+    std::ofstream(out / "config.json") << config_to_json(cfg_) << "\n";
+    impl_->log.open(out / "log.jsonl", cfg_.resume ? std::ios::app : std::ios::trunc);
+  }
+  const int64_t per_step = cfg_.batch_size;
+  const int64_t steps_per_epoch =
+      int64_t(impl_->train_refs.size()) * cfg_.data_loop / cfg_.batch_size;
+  const int64_t shards_here = cfg_.accumulate;
+  const int64_t shard_size = cfg_.batch_size / (cfg_.world_size * cfg_.accumulate);
+  const auto t_start = std::chrono::steady_clock::now();
+  int64_t steps_done = 0;
+  for (int64_t epoch = start_epoch; epoch < cfg_.epochs; ++epoch) {
+    // The epoch's sample order: every rank draws the same permutation.
+    std::vector<size_t> order(impl_->train_refs.size() * size_t(cfg_.data_loop));
+    for (size_t i = 0; i < order.size(); ++i) order[i] = i % impl_->train_refs.size();
+    std::mt19937_64 shuffle_rng(stream_seed(cfg_.seed, 0x65706f63, uint64_t(epoch)));
+    std::shuffle(order.begin(), order.end(), shuffle_rng);
+    EpochRecord rec;
+    rec.epoch = epoch + 1;
+    const auto t_epoch = std::chrono::steady_clock::now();
+    double events = 0, points = 0;
+    for (int64_t it = 0; it < steps_per_epoch; ++it) {
+      if (cfg_.max_steps > 0 && global_step_ >= cfg_.max_steps) break;
+      std::vector<TrainBatch> shards;
+      for (int64_t k = 0; k < shards_here; ++k) {
+        std::vector<TrainSample> samples;
+        const int64_t shard = int64_t(cfg_.rank) * shards_here + k;
+        for (int64_t j = 0; j < shard_size; ++j) {
+          const int64_t pos = it * per_step + shard * shard_size + j;  // in the epoch order
+          const SampleRef& r = impl_->train_refs[order[size_t(pos)]];
+          const Sample s = impl_->train[r.dataset].load_sample(r.index, cfg_.num_windows);
+          if (s.size() == 0) continue;
+          std::mt19937_64 rng(stream_seed(cfg_.seed, uint64_t(epoch), uint64_t(pos), 0x617567));
+          samples.push_back(make_train_sample(s, cfg_.augment, rng));
+        }
+        if (samples.empty()) continue;
+        shards.push_back(collate(samples));
+        events += double(shards.back().events);
+        points += double(shards.back().feat.size(0));
+      }
+      if (shards.empty()) continue;
+      const LossTerms t = step(shards);
+      ++steps_done;
+      rec.steps++;
+      rec.loss += t.total.item<double>();
+      rec.ce += t.ce;
+      rec.frequency += t.frequency;
+      rec.lovasz += t.lovasz;
+      rec.frequency_official += t.frequency_official;
+      const double el =
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - t_epoch).count();
+      const double total_el =
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
+      const int64_t left_steps =
+          (cfg_.max_steps > 0 ? std::min(cfg_.max_steps, schedule_.total_steps())
+                              : schedule_.total_steps()) -
+          global_step_;
+      const double eta = steps_done ? total_el / double(steps_done) * double(left_steps) : 0;
+      const double lr0 = schedule_.lr(std::min(global_step_ - 1, schedule_.total_steps() - 1), 0);
+      if (main_rank) {
+        impl_->log << json{{"type", "step"},
+                           {"epoch", epoch + 1},
+                           {"step", global_step_},
+                           {"loss", t.total.item<double>()},
+                           {"ce", t.ce},
+                           {"frequency", t.frequency},
+                           {"frequency_official", t.frequency_official},
+                           {"lovasz", t.lovasz},
+                           {"lr", lr0},
+                           {"lr_block", lr0 * cfg_.block_lr_scale},
+                           {"events", events},
+                           {"points", points},
+                           {"seconds", el}}
+                          .dump()
+                   << "\n";
+        impl_->log.flush();
+        if (cfg_.progress && on_progress)
+          on_progress(fmt::format(
+              "epoch {}/{} it {}/{} loss {:.4f} (ce {:.4f} freq {:.4f}{}) lr {:.2e} "
+              "{:.0f} ev/s {:.0f} pts/s ETA {:.0f} s\n",
+              epoch + 1, cfg_.epochs, it + 1, steps_per_epoch, t.total.item<double>(), t.ce,
+              t.frequency, cfg_.loss.lovasz_weight ? fmt::format(" lovasz {:.4f}", t.lovasz) : "",
+              lr0, events * cfg_.world_size / el, points * cfg_.world_size / el, eta));
+      }
+    }
+    if (rec.steps == 0) break;
+    rec.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_epoch).count();
+    for (double* v : {&rec.loss, &rec.ce, &rec.frequency, &rec.lovasz, &rec.frequency_official})
+      *v /= double(rec.steps);
+    rec.events_per_s = events * cfg_.world_size / rec.seconds;
+    rec.points_per_s = points * cfg_.world_size / rec.seconds;
+    const bool last_epoch =
+        epoch + 1 == cfg_.epochs || (cfg_.max_steps > 0 && global_step_ >= cfg_.max_steps);
+    bool is_best = false;
+    if (cfg_.eval_every > 0 && ((epoch + 1) % cfg_.eval_every == 0 || last_epoch) &&
+        !impl_->val_refs.empty()) {
+      const ValScores v = validate();
+      rec.val_sr = v.sr, rec.val_nr = v.nr, rec.val_da = v.da;
+      if (v.da > best_da) {
+        best_da = v.da;
+        is_best = true;
+      }
+    }
+    if (main_rank) {
+      json j{{"type", "epoch"},
+             {"epoch", rec.epoch},
+             {"step", global_step_},
+             {"loss", rec.loss},
+             {"ce", rec.ce},
+             {"frequency", rec.frequency},
+             {"frequency_official", rec.frequency_official},
+             {"lovasz", rec.lovasz},
+             {"seconds", rec.seconds},
+             {"events_per_s", rec.events_per_s},
+             {"points_per_s", rec.points_per_s},
+             {"peak_rss_mib", peak_rss_mib()}};
+      if (rec.val_da) {
+        j["val_sr"] = *rec.val_sr;
+        j["val_nr"] = *rec.val_nr;
+        j["val_da"] = *rec.val_da;
+      }
+      impl_->log << j.dump() << "\n";
+      impl_->log.flush();
+      if (cfg_.progress && on_progress)
+        on_progress(fmt::format("epoch {} done: loss {:.4f} {:.0f} ev/s{}\n", rec.epoch, rec.loss,
+                                rec.events_per_s,
+                                rec.val_da ? fmt::format(" val SR {:.3f} NR {:.3f} DA {:.3f}",
+                                                         *rec.val_sr, *rec.val_nr, *rec.val_da)
+                                           : ""));
+      save(last.string(), epoch + 1, best_da);
+      if (is_best)
+        fs::copy_file(last, out / "model" / "model_best.pth", fs::copy_options::overwrite_existing);
+      plot_curves(out / "log.jsonl", out / "curves.png");
+    }
+    if (impl_->dp) impl_->dp->barrier();
+    if (cfg_.max_steps > 0 && global_step_ >= cfg_.max_steps) break;
+  }
+}
+
+}  // namespace premamba

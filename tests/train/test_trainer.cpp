@@ -1,0 +1,247 @@
+// The trainer on a small generated EventRain layout: the loss falls, checkpoints have the
+// official layout (and pass the stdlib torch.load checker), --resume is bit-exact, two Gloo
+// ranks take the same step as one process holding both shards.
+#include <arpa/inet.h>
+#include <gtest/gtest.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include <filesystem>
+#include <fstream>
+#include <thread>
+
+#include "premamba/checkpoint.hpp"
+#include "premamba/eventrain.hpp"
+#include "premamba/io.hpp"
+#include "premamba/pickle_value.hpp"
+#include "premamba/train.hpp"
+#include "test_support.hpp"
+
+namespace premamba {
+namespace {
+
+using testing::CmdResult;
+using testing::run_cli;
+using testing::TempDir;
+namespace fs = std::filesystem;
+
+// Window i of a 64x48 scene: a moving vertical edge (background) plus falling two-pixel-wide
+// streaks (rain), as the synthetic layout stores them (merge_data + raw_data).
+void write_dataset(const fs::path& root, int windows) {
+  const fs::path syn = root / "sythetic";
+  fs::create_directories(syn / "merge_data" / "10mm");
+  fs::create_directories(syn / "raw_data");
+  std::mt19937_64 rng(42);
+  for (int w = 0; w < windows; ++w) {
+    EventBuffer clean, merged;
+    clean.geometry = merged.geometry = Geometry{64, 48};
+    const int64_t t0 = int64_t(w) * 100000;
+    for (int k = 0; k < 300; ++k) {
+      const int64_t t = t0 + k * 330;
+      const uint16_t x = uint16_t((w * 7 + k / 10) % 64), y = uint16_t(rng() % 48);
+      clean.push_back(x, y, t, uint8_t(k % 2));
+    }
+    merged = clean;
+    for (int s = 0; s < 6; ++s) {
+      const uint16_t x = uint16_t(rng() % 62);
+      const int64_t ts = t0 + int64_t(rng() % 80000);
+      for (int j = 0; j < 12; ++j)
+        for (int dx = 0; dx < 2; ++dx)
+          merged.push_back(uint16_t(x + dx), uint16_t(j * 4), ts + 17 + j * 50, 1);
+    }
+    char name[32];
+    std::snprintf(name, sizeof name, "%010d.npz", w);
+    write_events((syn / "raw_data" / name).string(), clean);
+    write_events((syn / "merge_data" / "10mm" / name).string(), merged);
+  }
+}
+
+TrainConfig small_config(const fs::path& data, const fs::path& out) {
+  TrainConfig c;
+  c.train_roots = {data.string()};
+  c.val_roots = {data.string()};
+  c.train_split = c.val_split = "all";
+  c.batch_size = 2;
+  c.epochs = 2;
+  c.max_val_samples = 2;
+  c.out_dir = out.string();
+  c.progress = false;
+  return c;
+}
+
+// Equal state dicts (parameters only with `params_only`: BatchNorm running statistics are per
+// rank in data-parallel training, as in DDP without SyncBN).
+bool same_state(const std::string& a, const std::string& b, double tol, std::string* why,
+                bool params_only = false) {
+  const Checkpoint ca = load_checkpoint(a), cb = load_checkpoint(b);
+  if (ca.state_dict.size() != cb.state_dict.size()) return false;
+  for (size_t i = 0; i < ca.state_dict.size(); ++i) {
+    const std::string& key = ca.state_dict[i].first;
+    if (params_only && (key.find("running_") != std::string::npos ||
+                        key.find("num_batches_tracked") != std::string::npos))
+      continue;
+    const torch::Tensor x = ca.state_dict[i].second.to(torch::kFloat64);
+    const torch::Tensor y = cb.state_dict[i].second.to(torch::kFloat64);
+    const bool ok = tol == 0 ? torch::equal(x, y) : torch::allclose(x, y, tol, tol);
+    if (!ok) {
+      *why = ca.state_dict[i].first + " differs by " +
+             std::to_string((x - y).abs().max().item<double>());
+      return false;
+    }
+  }
+  return true;
+}
+
+TEST(Trainer, LossFallsOnAFixedBatch) {
+  TempDir dir;
+  write_dataset(dir.path() / "data", 4);
+  TrainConfig c = small_config(dir.path() / "data", dir.path() / "out");
+  c.drop_path = 0;
+  c.stdf_dropout = 0;
+  c.lr = 2e-3;
+  c.block_lr_scale = 1;
+  c.epochs = 30;  // a long schedule: the first steps are in warm-up
+  Trainer t(c);
+  EventRainDataset ds((dir.path() / "data").string(), "all");
+  AugmentOptions val;
+  val.augment = false;
+  std::mt19937_64 rng(1);
+  const TrainBatch b = collate({make_train_sample(ds.load_sample(2), val, rng),
+                                make_train_sample(ds.load_sample(3), val, rng)});
+  double first = 0, last = 0;
+  for (int k = 0; k < 25; ++k) {
+    const LossTerms l = t.step({b});
+    ASSERT_TRUE(std::isfinite(l.total.item<double>()));
+    if (k == 0) first = l.ce;
+    last = l.ce;
+  }
+  EXPECT_LT(last, 0.7 * first) << "first " << first << " last " << last;
+  EXPECT_EQ(t.global_step(), 25);
+}
+
+TEST(Trainer, CheckpointsHaveTheOfficialLayoutAndResumeIsBitExact) {
+  TempDir dir;
+  write_dataset(dir.path() / "data", 6);
+  // A: two epochs straight. B: the first epoch, then --resume for the second.
+  TrainConfig a = small_config(dir.path() / "data", dir.path() / "a");
+  Trainer(a).run();
+  TrainConfig b = small_config(dir.path() / "data", dir.path() / "b");
+  b.max_steps = 3;  // 6 windows / batch 2 = 3 steps per epoch
+  Trainer(b).run();
+  const std::string b_last = (dir.path() / "b" / "model" / "model_last.pth").string();
+  EXPECT_EQ(load_checkpoint(b_last).epoch, 1);
+  b.max_steps = 0;
+  b.resume = true;
+  Trainer(b).run();
+  const std::string a_last = (dir.path() / "a" / "model" / "model_last.pth").string();
+  std::string why;
+  EXPECT_TRUE(same_state(a_last, b_last, 0, &why)) << why;
+
+  // The official layout: module. keys, epoch, AdamW groups (block at the scaled lr), OneCycle.
+  const TrainingCheckpoint ck = load_training_checkpoint(a_last);
+  EXPECT_EQ(ck.epoch, 2);
+  ASSERT_TRUE(ck.root->get("state_dict"));
+  EXPECT_TRUE(ck.root->at("state_dict")->get("module.seg_head.0.weight"));
+  const auto groups = ck.optimizer->at("param_groups");
+  ASSERT_EQ(groups->size(), 2u);
+  EXPECT_NEAR(groups->items[1]->at("max_lr")->as_float(),
+              0.1 * groups->items[0]->at("max_lr")->as_float(), 1e-15);
+  EXPECT_EQ(ck.scheduler->at("total_steps")->as_int(), 6);
+  EXPECT_EQ(ck.scheduler->at("last_epoch")->as_int(), 6);
+  const auto st = ck.optimizer->at("state")->get(int64_t(0));
+  ASSERT_TRUE(st);
+  EXPECT_EQ(st->at("step")->as_float(), 6.0);
+  EXPECT_TRUE(fs::exists(dir.path() / "a" / "model" / "model_best.pth"));
+  EXPECT_TRUE(fs::exists(dir.path() / "a" / "curves.png"));
+  // log.jsonl: 6 step lines and 2 epoch lines; B's resumed log has the same count.
+  for (const char* run : {"a", "b"}) {
+    std::ifstream f(dir.path() / run / "log.jsonl");
+    int steps = 0, epochs = 0;
+    for (std::string line; std::getline(f, line);) {
+      steps += line.find("\"type\":\"step\"") != std::string::npos;
+      epochs += line.find("\"type\":\"epoch\"") != std::string::npos;
+    }
+    EXPECT_EQ(steps, 6) << run;
+    EXPECT_EQ(epochs, 2) << run;
+  }
+  if (std::system("python3 --version > /dev/null 2>&1") == 0) {
+    const std::string cmd = "python3 " + std::string(PREMAMBA_SOURCE_DIR) +
+                            "/scripts/check_pth.py --strict " + a_last + " > /dev/null 2>&1";
+    EXPECT_EQ(std::system(cmd.c_str()), 0) << cmd;
+  }
+}
+
+int free_port() {
+  const int s = ::socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in addr{};
+  addr.sin_family = AF_INET;
+  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  ::bind(s, reinterpret_cast<sockaddr*>(&addr), sizeof addr);
+  socklen_t len = sizeof addr;
+  ::getsockname(s, reinterpret_cast<sockaddr*>(&addr), &len);
+  const int port = ntohs(addr.sin_port);
+  ::close(s);
+  return port;
+}
+
+TEST(Trainer, TwoGlooRanksTakeTheSingleProcessStep) {
+  TempDir dir;
+  write_dataset(dir.path() / "data", 4);
+  const std::string data = (dir.path() / "data").string();
+  const std::string common =
+      "--threads 1 train --data " + data +
+      " --split all --batch-size 4 --epochs 1 --max-steps 1 --eval-every 0 -q "
+      "--out ";
+  const CmdResult single = run_cli(common + (dir.path() / "single").string() + " --accumulate 2");
+  ASSERT_EQ(single.code, 0) << single.out;
+  const std::string master = "127.0.0.1:" + std::to_string(free_port());
+  CmdResult r0, r1;
+  std::thread t0([&] {
+    r0 = run_cli(common + (dir.path() / "dist").string() + " --world-size 2 --rank 0 --master " +
+                 master);
+  });
+  std::thread t1([&] {
+    r1 = run_cli(common + (dir.path() / "dist1").string() + " --world-size 2 --rank 1 --master " +
+                 master);
+  });
+  t0.join();
+  t1.join();
+  ASSERT_EQ(r0.code, 0) << r0.out;
+  ASSERT_EQ(r1.code, 0) << r1.out;
+  std::string why;
+  EXPECT_TRUE(same_state((dir.path() / "single" / "model" / "model_last.pth").string(),
+                         (dir.path() / "dist" / "model" / "model_last.pth").string(), 1e-5, &why,
+                         true))
+      << why;
+  // And the step did change the parameters.
+  Trainer fresh(small_config(dir.path() / "data", dir.path() / "unused"));
+  const Checkpoint stepped =
+      load_checkpoint((dir.path() / "single" / "model" / "model_last.pth").string());
+  const torch::Tensor* w = stepped.find("seg_head.0.weight");
+  ASSERT_NE(w, nullptr);
+  EXPECT_FALSE(torch::equal(*w, fresh.model()->seg_head->weight.detach()));
+}
+
+TEST(Trainer, BadDataGivesClearErrors) {
+  TempDir dir;
+  TrainConfig c = small_config(dir.path() / "nowhere", dir.path() / "out");
+  EXPECT_THROW(Trainer{c}, std::invalid_argument);
+  write_dataset(dir.path() / "data", 1);
+  c = small_config(dir.path() / "data", dir.path() / "out");
+  c.batch_size = 4;  // one window cannot fill a batch of 4
+  try {
+    Trainer t(c);
+    FAIL();
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("batch"), std::string::npos) << e.what();
+  }
+  const CmdResult r =
+      run_cli("train --data " + (dir.path() / "data").string() +
+              " --split all --batch-size 1 --resume -q --out " + (dir.path() / "empty").string());
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.out.find("model_last.pth"), std::string::npos) << r.out;
+}
+
+}  // namespace
+}  // namespace premamba
