@@ -223,6 +223,23 @@ TEST(Trainer, TwoGlooRanksTakeTheSingleProcessStep) {
   EXPECT_FALSE(torch::equal(*w, fresh.model()->seg_head->weight.detach()));
 }
 
+TEST(Trainer, FinetuneStartsFromTheOfficialWeights) {
+  TempDir dir;
+  write_dataset(dir.path() / "data", 2);
+  TrainConfig c = small_config(dir.path() / "data", dir.path() / "out");
+  c.finetune = testing::shared_dir() + "/weights/premamba_synthetic_official.pth";
+  Trainer t(c);
+  const Checkpoint ck = load_checkpoint(c.finetune);
+  size_t checked = 0;
+  for (const auto& item : t.model()->named_parameters()) {
+    const torch::Tensor* w = ck.find(item.key());
+    ASSERT_NE(w, nullptr) << item.key();
+    EXPECT_TRUE(torch::equal(*w, item.value().detach())) << item.key();
+    ++checked;
+  }
+  EXPECT_EQ(checked, t.model()->parameters().size());
+}
+
 TEST(Trainer, BadDataGivesClearErrors) {
   TempDir dir;
   TrainConfig c = small_config(dir.path() / "nowhere", dir.path() / "out");
