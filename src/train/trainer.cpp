@@ -15,6 +15,7 @@
 #include "premamba/checkpoint.hpp"
 #include "premamba/cloud.hpp"
 #include "premamba/distributed.hpp"
+#include "premamba/eval.hpp"
 #include "premamba/eventrain.hpp"
 #include "premamba/train.hpp"
 #include "premamba/viz.hpp"
@@ -189,7 +190,7 @@ ValScores Trainer::validate() {
   opt.augment = false;  // the val pipeline: GridSample (train mode) only
   opt.crop_rate = 0;
   opt.point_max = 0;
-  uint64_t bg = 0, bg_kept = 0, rain = 0, rain_removed = 0;
+  Confusion total;  // pooled over the val samples
   size_t count = impl_->val_refs.size();
   if (cfg_.max_val_samples > 0) count = std::min(count, size_t(cfg_.max_val_samples));
   // Ranks split the val samples; counts are summed.
@@ -206,27 +207,23 @@ ValScores Trainer::validate() {
     perm.rng = &perm_rng;
     const torch::Tensor pred =
         model_->forward(b.feat, b.grid_coord, b.tn, b.offset, perm).argmax(1);
-    const int64_t* pp = pred.data_ptr<int64_t>();
-    const int64_t* ps = b.segment.data_ptr<int64_t>();
-    const int64_t* pt = b.tn.data_ptr<int64_t>();
-    for (int64_t i = 0; i < pred.size(0); ++i) {
-      if (pt[i] != 0 || ps[i] < 0) continue;  // the current window's labelled points
-      if (ps[i] == 0) {
-        ++bg;
-        bg_kept += pp[i] == 0;
-      } else {
-        ++rain;
-        rain_removed += pp[i] == 1;
-      }
-    }
+    // The current window's points (tn = 0), counted by eval's confusion() (-1 labels ignored).
+    const torch::Tensor cur = b.tn == 0;
+    const torch::Tensor label = b.segment.index({cur}).to(torch::kInt8).contiguous();
+    const torch::Tensor removed = pred.index({cur}).to(torch::kUInt8).contiguous();
+    total += confusion(
+        std::vector<int8_t>(label.data_ptr<int8_t>(), label.data_ptr<int8_t>() + label.numel()),
+        std::vector<uint8_t>(removed.data_ptr<uint8_t>(),
+                             removed.data_ptr<uint8_t>() + removed.numel()));
   }
-  double c[4] = {double(bg), double(bg_kept), double(rain), double(rain_removed)};
   if (impl_->dp)
-    for (double& x : c) x = impl_->dp->all_reduce_sum(x);
-  v.sr = c[0] > 0 ? c[1] / c[0] : 0;
-  v.nr = c[2] > 0 ? c[3] / c[2] : 0;
-  v.da = (v.sr + v.nr) / 2;
-  v.points = int64_t(c[0] + c[2]);
+    for (uint64_t* x : {&total.bg_kept, &total.bg_removed, &total.rain_kept, &total.rain_removed})
+      *x = uint64_t(impl_->dp->all_reduce_sum(double(*x)));
+  const Score score = official_score(total);
+  v.sr = score.sr;
+  v.nr = score.nr;
+  v.da = score.da;
+  v.points = int64_t(total.events());
   model_->train();
   return v;
 }
