@@ -48,6 +48,16 @@ file(GLOB_RECURSE PREMAMBA_LIB_SOURCES CONFIGURE_DEPENDS
 list(FILTER PREMAMBA_LIB_SOURCES EXCLUDE REGEX "/src/cli/")
 
 add_library(premamba ${PREMAMBA_LIB_SOURCES})
+# The inference engine's kernels, one copy per instruction set, chosen at run time
+# (src/engine/isa.cpp); -ffp-contract=fast lets a * b + c become one FMA there.
+if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64|amd64")
+  set_source_files_properties(src/engine/kernels_avx2.cpp PROPERTIES
+    COMPILE_OPTIONS "-mavx2;-mfma;-ffp-contract=fast")
+  set_source_files_properties(src/engine/kernels_avx512.cpp PROPERTIES
+    COMPILE_OPTIONS "-mavx512f;-mavx512dq;-mavx512bw;-mavx512vl;-mavx2;-mfma;-ffp-contract=fast")
+endif()
+set_source_files_properties(src/engine/kernels_generic.cpp PROPERTIES
+  COMPILE_OPTIONS "-ffp-contract=fast")
 add_dependencies(premamba premamba_fbs)
 target_include_directories(premamba
   PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include

@@ -25,10 +25,15 @@ inline std::string golden_dir() {
 }
 
 /// Case names ("caseA_460x352", ...): every <name>_meta.json in the golden folder, sorted.
+/// A missing folder or one without cases is a test failure (a golden test that loops over no
+/// case would otherwise pass having checked nothing).
 inline std::vector<std::string> golden_cases() {
   std::vector<std::string> out;
   namespace fs = std::filesystem;
-  if (!fs::is_directory(golden_dir())) return out;
+  if (!fs::is_directory(golden_dir())) {
+    ADD_FAILURE() << "the golden folder " << golden_dir() << " does not exist";
+    return out;
+  }
   for (const auto& e : fs::directory_iterator(golden_dir())) {
     const std::string n = e.path().filename().string();
     const std::string suffix = "_meta.json";
@@ -36,6 +41,7 @@ inline std::vector<std::string> golden_cases() {
       out.push_back(n.substr(0, n.size() - suffix.size()));
   }
   std::sort(out.begin(), out.end());
+  if (out.empty()) ADD_FAILURE() << "the golden folder " << golden_dir() << " holds no case";
   return out;
 }
 
@@ -137,6 +143,7 @@ inline ::testing::AssertionResult all_close(const torch::Tensor& got, const torc
                                             double rtol = 1e-4, double atol = 1e-4) {
   if (got.sizes() != want.sizes())
     return ::testing::AssertionFailure() << "shape " << got.sizes() << " vs " << want.sizes();
+  if (got.numel() == 0) return ::testing::AssertionSuccess();
   const auto g = got.to(torch::kFloat64), w = want.to(torch::kFloat64);
   const auto err = (g - w).abs() - (atol + rtol * w.abs());
   const double worst = err.max().item<double>();

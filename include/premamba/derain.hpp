@@ -23,14 +23,26 @@ struct SamplePrediction {
   std::vector<int8_t> predicted;        // [n] argmax of the summed softmax (1 = rain)
   int fragments = 0;
   int64_t presampled = 0;
+  torch::Tensor presample;                   // [m] event rows kept by the pre-sample
+  std::vector<torch::Tensor> fragment_rows;  // per fragment: its kept points (indices < m)
+  torch::Tensor prob_sum;                    // [m, 2] summed softmax per kept point
+};
+
+/// The protocol's random and tie-breaking choices, given instead of drawn: the golden tests
+/// feed the official ones (numpy's RNG and its argsort tie order are not portable).
+struct ProtocolChoices {
+  torch::Tensor presample;               // [m] event rows kept (undefined: drawn with rng)
+  std::vector<torch::Tensor> fragments;  // kept-point indices per fragment (empty: computed)
 };
 
 /// Runs the protocol on a sample (x, y, z, p, tn of every event). `rng` draws the pre-sample
 /// pick; `perm` the stage-1 order permutation of each fragment.
 /// `network_points`, when given, gets the number of points the network saw (all fragments).
+/// `fixed`, when given, replaces the pre-sample draw and / or the fragments.
 SamplePrediction predict_sample(PreMamba& model, const Sample& s, const TestProtocolOptions& opt,
                                 std::mt19937_64& rng, OrderPermutation& perm,
-                                int64_t* network_points = nullptr);
+                                int64_t* network_points = nullptr,
+                                const ProtocolChoices* fixed = nullptr);
 
 /// The protocol's inner part for given pre-sampled points and fragments (golden tests feed the
 /// official random choices): coord [n, 3] float64 (x, y, t_norm), p [n] the strength (-1 / +1,

@@ -26,6 +26,10 @@
 
 namespace premamba {
 
+namespace engine {
+struct PreparedBlock;
+}
+
 /// The points of one stage (the official `Point`): per-point tensors plus the stage caches that
 /// every block of the stage reuses (serialisation, kernel map).
 struct PointState {
@@ -52,8 +56,10 @@ struct StageProfile {
   bool enabled = false;
   double voxelise = 0, serialise = 0, kernel_map = 0, stdf = 0, cpe = 0, mssm = 0, mlp = 0,
          pool = 0, unpool = 0, head = 0;
+  double block = 0;  // whole blocks run by the fast engine (cpe + MS3M + MLP fused)
   double total() const {
-    return voxelise + serialise + kernel_map + stdf + cpe + mssm + mlp + pool + unpool + head;
+    return voxelise + serialise + kernel_map + stdf + cpe + mssm + mlp + pool + unpool + head +
+           block;
   }
 };
 StageProfile& stage_profile();
@@ -89,6 +95,11 @@ class BlockImpl : public torch::nn::Module {
   torch::nn::Sequential norm1{nullptr}, norm2{nullptr};
   MultiScaleStateSpaceModelBlock attn{nullptr};
   torch::nn::Linear fc1{nullptr}, fc2{nullptr};
+
+ private:
+  /// The fast engine's packed weights (premamba/engine.hpp): in inference the whole block runs
+  /// fused (src/engine/block_fused.cpp); made on first use and again when a parameter changes.
+  std::shared_ptr<engine::PreparedBlock> fast_;
 };
 TORCH_MODULE(Block);
 
@@ -97,6 +108,10 @@ TORCH_MODULE(Block);
 struct OrderPermutation {
   /// Fixed permutation (golden tests give the official one).
   std::optional<std::vector<int64_t>> fixed;
+  /// Otherwise fixed permutations used in turn, one per forward pass (the official tester's
+  /// fragments each draw their own; the golden files record them).
+  std::vector<std::vector<int64_t>> sequence;
+  size_t next = 0;
   /// Otherwise drawn from this generator (seeded: derain is deterministic).
   std::mt19937_64* rng = nullptr;
   std::vector<int64_t> draw();

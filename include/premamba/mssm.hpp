@@ -17,15 +17,22 @@
 // conv1d_single_adapt_down}.{weight, bias} and mamba.{in_proj, x_proj, out_proj,
 // in_proj_single}.weight (no biases).
 //
-// Inference only for now: the selective scan (ops/selective_scan.hpp) has no autograd yet, so
-// gradients stop there.
+// In inference (eval mode, no autograd, float32) the block runs the fast engine's fused MS3M
+// (src/engine/mssm_fused.cpp) unless the reference engine is selected (premamba/engine.hpp);
+// the module code below is the reference and the training path.
 #pragma once
 
 #include <torch/torch.h>
 
 #include <cstdint>
+#include <memory>
+#include <vector>
 
 namespace premamba {
+
+namespace engine {
+struct PreparedMssm;
+}
 
 /// The index layout of one serialisation order row: how points go into the padded multi and
 /// single sequences and back. Integer geometry only; depends on the order row, bt and offset, not
@@ -45,6 +52,12 @@ struct MssmSequences {
   torch::Tensor single_mask;  // [BT * BT_L] bool: real rows of the padded single sequences
   torch::Tensor sptn_inds;    // [n] int64 serialised positions grouped by window (bt), ascending
   torch::Tensor tn_inverse;   // [n] int64 argsort(sptn_inds)
+
+  // Bounds for the fast engine: batch element b owns serialised positions
+  // [batch_begin[b], batch_begin[b + 1]); window w's single sequence is
+  // sptn_inds[window_begin[w] .. window_begin[w + 1]).
+  std::vector<int64_t> batch_begin;   // [B + 1]
+  std::vector<int64_t> window_begin;  // [BT + 1]
 
   // Precomposed gathers used by the forward pass:
   torch::Tensor multi_row_of_point;   // [n] int64 point -> row of the flat [B * L] multi sequence
@@ -103,6 +116,11 @@ class MultiScaleStateSpaceModelBlockImpl : public torch::nn::Module {
 
   int64_t channels, gather_num, order_index;
   MultiScaleStateSpaceModel mamba{nullptr};
+
+ private:
+  /// The fast engine's packed weights (premamba/engine.hpp), made on the first inference call
+  /// and again when a parameter changes.
+  std::shared_ptr<engine::PreparedMssm> fast_;
 };
 TORCH_MODULE(MultiScaleStateSpaceModelBlock);
 

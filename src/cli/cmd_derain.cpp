@@ -3,11 +3,14 @@
 #include <fmt/format.h>
 
 #include <chrono>
+#include <optional>
 #include <random>
 
 #include "cli/common.hpp"
 #include "premamba/checkpoint.hpp"
 #include "premamba/derain.hpp"
+#include "premamba/engine.hpp"
+#include "premamba/profile.hpp"
 
 namespace premamba::cli {
 
@@ -101,6 +104,14 @@ void register_derain(CLI::App& app, Command& run) {
       const int64_t window_us = parse_duration_us(f->window);
       stage_profile() = StageProfile{};
       stage_profile().enabled = f->profile;
+      OpProfile ops;
+      FlopCount flop_count;
+      std::optional<OpProfileScope> op_scope;
+      std::optional<FlopScope> flop_scope;
+      if (f->profile) {
+        op_scope.emplace(ops);
+        flop_scope.emplace(flop_count);
+      }
       const auto t_start = std::chrono::steady_clock::now();
       if (f->model.empty()) f->model = default_model_path();
       const Checkpoint ck = load_checkpoint(f->model);
@@ -197,6 +208,12 @@ void register_derain(CLI::App& app, Command& run) {
             "{:.2f}, head {:.2f}\n",
             wall, double(sink.seen) / wall, sp.voxelise, sp.serialise, sp.kernel_map, sp.stdf,
             sp.cpe, sp.mssm, sp.mlp, sp.pool, sp.unpool, sp.head);
+        if (sp.block > 0) fmt::print("fused blocks (cpe + MS3M + MLP) {:.2f} s\n", sp.block);
+        fmt::print(
+            "engine {} ({}), {} threads; {:.2f} GFLOP counted, {:.2f} GFLOP/s of wall time\n",
+            to_string(inference_engine()), simd_level(), torch::get_num_threads(),
+            flop_count.total() * 1e-9, flop_count.total() * 1e-9 / wall);
+        print_op_profile(ops);
       }
       if (!f->quiet) {
         fmt::print("{} events in, {} events out ({} emitted) -> {}\n", sink.seen, sink.written,

@@ -1,5 +1,6 @@
 #include "cli/common.hpp"
 
+#include <algorithm>
 #include <cstdlib>
 #include <filesystem>
 #include <vector>
@@ -132,6 +133,26 @@ void print_label_scores(const Confusion& c) {
   fmt::print(
       "labels in the input: SR {:.4f} (background kept), NR {:.4f} (rain removed), DA {:.4f}\n",
       s.sr, s.nr, s.da);
+}
+
+}  // namespace premamba::cli
+
+namespace premamba::cli {
+
+void print_op_profile(const OpProfile& ops) {
+  double total = 0;
+  for (const auto& [name, st] : ops.ops) total += st.seconds;
+  std::vector<std::pair<std::string, OpStats>> rows(ops.ops.begin(), ops.ops.end());
+  std::sort(rows.begin(), rows.end(),
+            [](const auto& a, const auto& b) { return a.second.seconds > b.second.seconds; });
+  fmt::print("{:<66} {:>8} {:>6} {:>8} {:>8} {:>7} {:>6}\n", "op", "s", "%", "GFLOP", "GFLOP/s",
+             "GB/s", "F/B");
+  for (const auto& [name, st] : rows) {
+    const double s = std::max(st.seconds, 1e-12);
+    fmt::print("{:<66} {:>8.3f} {:>6.1f} {:>8.3f} {:>8.2f} {:>7.2f} {:>6.2f}\n", name, st.seconds,
+               100 * st.seconds / std::max(total, 1e-12), st.flops * 1e-9, st.flops * 1e-9 / s,
+               st.bytes * 1e-9 / s, st.bytes > 0 ? st.flops / st.bytes : 0.0);
+  }
 }
 
 }  // namespace premamba::cli

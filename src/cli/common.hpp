@@ -9,6 +9,7 @@
 
 #include "premamba/eval.hpp"
 #include "premamba/io.hpp"
+#include "premamba/profile.hpp"
 
 namespace premamba::cli {
 
@@ -29,8 +30,8 @@ Geometry parse_geometry(const std::string& s);  // "1280x720"
 /// models/premamba_sim.pth next to the executable's folder (build/premamba -> models/), else in
 /// the working directory. Throws std::invalid_argument listing the places tried.
 std::string default_model_path();
-std::string human_count(double n);              // 1.23 M
-std::string human_duration(double seconds);     // 1 h 02 min, 3.2 s, 850 ms
+std::string human_count(double n);           // 1.23 M
+std::string human_duration(double seconds);  // 1 h 02 min, 3.2 s, 850 ms
 
 /// Progress on stderr (only when stderr is a terminal, or forced): events, events/s, ETA.
 class Progress {
@@ -49,6 +50,9 @@ bool stderr_is_terminal();
 /// "labels in the input: SR ... NR ... DA ..." for a command's decisions on a labelled input
 /// (nothing when the input had no labels).
 void print_label_scores(const Confusion& c);
+
+/// The per-op table of a profile: time, share, GFLOP, GFLOP/s, GB/s, FLOP per byte.
+void print_op_profile(const premamba::OpProfile& ops);
 
 using Command = std::function<int()>;
 void register_info(CLI::App& app, Command& run);

@@ -2,6 +2,7 @@
 #include <fmt/format.h>
 
 #include "cli/common.hpp"
+#include "premamba/engine.hpp"
 #include "premamba/error.hpp"
 #include "premamba/tensors.hpp"
 
@@ -12,6 +13,11 @@ int main(int argc, char** argv) {
   int threads = 0;
   app.add_option("--threads", threads,
                  "worker threads (default: $PREMAMBA_THREADS, else all cores)");
+  std::string engine = premamba::to_string(premamba::inference_engine());
+  app.add_option("--engine", engine,
+                 "inference engine: fast (fused kernels, default) or reference (the LibTorch "
+                 "modules); default $PREMAMBA_ENGINE, else fast")
+      ->check(CLI::IsMember({"fast", "reference"}));
   app.set_version_flag("--version", "premamba 0.1.0");
   Command run;
   register_info(app, run);
@@ -30,6 +36,7 @@ int main(int argc, char** argv) {
   }
   try {
     premamba::configure_threads(threads);
+    premamba::set_inference_engine(premamba::parse_inference_engine(engine));
     return run();
   } catch (const std::exception& e) {
     fmt::print(stderr, "premamba: error: {}\n", e.what());

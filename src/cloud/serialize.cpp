@@ -1,5 +1,7 @@
 // Space-filling-curve serialisation (pointcept/models/utils/serialization: default.py,
 // z_order.py, hilbert.py; structure.py:61-117).
+#include <ATen/Parallel.h>
+
 #include <algorithm>
 #include <numeric>
 #include <stdexcept>
@@ -98,27 +100,35 @@ Serialization serialize(const torch::Tensor& grid_coord, const torch::Tensor& ba
   s.code = torch::empty({k, n}, torch::kInt64);
   s.order = torch::empty({k, n}, torch::kInt64);
   s.inverse = torch::empty({k, n}, torch::kInt64);
-  for (int64_t r = 0; r < k; ++r) {
-    int64_t* pc = s.code[r].data_ptr<int64_t>();
-    const CurveOrder o = orders[size_t(r)];
-    const bool trans = o == CurveOrder::ZTrans || o == CurveOrder::HilbertTrans;
-    const bool hil = o == CurveOrder::Hilbert || o == CurveOrder::HilbertTrans;
-    for (int64_t i = 0; i < n; ++i) {
-      const uint64_t x = uint64_t(pg[3 * i + (trans ? 1 : 0)]),
-                     y = uint64_t(pg[3 * i + (trans ? 0 : 1)]), t = uint64_t(pg[3 * i + 2]);
-      const uint64_t key = hil ? hilbert_key(x, y, t, s.depth) : z_order_key(x, y, t, s.depth);
-      pc[i] = int64_t(uint64_t(pb[i]) << (3 * s.depth) | key);
+  int64_t* code_base = s.code.data_ptr<int64_t>();    // [k, n]
+  int64_t* order_base = s.order.data_ptr<int64_t>();  // [k, n]
+  int64_t* inv_base = s.inverse.data_ptr<int64_t>();  // [k, n]
+  const int depth = s.depth;
+  // The curves are independent: one task each. Codes are unique (batch bits included), so
+  // sorting (code, index) pairs gives the stable argsort without an indirect comparison.
+  at::parallel_for(0, k, 1, [&](int64_t r0, int64_t r1) {
+    for (int64_t r = r0; r < r1; ++r) {
+      int64_t* pc = code_base + r * n;
+      const CurveOrder o = orders[size_t(r)];
+      const bool trans = o == CurveOrder::ZTrans || o == CurveOrder::HilbertTrans;
+      const bool hil = o == CurveOrder::Hilbert || o == CurveOrder::HilbertTrans;
+      std::vector<std::pair<int64_t, int64_t>> keyed(static_cast<size_t>(n));
+      for (int64_t i = 0; i < n; ++i) {
+        const uint64_t x = uint64_t(pg[3 * i + (trans ? 1 : 0)]),
+                       y = uint64_t(pg[3 * i + (trans ? 0 : 1)]), t = uint64_t(pg[3 * i + 2]);
+        const uint64_t key = hil ? hilbert_key(x, y, t, depth) : z_order_key(x, y, t, depth);
+        pc[i] = int64_t(uint64_t(pb[i]) << (3 * depth) | key);
+        keyed[size_t(i)] = {pc[i], i};
+      }
+      std::sort(keyed.begin(), keyed.end());
+      int64_t* po = order_base + r * n;
+      int64_t* pi = inv_base + r * n;
+      for (int64_t j = 0; j < n; ++j) {
+        po[j] = keyed[size_t(j)].second;
+        pi[keyed[size_t(j)].second] = j;
+      }
     }
-    std::vector<int64_t> idx(static_cast<size_t>(n));
-    std::iota(idx.begin(), idx.end(), 0);
-    std::stable_sort(idx.begin(), idx.end(), [&](int64_t a, int64_t bb) { return pc[a] < pc[bb]; });
-    int64_t* po = s.order[r].data_ptr<int64_t>();
-    int64_t* pi = s.inverse[r].data_ptr<int64_t>();
-    for (int64_t j = 0; j < n; ++j) {
-      po[j] = idx[size_t(j)];
-      pi[idx[size_t(j)]] = j;
-    }
-  }
+  });
   return s;
 }
 

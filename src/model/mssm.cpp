@@ -6,9 +6,11 @@
 #include <cmath>
 #include <vector>
 
+#include "engine/fused.hpp"
 #include "model/counted.hpp"
 #include "premamba/ops/row_gather.hpp"
 #include "premamba/ops/selective_scan.hpp"
+#include "premamba/profile.hpp"
 
 namespace premamba {
 
@@ -82,6 +84,9 @@ MssmSequences mssm_sequences(const torch::Tensor& order_in, const torch::Tensor&
   std::vector<int64_t> start_w(size_t(s.BT) + 1, 0);  // first rank of window w in sptn order
   for (int64_t w = 0; w < s.BT; ++w)
     start_w[size_t(w) + 1] = start_w[size_t(w)] + count_w[size_t(w)];
+  s.window_begin = start_w;
+  s.batch_begin.assign(size_t(B) + 1, 0);
+  for (int64_t b = 0; b < B; ++b) s.batch_begin[size_t(b) + 1] = off[b];
 
   s.sptn_inds = torch::empty({n}, torch::kInt64);
   s.tn_inverse = torch::empty({n}, torch::kInt64);
@@ -175,28 +180,55 @@ torch::Tensor MultiScaleStateSpaceModelImpl::forward(const torch::Tensor& multi_
               "MultiScaleStateSpaceModel: single_x must be [BT, BT_L, C] = [", BT, ", ", BT_L, ", ",
               d_model, "], got ", single_x.sizes());
 
+  // Each op is timed for the per-op profile (premamba/profile.hpp); bytes: its tensors' sizes.
+  const double f4 = 4, mL = double(B * L), sL = double(BT * BT_L), C = double(d_model),
+               Dd = double(Di);
   // mssm.py:264-265: the same LayerNorm on both; padded (zero) rows become its bias beta.
-  const torch::Tensor multi_h = counted::layer_norm(norm, multi_x);    // [B, L, C]
-  const torch::Tensor single_h = counted::layer_norm(norm, single_x);  // [BT, BT_L, C]
+  torch::Tensor multi_h, single_h;
+  {
+    OpTimer t("ref.mssm.layer_norm", f4 * 2 * C * (mL + sL));
+    multi_h = counted::layer_norm(norm, multi_x);    // [B, L, C]
+    single_h = counted::layer_norm(norm, single_x);  // [BT, BT_L, C]
+  }
 
   // mssm.py:271-296: x, z = in_proj(multi) split in halves; sx uses the x half of in_proj's
   // weight on the singles; lx = in_proj_single(singles).
-  const torch::Tensor xz = counted::linear(multi_h, in_proj->weight);         // [B, L, 2Di]
-  const torch::Tensor x = xz.narrow(2, 0, Di).transpose(1, 2).contiguous();   // [B, Di, L]
-  const torch::Tensor z = xz.narrow(2, Di, Di).transpose(1, 2).contiguous();  // [B, Di, L]
-  const torch::Tensor sx = counted::linear(single_h, in_proj->weight.narrow(0, 0, Di))
-                               .transpose(1, 2)
-                               .contiguous();  // [BT, Di, BT_L]
-  const torch::Tensor lx =
-      counted::linear(in_proj_single, single_h).transpose(1, 2).contiguous();  // [BT, Di, BT_L]
+  torch::Tensor x, z, sx, lx;
+  {
+    OpTimer t("ref.mssm.in_proj (+ in_proj_single, transposes)",
+              f4 * (C * (mL + sL) + 2 * Dd * mL + 2 * Dd * sL));
+    const torch::Tensor xz = counted::linear(multi_h, in_proj->weight);  // [B, L, 2Di]
+    x = xz.narrow(2, 0, Di).transpose(1, 2).contiguous();                // [B, Di, L]
+    z = xz.narrow(2, Di, Di).transpose(1, 2).contiguous();               // [B, Di, L]
+    sx = counted::linear(single_h, in_proj->weight.narrow(0, 0, Di))
+             .transpose(1, 2)
+             .contiguous();                                                       // [BT, Di, BT_L]
+    lx = counted::linear(in_proj_single, single_h).transpose(1, 2).contiguous();  // [BT, Di, BT_L]
+  }
 
   // mssm.py:298-303: 'same' convolutions (k5, pad 2, non-causal) along each sequence.
-  const torch::Tensor mc = counted::conv1d(conv1d, x);                         // [B, Di, L]
-  const torch::Tensor gate = counted::sigmoid(mc);                             // [B, Di, L]
-  const torch::Tensor sf = counted::silu(counted::conv1d(conv1d_single, sx));  // [BT, Di, BT_L]
-  const torch::Tensor lf = counted::conv1d(
-      conv1d_single_adapt_down,
-      counted::silu(counted::conv1d(conv1d_single_adapt_up, lx)));  // [BT, Di, BT_L]
+  torch::Tensor mc, gate, sf, lf;
+  {
+    OpTimer t("ref.mssm.conv1d (multi)", f4 * 2 * Dd * mL);
+    mc = counted::conv1d(conv1d, x);  // [B, Di, L]
+  }
+  {
+    OpTimer t("ref.mssm.sigmoid gate", f4 * 2 * Dd * mL);
+    gate = counted::sigmoid(mc);  // [B, Di, L]
+  }
+  {
+    OpTimer t("ref.mssm.conv1d_single (+ SiLU)", f4 * 2 * Dd * sL);
+    sf = counted::silu(counted::conv1d(conv1d_single, sx));  // [BT, Di, BT_L]
+  }
+  torch::Tensor up;
+  {
+    OpTimer t("ref.mssm.conv1d_single_adapt_up (+ SiLU)", f4 * 3 * Dd * sL);
+    up = counted::silu(counted::conv1d(conv1d_single_adapt_up, lx));  // [BT, 2Di, BT_L]
+  }
+  {
+    OpTimer t("ref.mssm.conv1d_single_adapt_down", f4 * 3 * Dd * sL);
+    lf = counted::conv1d(conv1d_single_adapt_down, up);  // [BT, Di, BT_L]
+  }
 
   // mssm.py:235-252 single_transform: single rows -> [single_mask] -> [tn_inverse] (multi,
   // serialised order) -> zero-padded multi rows. Composed into one gather/scatter per point.
@@ -208,29 +240,44 @@ torch::Tensor MultiScaleStateSpaceModelImpl::forward(const torch::Tensor& multi_
         .transpose(1, 2)
         .contiguous();
   };
-  const torch::Tensor sf_ms = to_multi(sf);  // [B, Di, L]
-  const torch::Tensor lf_ms = to_multi(lf);  // [B, Di, L]
+  torch::Tensor sf_ms, lf_ms, u;
+  {
+    OpTimer t("ref.mssm.single_transform (gathers / scatters)", f4 * 4 * Dd * (mL + sL));
+    sf_ms = to_multi(sf);  // [B, Di, L]
+    lf_ms = to_multi(lf);  // [B, Di, L]
+  }
 
   // mssm.py:317: u = SiLU(sigmoid(mc) * sf + mc).
-  flops::elementwise(double(B * Di * L), 2);                              // gate * sf + mc
-  const torch::Tensor u = counted::silu(gate * sf_ms + mc).contiguous();  // [B, Di, L]
+  {
+    OpTimer t("ref.mssm.gate * sf + mc, SiLU", f4 * 4 * Dd * mL);
+    flops::elementwise(double(B * Di * L), 2);          // gate * sf + mc
+    u = counted::silu(gate * sf_ms + mc).contiguous();  // [B, Di, L]
+  }
 
   // mssm.py:193-233 ssm: x_dbl = x_proj(u) = [dt (R) | B (N) | C (N)] per step;
   // delta = dt_proj.weight @ dt (the bias enters the scan as delta_bias); B, C shared by channels.
-  const torch::Tensor x_dbl = counted::linear(u.transpose(1, 2), x_proj->weight);  // [B, L, R+2N]
-  const torch::Tensor delta = counted::linear(x_dbl.narrow(2, 0, R), dt_proj->weight)
-                                  .transpose(1, 2)
-                                  .contiguous();                                    // [B, Di, L]
-  const torch::Tensor Bm = x_dbl.narrow(2, R, N).transpose(1, 2).contiguous();      // [B, N, L]
-  const torch::Tensor Cm = x_dbl.narrow(2, R + N, N).transpose(1, 2).contiguous();  // [B, N, L]
+  torch::Tensor delta, Bm, Cm;
+  {
+    OpTimer t("ref.mssm.x_proj, dt_proj (+ transposes)", f4 * mL * (3 * Dd + 2 * double(N)));
+    const torch::Tensor x_dbl = counted::linear(u.transpose(1, 2), x_proj->weight);  // [B, L, R+2N]
+    delta = counted::linear(x_dbl.narrow(2, 0, R), dt_proj->weight)
+                .transpose(1, 2)
+                .contiguous();                                    // [B, Di, L]
+    Bm = x_dbl.narrow(2, R, N).transpose(1, 2).contiguous();      // [B, N, L]
+    Cm = x_dbl.narrow(2, R + N, N).transpose(1, 2).contiguous();  // [B, N, L]
+  }
   const torch::Tensor A = -torch::exp(A_log);  // parameters only: not counted // [Di, N]
   // Causal along the multi sequence (all windows interleaved); softplus(delta + bias), y *=
   // silu(z).
-  const torch::Tensor y =
-      ops::selective_scan_autograd(u, delta, A.contiguous(), Bm, Cm, D.contiguous(), z,
-                                   dt_proj->bias.contiguous(), true);  // [B, Di, L]
+  torch::Tensor y;
+  {
+    OpTimer t("ref.mssm.selective_scan", f4 * mL * (4 * Dd + 2 * double(N)));
+    y = ops::selective_scan_autograd(u, delta, A.contiguous(), Bm, Cm, D.contiguous(), z,
+                                     dt_proj->bias.contiguous(), true);  // [B, Di, L]
+  }
 
   // mssm.py:324-325: out_proj(y + local).
+  OpTimer t("ref.mssm.out_proj (+ y + lf)", f4 * mL * (2 * Dd + C));
   flops::elementwise(double(B * Di * L));                         // y + local
   return counted::linear(out_proj, (y + lf_ms).transpose(1, 2));  // [B, L, C]
 }
@@ -253,14 +300,28 @@ torch::Tensor MultiScaleStateSpaceModelBlockImpl::forward(const torch::Tensor& f
   TORCH_CHECK(seq.BT == seq.B * gather_num, "MultiScaleStateSpaceModelBlock: layout built for ",
               seq.BT / std::max<int64_t>(seq.B, 1), " windows, block has gather_num ", gather_num);
   const int64_t C = channels;
+  if (fast_path_applies(*this, feat)) {
+    const engine::KernelTable& kt = engine::kernels();
+    if (!fast_ || !(fast_->key == engine::param_key(*this, kt.width))) {
+      fast_ = engine::prepare_mssm(*mamba, nullptr, kt);
+      fast_->key = engine::param_key(*this, kt.width);
+    }
+    return engine::mssm_forward(kt, *fast_, seq, feat, /*residual=*/false);
+  }
   // PRE_Mamba.py:186-200: multi rows feat[sp_inds] and single rows feat[sp_inds[sptn_inds]],
   // scattered into zero-padded sequences.
-  const torch::Tensor multi = ops::scatter_rows(feat, seq.multi_row_of_point, seq.B * seq.L)
-                                  .view({seq.B, seq.L, C});  // [B, L, C]
-  const torch::Tensor single = ops::scatter_rows(feat, seq.single_row_of_point, seq.BT * seq.BT_L)
-                                   .view({seq.BT, seq.BT_L, C});  // [BT, BT_L, C]
-  const torch::Tensor out = mamba->forward(multi, single, seq);   // [B, L, C]
+  torch::Tensor multi, single;
+  {
+    OpTimer t("ref.mssm.pad (scatter to multi / single sequences)",
+              4.0 * double(C) * double(seq.n + seq.B * seq.L + seq.BT * seq.BT_L));
+    multi = ops::scatter_rows(feat, seq.multi_row_of_point, seq.B * seq.L)
+                .view({seq.B, seq.L, C});  // [B, L, C]
+    single = ops::scatter_rows(feat, seq.single_row_of_point, seq.BT * seq.BT_L)
+                 .view({seq.BT, seq.BT_L, C});  // [BT, BT_L, C]
+  }
+  const torch::Tensor out = mamba->forward(multi, single, seq);  // [B, L, C]
   // PRE_Mamba.py:205-209: drop the padded rows ([multi_mask]) and undo the order ([sp_inverse]).
+  OpTimer t("ref.mssm.unpad (gather back to point order)", 4.0 * double(C) * double(2 * seq.n));
   return ops::gather_rows(out.reshape({seq.B * seq.L, C}), seq.multi_row_of_point);  // [n, C]
 }
 

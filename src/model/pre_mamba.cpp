@@ -4,10 +4,12 @@
 #include <limits>
 #include <numeric>
 
+#include "engine/fused.hpp"
 #include "model/counted.hpp"
 #include "premamba/model.hpp"
 #include "premamba/ops/segment_reduce.hpp"
 #include "premamba/ops/submanifold_conv.hpp"
+#include "premamba/profile.hpp"
 
 namespace premamba {
 
@@ -54,7 +56,9 @@ static torch::Tensor drop_path_rows(const torch::Tensor& x, double p, bool train
 
 const KernelMap& PointState::kernel_map() {
   StageTimer timer(&StageProfile::kernel_map);
-  if (!kmap) kmap = std::make_shared<KernelMap>(batch, grid_coord);
+  if (kmap) return *kmap;
+  OpTimer t("model.kernel_map", 8.0 * 27 * double(grid_coord.size(0)));
+  kmap = std::make_shared<KernelMap>(batch, grid_coord);
   return *kmap;
 }
 
@@ -96,26 +100,50 @@ BlockImpl::BlockImpl(int64_t c, int64_t order, int64_t gather_num) : order_index
 
 void BlockImpl::forward(PointState& p) {
   p.kernel_map();  // built once per stage, reused by its blocks (the graph holds a reference)
+  if (fast_path_applies(*this, p.feat)) {
+    // The fused block (src/engine/block_fused.cpp): the same result, on the real rows only.
+    const engine::KernelTable& kt = engine::kernels();
+    if (!fast_ || !(engine::prepared_key(*fast_) == engine::param_key(*this, kt.width)))
+      fast_ = engine::prepare_block(*this, kt);
+    const int64_t k = order_index % p.serial.order.size(0);
+    const MssmSequences& seq = p.mssm_layout(k, attn->gather_num);
+    StageTimer timer(&StageProfile::block);
+    p.feat = engine::block_forward(kt, *fast_, p.feat, p.sparse_feat, *p.kmap, seq);
+    p.sparse_feat = p.feat;
+    return;
+  }
   torch::Tensor x;
+  const double bytes = 4.0 * double(p.feat.numel());  // one [n, C] pass
   {
     // cpe: positional encoding by the submanifold conv over sparse_conv_feat
     // (PRE_Mamba.py:283-289).
     StageTimer timer(&StageProfile::cpe);
-    x = p.feat +
-        counted::layer_norm(cpe_norm,
-                            counted::linear(cpe_linear, cpe_conv->forward(p.sparse_feat, p.kmap)));
+    torch::Tensor conv;
+    {
+      OpTimer t("ref.cpe.sparse_conv (SubMConv3d)", bytes * 2 + 4.0 * double(p.kmap->pair_count()));
+      conv = cpe_conv->forward(p.sparse_feat, p.kmap);
+    }
+    OpTimer t("ref.cpe.tail (Linear, LayerNorm, residual)", bytes * 3);
+    x = p.feat + counted::layer_norm(cpe_norm, counted::linear(cpe_linear, conv));
     flops::elementwise(double(x.numel()));  // residual
   }
   {
     StageTimer timer(&StageProfile::mssm);
     const int64_t k = order_index % p.serial.order.size(0);
-    x = x + drop_path_rows(
-                attn->forward(counted::layer_norm(norm1, x), p.mssm_layout(k, attn->gather_num)),
-                drop_path, is_training());
+    torch::Tensor h;
+    {
+      OpTimer t("ref.norm1", bytes * 2);
+      h = counted::layer_norm(norm1, x);
+    }
+    const MssmSequences& seq = p.mssm_layout(k, attn->gather_num);
+    const torch::Tensor a = attn->forward(h, seq);
+    OpTimer t("ref.attn residual", bytes * 3);
+    x = x + drop_path_rows(a, drop_path, is_training());
     flops::elementwise(double(x.numel()));  // residual
   }
   {
     StageTimer timer(&StageProfile::mlp);
+    OpTimer t("ref.mlp (LayerNorm, fc1, GELU, fc2, residual)", bytes * 2);
     x = x + drop_path_rows(counted::linear(fc2, counted::gelu(counted::linear(
                                                     fc1, counted::layer_norm(norm2, x)))),
                            drop_path, is_training());
@@ -127,6 +155,7 @@ void BlockImpl::forward(PointState& p) {
 
 std::vector<int64_t> OrderPermutation::draw() {
   if (fixed) return *fixed;
+  if (!sequence.empty()) return sequence[next++ % sequence.size()];
   std::vector<int64_t> perm = {0, 1, 2, 3};
   if (rng) std::shuffle(perm.begin(), perm.end(), *rng);
   return perm;
@@ -244,10 +273,12 @@ torch::Tensor PreMambaImpl::forward(const torch::Tensor& feat, const torch::Tens
   p.coord = feat.slice(1, 0, 3);
   {
     StageTimer timer(&StageProfile::serialise);
+    OpTimer t("model.serialise", 8.0 * 8 * double(p.grid_coord.size(0)));
     p.serial = serialize(p.grid_coord, p.batch, default_curve_orders());
   }
   {
     StageTimer timer(&StageProfile::stdf);
+    OpTimer t("model.stdf", 4.0 * 21 * double(feat.size(0)));
     p.feat = embedding->forward(feat, p.serial.order[0], p.offset);
   }
   p.sparse_feat = p.feat;
@@ -261,6 +292,7 @@ torch::Tensor PreMambaImpl::forward(const torch::Tensor& feat, const torch::Tens
   PointState q;
   {
     StageTimer timer(&StageProfile::pool);
+    OpTimer t("model.pool", 4.0 * 80 * double(p.feat.size(0)));
     q = down->forward(p, perm, cluster);
   }
   if (trace) {
@@ -278,6 +310,7 @@ torch::Tensor PreMambaImpl::forward(const torch::Tensor& feat, const torch::Tens
   }
   {
     StageTimer timer(&StageProfile::unpool);
+    OpTimer t("model.unpool", 4.0 * 80 * double(p.feat.size(0)));
     up->forward(p, q, cluster);
   }
   if (trace) {
@@ -290,6 +323,7 @@ torch::Tensor PreMambaImpl::forward(const torch::Tensor& feat, const torch::Tens
   }
   if (trace) trace->dec0_out = p.feat;
   StageTimer timer(&StageProfile::head);
+  OpTimer t("model.head", 4.0 * 18 * double(p.feat.size(0)));
   return counted::linear(seg_head, p.feat);
 }
 

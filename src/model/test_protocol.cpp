@@ -37,7 +37,7 @@ torch::Tensor run_fragments(PreMamba& model, const torch::Tensor& coord, const t
 
 SamplePrediction predict_sample(PreMamba& model, const Sample& s, const TestProtocolOptions& opt,
                                 std::mt19937_64& rng, OrderPermutation& perm,
-                                int64_t* network_points) {
+                                int64_t* network_points, const ProtocolChoices* fixed) {
   SamplePrediction out;
   const int64_t n = int64_t(s.size());
   if (n == 0) return out;
@@ -54,9 +54,14 @@ SamplePrediction predict_sample(PreMamba& model, const Sample& s, const TestProt
       torch::from_blob(const_cast<int32_t*>(s.tn.data()), {n}, torch::kInt32).to(torch::kInt64);
   const auto t0 = std::chrono::steady_clock::now();
   const VoxelCells pre = voxel_cells(coord, opt.presample_grid);
-  const torch::Tensor kept = grid_sample_train(pre, rng);  // [m] event rows, cell order
+  const torch::Tensor kept = fixed && fixed->presample.defined()
+                                 ? fixed->presample.to(torch::kInt64)
+                                 : grid_sample_train(pre, rng);  // [m] event rows, cell order
+  TORCH_CHECK(kept.size(0) == pre.start.size(0), "predict_sample: the pre-sample keeps ",
+              kept.size(0), " events for ", pre.start.size(0), " cells");
   const VoxelCells cells = voxel_cells(coord.index_select(0, kept), opt.grid_size);
-  const auto fragments = grid_sample_test(cells);
+  const auto fragments =
+      fixed && !fixed->fragments.empty() ? fixed->fragments : grid_sample_test(cells);
   if (network_points) {
     *network_points = 0;
     for (const torch::Tensor& f : fragments) *network_points += f.size(0);
@@ -74,6 +79,9 @@ SamplePrediction predict_sample(PreMamba& model, const Sample& s, const TestProt
   out.predicted.assign(pred.data_ptr<int8_t>(), pred.data_ptr<int8_t>() + n);
   out.fragments = int(fragments.size());
   out.presampled = kept.size(0);
+  out.presample = kept;
+  out.fragment_rows = fragments;
+  out.prob_sum = prob_sum;
   return out;
 }
 

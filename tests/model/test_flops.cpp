@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include "golden_support.hpp"
+#include "premamba/engine.hpp"
 #include "premamba/flops.hpp"
 #include "premamba/model.hpp"
 #include "premamba/ops/selective_scan.hpp"
@@ -67,58 +68,82 @@ TEST(Flops, SelectiveScanCountsEveryStateAndStep) {
 
 namespace {
 /// Multiply-adds of one Block on n points of C channels (B = 1) from the architecture alone:
-/// cpe (sparse conv over `pairs`, Linear), MS3M (PRE_Mamba.py / mssm.py shapes; S rows of the
-/// padded single sequences), MLP.
-double block_macs(double n, double C, double pairs, double S) {
+/// cpe (sparse conv over `pairs`, Linear), MS3M (PRE_Mamba.py / mssm.py shapes), MLP. The
+/// single-sequence work runs on S rows: the reference's padded sequences (S = 5 x the largest
+/// window for every single op, and the x half of in_proj recomputed on them), or the fast
+/// engine's real rows (S = n, in_proj_single on the real rows, the x projection shared with the
+/// multi sequence) with adapt_up on U rows (the real rows plus the halo it recomputes).
+struct SingleRows {
+  double S, up;
+  bool padded;
+};
+double block_macs(double n, double C, double pairs, const SingleRows& r) {
   const double Di = 2 * C, R = std::ceil(C / 16), N = 16, k = 5;
   const double cpe = pairs * C * C + n * C * C;
-  const double mssm = n * C * 2 * Di    // in_proj
-                      + 2 * S * C * Di  // x half of in_proj on the singles, in_proj_single
-                      + n * Di * k      // conv1d (depthwise)
-                      + S * Di * k      // conv1d_single
-                      + S * 2 * Di * k  // adapt_up (Di -> 2 Di, groups Di)
-                      + S * Di * 2 * k  // adapt_down (2 Di -> Di, groups Di)
+  const double proj = r.padded ? n * C * 2 * Di + 2 * r.S * C * Di  // in_proj; x half + single
+                               : n * C * 3 * Di;                    // one C -> 3 Di product
+  const double mssm = proj + n * Di * k                             // conv1d (depthwise)
+                      + r.S * Di * k                                // conv1d_single
+                      + r.up * 2 * Di * k                  // adapt_up (Di -> 2 Di, groups Di)
+                      + r.S * Di * 2 * k                   // adapt_down (2 Di -> Di, groups Di)
                       + n * Di * (R + 2 * N) + n * R * Di  // x_proj, dt_proj
                       + n * Di * N * 2                     // scan
                       + n * Di * C;                        // out_proj
   const double mlp = 2 * n * C * 4 * C;
   return cpe + mssm + mlp;
 }
-/// Rows of the padded single sequences: 5 windows x the largest window.
-double single_rows(const torch::Tensor& tn) {
-  return 5.0 * double(torch::bincount(tn.flatten().to(torch::kInt64)).max().item<int64_t>());
+/// Single-sequence rows of a stage with windows `tn` under either engine.
+SingleRows single_rows(const torch::Tensor& tn, bool padded) {
+  const torch::Tensor counts = torch::bincount(tn.flatten().to(torch::kInt64), {}, 5);
+  const int64_t BT_L = counts.max().item<int64_t>();
+  if (padded) return {5.0 * double(BT_L), 5.0 * double(BT_L), true};
+  double up = 0, n = 0;
+  for (int64_t w = 0; w < 5; ++w) {  // tiles of 128 ranks, each with a 2-row halo on both sides
+    const int64_t cnt = counts[w].item<int64_t>();
+    n += double(cnt);
+    for (int64_t r0 = 0; r0 < cnt; r0 += 128)
+      up += double(std::min(std::min(r0 + 128, cnt) + 2, BT_L) - std::max<int64_t>(r0 - 2, 0));
+  }
+  return {n, up, false};
 }
 }  // namespace
 
 TEST(Flops, WholeNetworkMatchesTheArchitectureCount) {
   torch::NoGradGuard no_grad;
   PreMamba model = official_model();
+  const InferenceEngine saved = inference_engine();
   for (const auto& c : golden_cases()) {
     const auto in = golden_arrays(c, "single_in");
     if (in.at("offset").numel() != 1) continue;  // the closed form below is for B = 1
-    SCOPED_TRACE(c);
-    OrderPermutation perm;  // identity: the count does not depend on it
-    ForwardTrace tr;
-    FlopCount fc;
-    {
-      FlopScope scope(fc);
-      model->forward(in.at("feat"), in.at("grid_coord"), in.at("tn"), in.at("offset"), perm, &tr);
+    for (const InferenceEngine e : {InferenceEngine::reference, InferenceEngine::fast}) {
+      SCOPED_TRACE(c + " " + to_string(e));
+      set_inference_engine(e);
+      OrderPermutation perm;  // identity: the count does not depend on it
+      ForwardTrace tr;
+      FlopCount fc;
+      {
+        FlopScope scope(fc);
+        model->forward(in.at("feat"), in.at("grid_coord"), in.at("tn"), in.at("offset"), perm, &tr);
+      }
+      const double n0 = double(in.at("feat").size(0)), n1 = double(tr.stage1.feat.size(0));
+      const double pairs0 = double(KernelMap(torch::zeros({int64_t(n0)}, torch::kInt64),
+                                             in.at("grid_coord").to(torch::kInt64))
+                                       .pair_count());
+      const double pairs1 = double(KernelMap(tr.stage1.batch, tr.stage1.grid_coord).pair_count());
+      const bool padded = e == InferenceEngine::reference;
+      const SingleRows S0 = single_rows(in.at("tn"), padded),
+                       S1 = single_rows(tr.stage1.tn, padded);
+      const double stdf = n0 * 16 * 4 * 3 + n0 * 3 + n0 * 16 * 3 + n0 * 3 + n0 * 16 * 16 * 3;
+      const double want = stdf + 4 * block_macs(n0, 16, pairs0, S0) +
+                          4 * block_macs(n1, 32, pairs1, S1) + n0 * 16 * 32  // pooling proj
+                          + n1 * 32 * 16 + n0 * 16 * 16  // unpooling proj, proj_skip
+                          + n0 * 16 * 2;                 // head
+      EXPECT_NEAR(fc.macs, want, 1e-9 * want);
+      EXPECT_GT(fc.total(), 2 * fc.macs);  // element-wise work on top of the products
+      EXPECT_GT(fc.scan, 0);
+      EXPECT_GT(fc.sparse_conv, 0);
+      EXPECT_GT(fc.conv1d, 0);
     }
-    const double n0 = double(in.at("feat").size(0)), n1 = double(tr.stage1.feat.size(0));
-    const double pairs0 = double(
-        KernelMap(torch::zeros({int64_t(n0)}, torch::kInt64), in.at("grid_coord").to(torch::kInt64))
-            .pair_count());
-    const double pairs1 = double(KernelMap(tr.stage1.batch, tr.stage1.grid_coord).pair_count());
-    const double S0 = single_rows(in.at("tn")), S1 = single_rows(tr.stage1.tn);
-    const double stdf = n0 * 16 * 4 * 3 + n0 * 3 + n0 * 16 * 3 + n0 * 3 + n0 * 16 * 16 * 3;
-    const double want = stdf + 4 * block_macs(n0, 16, pairs0, S0) +
-                        4 * block_macs(n1, 32, pairs1, S1) + n0 * 16 * 32  // pooling proj
-                        + n1 * 32 * 16 + n0 * 16 * 16  // unpooling proj, proj_skip
-                        + n0 * 16 * 2;                 // head
-    EXPECT_NEAR(fc.macs, want, 1e-9 * want);
-    EXPECT_GT(fc.total(), 2 * fc.macs);  // element-wise work on top of the products
-    EXPECT_GT(fc.scan, 0);
-    EXPECT_GT(fc.sparse_conv, 0);
-    EXPECT_GT(fc.conv1d, 0);
   }
+  set_inference_engine(saved);
 }

@@ -2,6 +2,9 @@
 // against the golden test files, fed the official random choices (pre-sample pick, fragment
 // members, stage-1 order permutations). Batch cases run the protocol once per sample (as the
 // official tester, which only runs B = 1) into one concatenated pre-sampled set.
+#include <gtest/gtest-spi.h>
+
+#include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
 
@@ -59,4 +62,106 @@ TEST(ProtocolGolden, FragmentsProbSumAndPredictions) {
       EXPECT_NEAR(nr, meta["test"]["NR"].get<double>(), 1e-12);
     }
   }
+}
+
+// predict_sample, the path derain and eval run, end to end on every golden case (one sample
+// each; the batch case per sample), given the official pre-sample pick and fragment members:
+// its own fragments agree with the official ones cell by cell, and with the official members
+// its summed softmax and per-event predictions are the official ones.
+TEST(ProtocolGolden, PredictSampleEndToEnd) {
+  PreMamba model = official_model();
+  const auto cases = golden_cases();
+  ASSERT_FALSE(cases.empty());
+  for (const auto& c : cases) {
+    SCOPED_TRACE(c);
+    const auto in = golden_arrays(c, "input");
+    const auto t = golden_arrays(c, "test");
+    const nlohmann::json meta =
+        nlohmann::json::parse(std::ifstream(golden_dir() + "/" + c + "_meta.json"));
+    const torch::Tensor coord = official_coord(in);
+    const torch::Tensor pre_all = t.at("presample_event_id").to(torch::kInt64);
+    const torch::Tensor inverse_all = t.at("inverse").to(torch::kInt64);
+    const torch::Tensor pred_all = t.at("pred_event").to(torch::kInt8);
+    const torch::Tensor prob_all = t.at("prob_sum");
+    const int64_t nf = t.at("n_fragments").item<int64_t>();
+    const int64_t n_events = coord.size(0);
+    // Per sample: its event rows, pre-sampled block and fragments.
+    std::vector<int64_t> event_end = {n_events}, block_end = {pre_all.size(0)};
+    std::vector<int64_t> frag_sample(size_t(nf), 0);
+    if (meta["test"].contains("presample_offset")) {
+      block_end = meta["test"]["presample_offset"].get<std::vector<int64_t>>();
+      frag_sample = meta["test"]["fragment_sample"].get<std::vector<int64_t>>();
+      const torch::Tensor so = in.at("sample_offset").to(torch::kInt64);
+      event_end.assign(so.data_ptr<int64_t>(), so.data_ptr<int64_t>() + so.size(0));
+    }
+    for (size_t s = 0; s < block_end.size(); ++s) {
+      SCOPED_TRACE("sample " + std::to_string(s));
+      const int64_t e0 = s ? event_end[s - 1] : 0, e1 = event_end[s];
+      const int64_t b0 = s ? block_end[s - 1] : 0, b1 = block_end[s];
+      Sample smp;
+      const torch::Tensor x = in.at("x").to(torch::kFloat32), y = in.at("y").to(torch::kFloat32);
+      const torch::Tensor p = in.at("p").to(torch::kInt64), tn = in.at("tn").to(torch::kInt64);
+      for (int64_t i = e0; i < e1; ++i) {
+        smp.x.push_back(x[i].item<float>());
+        smp.y.push_back(y[i].item<float>());
+        smp.z.push_back(coord[i][2].item<double>());
+        smp.p.push_back(p[i].item<int64_t>() > 0 ? 1 : 0);
+        smp.tn.push_back(int32_t(tn[i].item<int64_t>()));
+      }
+      ProtocolChoices fixed;
+      fixed.presample = pre_all.slice(0, b0, b1) - e0;
+      std::vector<std::vector<int64_t>> perms;
+      for (int64_t i = 0; i < nf; ++i) {
+        if (frag_sample[size_t(i)] != int64_t(s)) continue;
+        const std::string f = "frag" + std::to_string(i);
+        fixed.fragments.push_back(t.at(f + "_index").to(torch::kInt64) - b0);
+        const torch::Tensor pr = t.at(f + "_stage1_order_perm").to(torch::kInt64);
+        perms.emplace_back(pr.data_ptr<int64_t>(), pr.data_ptr<int64_t>() + 4);
+      }
+      std::mt19937_64 rng(0);
+      // 1. Our own fragments on the official pre-sample: the official cells, fragment by
+      //    fragment (members may differ only inside a cell: numpy's argsort ties).
+      {
+        ProtocolChoices pre_only;
+        pre_only.presample = fixed.presample;
+        OrderPermutation perm;
+        perm.fixed = perms.front();
+        const SamplePrediction got = predict_sample(model, smp, {}, rng, perm, nullptr, &pre_only);
+        ASSERT_EQ(got.fragment_rows.size(), fixed.fragments.size());
+        const torch::Tensor grid =
+            grid_coordinates(coord.slice(0, e0, e1).index_select(0, fixed.presample), 0.1);
+        for (size_t i = 0; i < got.fragment_rows.size(); ++i)
+          EXPECT_TRUE(torch::equal(grid.index_select(0, got.fragment_rows[i]),
+                                   grid.index_select(0, fixed.fragments[i])))
+              << "fragment " << i;
+      }
+      // 2. With the official members: the official prob_sum and per-event predictions (each
+      //    fragment's forward pass takes its own recorded order permutation, in turn).
+      OrderPermutation perm;
+      perm.sequence = perms;
+      const SamplePrediction got = predict_sample(model, smp, {}, rng, perm, nullptr, &fixed);
+      EXPECT_TRUE(all_close(got.prob_sum, prob_all.slice(0, b0, b1)));
+      ASSERT_EQ(int64_t(got.predicted.size()), e1 - e0);
+      int64_t wrong = 0;
+      for (int64_t i = 0; i < e1 - e0; ++i)
+        wrong += got.predicted[size_t(i)] != pred_all[e0 + i].item<int8_t>();
+      EXPECT_EQ(wrong, 0);
+    }
+  }
+}
+
+// A golden folder without cases fails the golden tests instead of passing them unchecked.
+TEST(GoldenSupport, AFolderWithoutCasesIsAFailure) {
+  const std::string empty = ::testing::TempDir() + "premamba_no_golden_cases";
+  std::filesystem::create_directories(empty);
+  const char* old = std::getenv("PREMAMBA_GOLDEN_DIR");
+  const std::string saved = old ? old : "";
+  setenv("PREMAMBA_GOLDEN_DIR", empty.c_str(), 1);
+  EXPECT_NONFATAL_FAILURE(golden_cases(), "holds no case");
+  setenv("PREMAMBA_GOLDEN_DIR", (empty + "/missing").c_str(), 1);
+  EXPECT_NONFATAL_FAILURE(golden_cases(), "does not exist");
+  if (old)
+    setenv("PREMAMBA_GOLDEN_DIR", saved.c_str(), 1);
+  else
+    unsetenv("PREMAMBA_GOLDEN_DIR");
 }

@@ -1,0 +1,71 @@
+// Internal interface of the fast engine's drivers (mssm_fused.cpp, block_fused.cpp): weights
+// prepared once per module (and again when a parameter changes: the cache key holds every
+// parameter's storage and version counter), and the fused forwards the modules call.
+#pragma once
+
+#include <torch/torch.h>
+
+#include <memory>
+#include <utility>
+#include <vector>
+
+#include "engine/kernels.hpp"
+#include "premamba/engine.hpp"
+#include "premamba/kernel_map.hpp"
+#include "premamba/mssm.hpp"
+
+namespace premamba {
+class BlockImpl;
+}
+
+namespace premamba::engine {
+
+/// Identity of a module's parameters: storage and version of each (an optimiser step bumps the
+/// version, a load replaces the storage), plus the kernel width the weights were packed for.
+struct ParamKey {
+  std::vector<std::pair<const void*, int64_t>> params;
+  int width = 0;
+  bool operator==(const ParamKey& o) const { return width == o.width && params == o.params; }
+};
+ParamKey param_key(const torch::nn::Module& m, int width);
+
+/// Owning store of packed weights: float arrays laid out once, pointers fixed afterwards.
+class PackedStore {
+ public:
+  /// Reserves `n` zeroed floats; returns its handle (an offset, valid across later reserves).
+  size_t reserve(size_t n);
+  float* at(size_t handle) { return data_.data() + handle; }
+  const float* at(size_t handle) const { return data_.data() + handle; }
+
+ private:
+  std::vector<float> data_;
+};
+
+struct PreparedMssm {
+  ParamKey key;
+  PackedStore store;
+  MssmParams params;
+};
+
+/// Packs `m` (and the block's norm1 when given: the fused block folds it in) for `kt`.
+std::shared_ptr<PreparedMssm> prepare_mssm(const MultiScaleStateSpaceModelImpl& m,
+                                           const torch::nn::LayerNormImpl* norm1,
+                                           const KernelTable& kt);
+
+/// The fused MS3M over the points of x [n, C] (point order): returns MS3M(norm1(x)) (+ x when
+/// `residual`), [n, C]. `seq` is the layout of the block's order row.
+torch::Tensor mssm_forward(const KernelTable& kt, const PreparedMssm& pm, const MssmSequences& seq,
+                           const torch::Tensor& x, bool residual);
+
+/// The whole Block in the engine: cpe (SubMConv3d, Linear, LayerNorm, residual), MS3M with
+/// norm1 and the residual, MLP with norm2 and the residual. Writes p.feat and p.sparse_feat.
+/// `kmap` is the stage's kernel map and `seq` the block's layout.
+struct PreparedBlock;
+std::shared_ptr<PreparedBlock> prepare_block(const BlockImpl& b, const KernelTable& kt);
+const ParamKey& prepared_key(const PreparedBlock& pb);
+/// Returns the block's output [n, C] for features `feat` and sparse-conv input `sparse_feat`.
+torch::Tensor block_forward(const KernelTable& kt, const PreparedBlock& pb,
+                            const torch::Tensor& feat, const torch::Tensor& sparse_feat,
+                            const KernelMap& kmap, const MssmSequences& seq);
+
+}  // namespace premamba::engine

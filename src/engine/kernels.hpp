@@ -1,0 +1,131 @@
+// The fast inference engine's kernels: plain functions over raw float rows, compiled once per
+// instruction set (kernels_generic.cpp, kernels_avx2.cpp, kernels_avx512.cpp include
+// kernels.inc with their own vector width) and chosen at run time (isa.cpp). No torch here:
+// the drivers (mssm_fused.cpp, block_fused.cpp) own the tensors, the threads (at::parallel_for
+// over tiles whose bounds do not depend on the thread count) and the validation.
+//
+// Layout conventions: every buffer is point-major [rows, channels] with the channel count
+// padded to a multiple of the vector width W ("p" suffix: Dp, Cp, ...), padded lanes zero in
+// the weights; strides are in elements.
+#pragma once
+
+#include <cstdint>
+
+namespace premamba::engine {
+
+/// Prepared weights of one MS3M (`attn.mamba`) plus the block's norm1, padded and transposed
+/// for the kernels (mssm_fused.cpp fills it from the LibTorch module).
+struct MssmParams {
+  int64_t C = 0, Cp = 0;            // model channels (true / padded)
+  int64_t Di = 0, Dp = 0;           // inner channels 2C (true / padded)
+  int64_t N = 0, R = 0;             // states, dt rank
+  int64_t XPp = 0;                  // x_proj outputs R + 2N, padded
+  static constexpr int K = 5;       // conv taps (d_conv), 'same' padding 2
+  const float* norm1_w = nullptr;   // [C] block norm1 (null: the input is already normalised)
+  const float* norm1_b = nullptr;   // [C]
+  const float* ln_w = nullptr;      // [C] mamba.norm
+  const float* ln_b = nullptr;      // [C]
+  const float* w_in = nullptr;      // [C, 3Dp]  columns x | z | lx (in_proj rows, in_proj_single)
+  const float* pad_x = nullptr;     // [Dp] x of a padded row: W_x beta (LN(0) = beta)
+  const float* pad_lx = nullptr;    // [Dp] lx of a padded row: W_single beta
+  const float* conv_w = nullptr;    // [K, Dp]   conv1d (depthwise) taps
+  const float* conv_b = nullptr;    // [Dp]
+  const float* single_w = nullptr;  // [K, Dp]   conv1d_single
+  const float* single_b = nullptr;  // [Dp]
+  const float* up_w = nullptr;    // [2, K, Dp] conv1d_single_adapt_up: outputs 2g, 2g+1 (read lx g)
+  const float* up_b = nullptr;    // [2, Dp]
+  const float* down_w = nullptr;  // [2, K, Dp] conv1d_single_adapt_down: output g reads 2g, 2g+1
+  const float* down_b = nullptr;  // [Dp]
+  const float* w_xproj = nullptr;  // [Dp, XPp] x_proj^T (dt | B | C)
+  const float* w_dt = nullptr;     // [R, Dp]   dt_proj^T
+  const float* b_dt = nullptr;     // [Dp]      dt_proj bias (the scan's delta_bias)
+  const float* A = nullptr;        // [N, Dp]   -exp(A_log)^T
+  const float* Dskip = nullptr;    // [Dp]
+  const float* w_out = nullptr;    // [Dp, Cp]  out_proj^T
+};
+
+/// One block's MS3M sequences (see mssm.hpp MssmSequences) as the kernels read them.
+/// Positions are serialised positions 0..n-1; batch element b owns [batch_begin[b],
+/// batch_begin[b+1]) and is padded to L rows; window w's single sequence is
+/// sptn[win_begin[w] .. win_begin[w+1]) (ascending positions), padded to BT_L rows.
+struct MssmLayout {
+  int64_t n = 0, B = 0, L = 0, BT = 0, BT_L = 0;
+  const int64_t* order = nullptr;        // [n] position -> point row
+  const int64_t* batch_begin = nullptr;  // [B + 1]
+  const int64_t* sptn = nullptr;         // [n]
+  const int64_t* win_begin = nullptr;    // [BT + 1]
+};
+
+/// Work buffers of one MS3M forward, by serialised position.
+struct MssmBuffers {
+  float* P = nullptr;   // [n, 3Dp] x | z | lx
+  float* SF = nullptr;  // [n, Dp] SiLU(conv1d_single(x)) of the single sequences
+  float* LF = nullptr;  // [n, Dp] adapt_down(SiLU(adapt_up(lx)))
+  float* U = nullptr;   // [n, Dp] u = SiLU(sigmoid(mc) * sf + mc); the scan overwrites it with
+                        //          y * SiLU(z) + lf
+  float* DT = nullptr;  // [n, Dp] softplus(dt_proj(x_dbl[:R]) + bias)
+  float* BC = nullptr;  // [n, 2N] B | C of every step
+};
+
+/// Dense rows: out[i, :Np] = bias + in[i, :K] W (W [K, Np], Np % W == 0), for i < m.
+struct DenseArgs {
+  const float* w;     // [K, Np]
+  const float* bias;  // [Np] or null
+  int64_t K, Np;
+};
+
+struct KernelTable {
+  const char* name;  // "avx512", "avx2", "generic"
+  int width;         // floats per vector
+
+  // MS3M, in phase order (mssm_fused.cpp):
+  /// Positions [j0, j1): P[j] = LN(norm1(feat[order[j]])) W_in.
+  void (*mssm_project)(const MssmParams&, const MssmLayout&, const float* feat, MssmBuffers&,
+                       int64_t j0, int64_t j1);
+  /// Window w, ranks [r0, r1) of its single sequence: SF and LF of those positions.
+  void (*mssm_single)(const MssmParams&, const MssmLayout&, MssmBuffers&, int64_t w, int64_t r0,
+                      int64_t r1);
+  /// Batch element b, positions [j0, j1) inside it: U, DT, BC.
+  void (*mssm_gate)(const MssmParams&, const MssmLayout&, MssmBuffers&, int64_t b, int64_t j0,
+                    int64_t j1);
+  /// Batch element b, channels [c0, c0 + W): the selective scan over the whole sequence.
+  void (*mssm_scan)(const MssmParams&, const MssmLayout&, MssmBuffers&, int64_t b, int64_t c0);
+  /// Positions [j0, j1): out[order[j]] = resid[order[j]] + out_proj(U[j]) (resid may be null).
+  void (*mssm_output)(const MssmParams&, const MssmLayout&, const MssmBuffers&, const float* resid,
+                      float* out, int64_t j0, int64_t j1);
+
+  // Block parts (block_fused.cpp), rows [i0, i1) of point-major [n, C] arrays:
+  /// x = feat + LN(conv_out W + b) (cpe: Linear then LayerNorm, then the residual).
+  void (*cpe_tail)(const float* conv_out, const float* feat, int64_t C, DenseArgs lin,
+                   const float* ln_w, const float* ln_b, float* x, int64_t i0, int64_t i1);
+  /// out = x + fc2(GELU(fc1(LN(x)))).
+  void (*mlp)(const float* x, int64_t C, const float* ln_w, const float* ln_b, DenseArgs fc1,
+              DenseArgs fc2, float* out, int64_t i0, int64_t i1);
+  /// SubMConv3d rows [i0, i1): out[p] = bias + sum_tap W[tap] in[nbr[p][tap]], weights
+  /// [27, Cin, Coutp], out [n, Cout].
+  void (*sparse_conv)(const float* in, int64_t cin, const int32_t* nbr, const float* w,
+                      const float* bias, int64_t cout, int64_t coutp, float* out, int64_t i0,
+                      int64_t i1);
+  /// Plain dense rows (tests, heads): out[i, :N] = bias + in[i] W, stride ldo.
+  void (*dense)(const float* in, int64_t ldi, DenseArgs d, float* out, int64_t ldo, int64_t N,
+                int64_t i0, int64_t i1);
+  /// Vector math checked against libm by the tests: y[i] = f(x[i]) for f in
+  /// {0: exp, 1: sigmoid, 2: silu, 3: softplus (threshold 20), 4: gelu (erf form)}.
+  void (*math)(int f, const float* x, float* y, int64_t n);
+};
+
+extern const KernelTable kernels_generic;
+extern const KernelTable kernels_avx2;    // width 8, needs AVX2 + FMA
+extern const KernelTable kernels_avx512;  // width 16, needs AVX-512 F/DQ/BW/VL
+
+/// The widest table this CPU runs (detected once), unless PREMAMBA_SIMD=generic|avx2|avx512
+/// asks for a narrower one. Tables the CPU cannot run are never returned.
+const KernelTable& kernels();
+/// Every table this CPU can run, widest first (tests compare them all with the reference).
+const KernelTable* const* available_kernels(int* count);
+
+inline int64_t round_up(int64_t x, int64_t m) {
+  return (x + m - 1) / m * m;
+}
+
+}  // namespace premamba::engine

@@ -1,0 +1,502 @@
+// The engine's kernels, written once over a GCC/Clang vector of W floats. Included by
+// kernels_<isa>.cpp inside its own namespace with PM_W (floats per vector) and PM_NAME (the
+// table's name) defined; every function is static, so each instruction set's copy is its own.
+// Element-wise math follows the scan's float32 helpers (selective_scan_cpu.cpp): exp to about
+// 1 ulp by Cody-Waite reduction and a degree-7 polynomial, softplus with the kernel's threshold
+// 20, erf by a rational approximation (|error| < 2e-7), sigmoid / SiLU through exp.
+
+constexpr int W = PM_W;
+typedef float V __attribute__((vector_size(W * 4)));
+typedef int32_t VI __attribute__((vector_size(W * 4)));
+
+static inline V vload(const float* p) {
+  V v;
+  std::memcpy(&v, p, sizeof v);
+  return v;
+}
+static inline void vstore(float* p, V v) {
+  std::memcpy(p, &v, sizeof v);
+}
+static inline V vset(float x) {
+  return V{} + x;
+}
+static inline V vmin(V a, V b) {
+  return a < b ? a : b;
+}
+static inline V vmax(V a, V b) {
+  return a > b ? a : b;
+}
+static inline int64_t imin(int64_t a, int64_t b) {
+  return a < b ? a : b;
+}
+static inline void zero_fill(float* p, int64_t n) {
+  std::memset(p, 0, size_t(n) * sizeof(float));
+}
+
+static inline V vexp(V x) {
+  const V lo = vset(-87.f), hi = vset(88.f);
+  x = vmax(x, lo);
+  x = vmin(x, hi);
+  const V round = vset(12582912.f);  // 1.5 * 2^23
+  const V kf = (x * vset(1.44269504088896341f) + round) - round;
+  const V r = (x - kf * vset(0.693145751953125f)) - kf * vset(1.428606765330187e-06f);
+  V p = vset(1.f / 5040.f);
+  p = p * r + vset(1.f / 720.f);
+  p = p * r + vset(1.f / 120.f);
+  p = p * r + vset(1.f / 24.f);
+  p = p * r + vset(1.f / 6.f);
+  p = p * r + vset(0.5f);
+  p = p * r + vset(1.f);
+  p = p * r + vset(1.f);
+  const VI k = __builtin_convertvector(kf, VI);
+  const VI bits = (k + 127) << 23;
+  V scale;
+  std::memcpy(&scale, &bits, sizeof scale);
+  return p * scale;
+}
+static inline V vsigmoid(V x) {
+  return vset(1.f) / (vset(1.f) + vexp(-x));
+}
+static inline V vsilu(V x) {
+  return x / (vset(1.f) + vexp(-x));
+}
+/// log1p(v), v in [0, 1] (see selective_scan_cpu.cpp log1p_unit).
+static inline V vlog1p_unit(V v) {
+  const V s = v / (vset(2.f) + v), s2 = s * s;
+  V q = vset(1.f / 17.f);
+  q = q * s2 + vset(1.f / 15.f);
+  q = q * s2 + vset(1.f / 13.f);
+  q = q * s2 + vset(1.f / 11.f);
+  q = q * s2 + vset(1.f / 9.f);
+  q = q * s2 + vset(1.f / 7.f);
+  q = q * s2 + vset(1.f / 5.f);
+  q = q * s2 + vset(1.f / 3.f);
+  q = q * s2 + vset(1.f);
+  return vset(2.f) * s * q;
+}
+static inline V vsoftplus(V x) {
+  const V ax = vmax(x, -x);
+  const V sp = vmax(x, V{}) + vlog1p_unit(vexp(-ax));
+  return x > vset(20.f) ? x : sp;
+}
+/// erfc(a) for a >= 0: t exp(q(t) - a^2), t = 1 / (1 + a / 2), the Chebyshev-fitted erfc of
+/// Numerical Recipes (erfcc; fractional error < 1.2e-7 everywhere).
+static inline V verfc_pos(V a) {
+  const V t = vset(1.f) / (vset(1.f) + vset(0.5f) * a);
+  V p = vset(0.17087277f);
+  p = p * t + vset(-0.82215223f);
+  p = p * t + vset(1.48851587f);
+  p = p * t + vset(-1.13520398f);
+  p = p * t + vset(0.27886807f);
+  p = p * t + vset(-0.18628806f);
+  p = p * t + vset(0.09678418f);
+  p = p * t + vset(0.37409196f);
+  p = p * t + vset(1.00002368f);
+  p = p * t + vset(-1.26551223f);
+  return t * vexp(p - a * a);
+}
+/// GELU(x) = x Phi(x) = x erfc(-x / sqrt 2) / 2: for x < 0 straight from erfc (no cancellation
+/// in the negative tail, where 1 + erf would lose every digit), else x (2 - erfc(x / sqrt 2)) / 2.
+static inline V vgelu(V x) {
+  const V a = vmax(x, -x) * vset(0.70710678118654752f);
+  const V ec = verfc_pos(a);
+  return vset(0.5f) * x * (x < V{} ? ec : vset(2.f) - ec);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Dense rows: register blocks of RB rows x NV vectors; the k loop innermost, so every output
+// element sums its K products in order k = 0..K-1 after the bias (independent of the blocking).
+
+template <int NV, int RB>
+static inline void dense_block(const float* in, int64_t ldi, const DenseArgs& d, float* out,
+                               int64_t ldo, int64_t c0, int64_t i) {
+  V acc[RB][NV];
+  for (int v = 0; v < NV; ++v) {
+    const V b = d.bias ? vload(d.bias + c0 + v * W) : V{};
+    for (int r = 0; r < RB; ++r) acc[r][v] = b;
+  }
+  for (int64_t k = 0; k < d.K; ++k) {
+    V w[NV];
+    for (int v = 0; v < NV; ++v) w[v] = vload(d.w + k * d.Np + c0 + v * W);
+    for (int r = 0; r < RB; ++r) {
+      const V a = vset(in[(i + r) * ldi + k]);
+      for (int v = 0; v < NV; ++v) acc[r][v] += a * w[v];
+    }
+  }
+  for (int r = 0; r < RB; ++r)
+    for (int v = 0; v < NV; ++v) vstore(out + (i + r) * ldo + c0 + v * W, acc[r][v]);
+}
+
+template <int NV>
+static void dense_cols(const float* in, int64_t ldi, const DenseArgs& d, float* out, int64_t ldo,
+                       int64_t c0, int64_t m) {
+  int64_t i = 0;
+  for (; i + 4 <= m; i += 4) dense_block<NV, 4>(in, ldi, d, out, ldo, c0, i);
+  for (; i < m; ++i) dense_block<NV, 1>(in, ldi, d, out, ldo, c0, i);
+}
+
+/// out[i, :Np] = bias + in[i, :K] W for i < m (out rows of stride ldo >= Np).
+static void dense_padded(const float* in, int64_t ldi, const DenseArgs& d, float* out, int64_t ldo,
+                         int64_t m) {
+  constexpr int64_t kCols = 4 * W;
+  for (int64_t c0 = 0; c0 < d.Np; c0 += kCols) {
+    switch (imin(4, (d.Np - c0) / W)) {
+      case 4: dense_cols<4>(in, ldi, d, out, ldo, c0, m); break;
+      case 3: dense_cols<3>(in, ldi, d, out, ldo, c0, m); break;
+      case 2: dense_cols<2>(in, ldi, d, out, ldo, c0, m); break;
+      default: dense_cols<1>(in, ldi, d, out, ldo, c0, m); break;
+    }
+  }
+}
+
+/// Per-thread scratch that grows and is reused (no allocation once warm). Plain malloc, not
+/// std::vector: a standard-library template instantiated here would be compiled for this
+/// instruction set and could be the copy the linker keeps for the whole program.
+struct Scratch {
+  float* p[4] = {nullptr, nullptr, nullptr, nullptr};
+  size_t n[4] = {0, 0, 0, 0};
+  ~Scratch() {
+    for (float* q : p) std::free(q);
+  }
+};
+static float* scratch(int slot, size_t floats) {
+  thread_local Scratch s;
+  if (s.n[slot] < floats) {
+    std::free(s.p[slot]);
+    s.p[slot] = static_cast<float*>(std::malloc(floats * sizeof(float)));
+    s.n[slot] = s.p[slot] ? floats : 0;
+  }
+  return s.p[slot];
+}
+
+/// Row-wise LayerNorm over C (biased variance, eps 1e-5, as torch), out rows of stride ldo.
+static inline void layer_norm_row(const float* x, int64_t C, const float* g, const float* b,
+                                  float* out) {
+  float mean = 0.f;
+  for (int64_t c = 0; c < C; ++c) mean += x[c];
+  mean /= float(C);
+  float var = 0.f;
+  for (int64_t c = 0; c < C; ++c) var += (x[c] - mean) * (x[c] - mean);
+  var /= float(C);
+  const float rstd = 1.f / std::sqrt(var + 1e-5f);
+  for (int64_t c = 0; c < C; ++c) out[c] = (x[c] - mean) * rstd * g[c] + b[c];
+}
+
+static constexpr int64_t kTile = 64;  // rows per scratch tile inside a kernel call
+
+// ---------------------------------------------------------------------------------------------
+// MS3M
+
+static void mssm_project(const MssmParams& p, const MssmLayout& l, const float* feat,
+                         MssmBuffers& buf, int64_t j0, int64_t j1) {
+  const int64_t C = p.C, ld = 3 * p.Dp;
+  float* h = scratch(0, size_t(kTile * C));  // [kTile, C]
+  float* tmp = scratch(1, size_t(C));
+  const DenseArgs d{p.w_in, nullptr, C, ld};
+  for (int64_t t0 = j0; t0 < j1; t0 += kTile) {
+    const int64_t m = imin(kTile, j1 - t0);
+    for (int64_t i = 0; i < m; ++i) {
+      const float* x = feat + l.order[t0 + i] * C;
+      if (p.norm1_w) {
+        layer_norm_row(x, C, p.norm1_w, p.norm1_b, tmp);
+        x = tmp;
+      }
+      layer_norm_row(x, C, p.ln_w, p.ln_b, h + i * C);
+    }
+    dense_padded(h, C, d, buf.P + t0 * ld, ld, m);
+  }
+}
+
+static void mssm_single(const MssmParams& p, const MssmLayout& l, MssmBuffers& buf, int64_t w,
+                        int64_t r0, int64_t r1) {
+  constexpr int K = MssmParams::K, H = K / 2;  // taps, half width (2)
+  const int64_t Dp = p.Dp, ld = 3 * Dp;
+  const int64_t* pos = l.sptn + l.win_begin[w];
+  const int64_t cnt = l.win_begin[w + 1] - l.win_begin[w];
+  const int64_t T = r1 - r0;
+  // Row of rank q of the single sequence: a real row, the padded row (LN(0) projected), or the
+  // convolution's zero padding beyond BT_L (and before 0).
+  float* zero = scratch(0, size_t(Dp));
+  zero_fill(zero, Dp);
+  auto row = [&](int64_t q, int64_t col, const float* pad) -> const float* {
+    if (q < 0 || q >= l.BT_L) return zero;
+    if (q >= cnt) return pad;
+    return buf.P + pos[q] * ld + col;
+  };
+  // a = SiLU(adapt_up(lx)) at ranks [r0 - H, r1 + H): even / odd outputs of each group.
+  const int64_t TA = T + 2 * H;
+  float* a = scratch(1, size_t(2 * TA * Dp));  // [2, TA, Dp]
+  for (int64_t i = 0; i < TA; ++i) {
+    const int64_t q = r0 - H + i;
+    float* ae = a + i * Dp;
+    float* ao = a + (TA + i) * Dp;
+    if (q < 0 || q >= l.BT_L) {  // the down convolution's own zero padding
+      zero_fill(ae, Dp);
+      zero_fill(ao, Dp);
+      continue;
+    }
+    const float* in[K];
+    for (int k = 0; k < K; ++k) in[k] = row(q + k - H, 2 * Dp, p.pad_lx);
+    for (int64_t c = 0; c < Dp; c += W) {
+      V e = vload(p.up_b + c), o = vload(p.up_b + Dp + c);
+      for (int k = 0; k < K; ++k) {
+        const V x = vload(in[k] + c);
+        e += vload(p.up_w + k * Dp + c) * x;
+        o += vload(p.up_w + (K + k) * Dp + c) * x;
+      }
+      vstore(ae + c, vsilu(e));
+      vstore(ao + c, vsilu(o));
+    }
+  }
+  for (int64_t r = r0; r < r1; ++r) {
+    const int64_t i = r - r0 + H;  // row of rank r in a
+    float* sf = buf.SF + pos[r] * Dp;
+    float* lf = buf.LF + pos[r] * Dp;
+    const float* in[K];
+    for (int k = 0; k < K; ++k) in[k] = row(r + k - H, 0, p.pad_x);
+    const float* ae = a + (i - H) * Dp;
+    const float* ao = a + (TA + i - H) * Dp;
+    for (int64_t c = 0; c < Dp; c += W) {
+      V s = vload(p.single_b + c), f = vload(p.down_b + c);
+      for (int k = 0; k < K; ++k) {
+        s += vload(p.single_w + k * Dp + c) * vload(in[k] + c);
+        f += vload(p.down_w + k * Dp + c) * vload(ae + k * Dp + c);
+        f += vload(p.down_w + (K + k) * Dp + c) * vload(ao + k * Dp + c);
+      }
+      vstore(sf + c, vsilu(s));
+      vstore(lf + c, f);
+    }
+  }
+}
+
+static void mssm_gate(const MssmParams& p, const MssmLayout& l, MssmBuffers& buf, int64_t b,
+                      int64_t j0, int64_t j1) {
+  constexpr int K = MssmParams::K, H = K / 2;
+  const int64_t Dp = p.Dp, ld = 3 * Dp, N = p.N, R = p.R;
+  const int64_t lo = l.batch_begin[b], hi = l.batch_begin[b + 1];
+  float* zero = scratch(0, size_t(Dp));
+  zero_fill(zero, Dp);
+  auto xrow = [&](int64_t j) -> const float* {  // multi row at position j of batch element b
+    if (j >= lo && j < hi) return buf.P + j * ld;
+    if (j >= hi && j - lo < l.L) return p.pad_x;  // padded multi row: LN(0) projected
+    return zero;
+  };
+  float* xd = scratch(1, size_t(kTile * p.XPp));  // [kTile, XPp] x_dbl
+  const DenseArgs dx{p.w_xproj, nullptr, p.Dp, p.XPp};
+  for (int64_t t0 = j0; t0 < j1; t0 += kTile) {
+    const int64_t m = imin(kTile, j1 - t0);
+    for (int64_t j = t0; j < t0 + m; ++j) {
+      const float* sf = buf.SF + j * Dp;
+      float* u = buf.U + j * Dp;
+      const float* in[K];
+      for (int k = 0; k < K; ++k) in[k] = xrow(j + k - H);
+      for (int64_t c = 0; c < Dp; c += W) {
+        V mc = vload(p.conv_b + c);
+        for (int k = 0; k < K; ++k) mc += vload(p.conv_w + k * Dp + c) * vload(in[k] + c);
+        vstore(u + c, vsilu(vsigmoid(mc) * vload(sf + c) + mc));
+      }
+    }
+    dense_padded(buf.U + t0 * Dp, Dp, dx, xd, p.XPp, m);
+    for (int64_t i = 0; i < m; ++i) {
+      const float* x = xd + i * p.XPp;
+      float* dt = buf.DT + (t0 + i) * Dp;
+      for (int64_t c = 0; c < Dp; c += W) {
+        V v = vload(p.b_dt + c);
+        for (int64_t r = 0; r < R; ++r) v += vset(x[r]) * vload(p.w_dt + r * Dp + c);
+        vstore(dt + c, vsoftplus(v));
+      }
+      std::memcpy(buf.BC + (t0 + i) * 2 * N, x + R, size_t(2 * N) * sizeof(float));
+    }
+  }
+}
+
+template <int NS>
+static void scan_states(const MssmParams& p, MssmBuffers& buf, int64_t lo, int64_t hi, int64_t c0,
+                        int64_t N) {
+  constexpr int kMax = NS > 0 ? NS : 64;
+  const int64_t n_states = NS > 0 ? NS : N;
+  const int64_t Dp = p.Dp, ld = 3 * Dp;
+  V A[kMax], h[kMax];
+  for (int64_t s = 0; s < n_states; ++s) {
+    A[s] = vload(p.A + s * Dp + c0);
+    h[s] = V{};
+  }
+  const V Dsk = vload(p.Dskip + c0);
+  for (int64_t j = lo; j < hi; ++j) {
+    float* u_row = buf.U + j * Dp + c0;
+    const V dt = vload(buf.DT + j * Dp + c0), u = vload(u_row);
+    const V z = vload(buf.P + j * ld + Dp + c0);
+    const float* Bj = buf.BC + j * 2 * N;
+    const float* Cj = Bj + N;
+    const V dtu = dt * u;
+    // y = D u + sum_s C_s h_s, in 4 partial sums (state s to partial s % 4, then added in
+    // order): 4 short FMA chains per step instead of one of N.
+    V y[4] = {Dsk * u, V{}, V{}, V{}};
+    for (int64_t s = 0; s < n_states; ++s) {
+      h[s] = vexp(dt * A[s]) * h[s] + dtu * vset(Bj[s]);
+      y[s & 3] += vset(Cj[s]) * h[s];
+    }
+    const V ys = (y[0] + y[1]) + (y[2] + y[3]);
+    vstore(u_row, ys * vsilu(z) + vload(buf.LF + j * Dp + c0));
+  }
+}
+
+static void mssm_scan(const MssmParams& p, const MssmLayout& l, MssmBuffers& buf, int64_t b,
+                      int64_t c0) {
+  const int64_t lo = l.batch_begin[b], hi = l.batch_begin[b + 1];
+  if (p.N == 16)
+    scan_states<16>(p, buf, lo, hi, c0, 16);
+  else
+    scan_states<0>(p, buf, lo, hi, c0, p.N);
+}
+
+static void mssm_output(const MssmParams& p, const MssmLayout& l, const MssmBuffers& buf,
+                        const float* resid, float* out, int64_t j0, int64_t j1) {
+  const int64_t C = p.C, Cp = p.Cp;
+  float* o = scratch(0, size_t(kTile * Cp));
+  const DenseArgs d{p.w_out, nullptr, p.Dp, Cp};
+  for (int64_t t0 = j0; t0 < j1; t0 += kTile) {
+    const int64_t m = imin(kTile, j1 - t0);
+    dense_padded(buf.U + t0 * p.Dp, p.Dp, d, o, Cp, m);
+    for (int64_t i = 0; i < m; ++i) {
+      const int64_t pt = l.order[t0 + i];
+      float* dst = out + pt * C;
+      const float* src = o + i * Cp;
+      if (resid) {
+        const float* r = resid + pt * C;
+        for (int64_t c = 0; c < C; ++c) dst[c] = r[c] + src[c];
+      } else {
+        std::memcpy(dst, src, size_t(C) * sizeof(float));
+      }
+    }
+  }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Block parts
+
+static void cpe_tail(const float* conv_out, const float* feat, int64_t C, DenseArgs lin,
+                     const float* ln_w, const float* ln_b, float* x, int64_t i0, int64_t i1) {
+  const int64_t Cp = lin.Np;
+  float* o = scratch(0, size_t(kTile * Cp));
+  float* nrm = scratch(1, size_t(C));
+  for (int64_t t0 = i0; t0 < i1; t0 += kTile) {
+    const int64_t m = imin(kTile, i1 - t0);
+    dense_padded(conv_out + t0 * C, C, lin, o, Cp, m);
+    for (int64_t i = 0; i < m; ++i) {
+      layer_norm_row(o + i * Cp, C, ln_w, ln_b, nrm);
+      const float* f = feat + (t0 + i) * C;
+      float* dst = x + (t0 + i) * C;
+      for (int64_t c = 0; c < C; ++c) dst[c] = f[c] + nrm[c];
+    }
+  }
+}
+
+static void mlp(const float* x, int64_t C, const float* ln_w, const float* ln_b, DenseArgs fc1,
+                DenseArgs fc2, float* out, int64_t i0, int64_t i1) {
+  const int64_t Hp = fc1.Np, Cp = fc2.Np;
+  float* h = scratch(0, size_t(kTile * C));
+  float* g = scratch(1, size_t(kTile * Hp));
+  float* o = scratch(2, size_t(kTile * Cp));
+  for (int64_t t0 = i0; t0 < i1; t0 += kTile) {
+    const int64_t m = imin(kTile, i1 - t0);
+    for (int64_t i = 0; i < m; ++i) layer_norm_row(x + (t0 + i) * C, C, ln_w, ln_b, h + i * C);
+    dense_padded(h, C, fc1, g, Hp, m);
+    for (int64_t i = 0; i < m * Hp; i += W) vstore(g + i, vgelu(vload(g + i)));
+    dense_padded(g, Hp, fc2, o, Cp, m);
+    for (int64_t i = 0; i < m; ++i) {
+      const float* xi = x + (t0 + i) * C;
+      float* dst = out + (t0 + i) * C;
+      for (int64_t c = 0; c < C; ++c) dst[c] = xi[c] + o[i * Cp + c];
+    }
+  }
+}
+
+/// Rows [i0, i1), output columns [c0, c0 + NV W). P partial sums over the input channels
+/// (channel c goes to partial c % P, added in order 0..P-1 at the end) keep P * NV independent
+/// FMA chains in flight when NV is small (C = 16 is one vector at W = 16).
+template <int NV, int P>
+static void sparse_conv_cols(const float* in, int64_t cin, const int32_t* nbr, const float* w,
+                             const float* bias, int64_t cout, int64_t coutp, float* out, int64_t i0,
+                             int64_t i1, int64_t c0) {
+  constexpr int K = 27;
+  for (int64_t i = i0; i < i1; ++i) {
+    V acc[P][NV];
+    for (int v = 0; v < NV; ++v) {
+      acc[0][v] = bias ? vload(bias + c0 + v * W) : V{};
+      for (int q = 1; q < P; ++q) acc[q][v] = V{};
+    }
+    const int32_t* row = nbr + i * K;
+    for (int r = 0; r < K; ++r) {
+      const int64_t src = row[r];
+      if (src < 0) continue;
+      const float* x = in + src * cin;
+      const float* wr = w + int64_t(r) * cin * coutp + c0;
+      int64_t c = 0;
+      for (; c + P <= cin; c += P)
+        for (int q = 0; q < P; ++q) {
+          const V xb = vset(x[c + q]);
+          for (int v = 0; v < NV; ++v) acc[q][v] += xb * vload(wr + (c + q) * coutp + v * W);
+        }
+      for (; c < cin; ++c) {
+        const V xb = vset(x[c]);
+        for (int v = 0; v < NV; ++v) acc[0][v] += xb * vload(wr + c * coutp + v * W);
+      }
+    }
+    float tmp[NV * W];
+    for (int v = 0; v < NV; ++v) {
+      V a = acc[0][v];
+      for (int q = 1; q < P; ++q) a += acc[q][v];
+      vstore(tmp + v * W, a);
+    }
+    const int64_t n = imin(cout - c0, NV * W);
+    std::memcpy(out + i * cout + c0, tmp, size_t(n) * sizeof(float));
+  }
+}
+
+static void sparse_conv(const float* in, int64_t cin, const int32_t* nbr, const float* w,
+                        const float* bias, int64_t cout, int64_t coutp, float* out, int64_t i0,
+                        int64_t i1) {
+  for (int64_t c0 = 0; c0 < coutp; c0 += 4 * W) {
+    switch (imin(4, (coutp - c0) / W)) {
+      case 4: sparse_conv_cols<4, 1>(in, cin, nbr, w, bias, cout, coutp, out, i0, i1, c0); break;
+      case 3: sparse_conv_cols<3, 1>(in, cin, nbr, w, bias, cout, coutp, out, i0, i1, c0); break;
+      case 2: sparse_conv_cols<2, 2>(in, cin, nbr, w, bias, cout, coutp, out, i0, i1, c0); break;
+      default: sparse_conv_cols<1, 4>(in, cin, nbr, w, bias, cout, coutp, out, i0, i1, c0); break;
+    }
+  }
+}
+
+static void dense(const float* in, int64_t ldi, DenseArgs d, float* out, int64_t ldo, int64_t N,
+                  int64_t i0, int64_t i1) {
+  float* o = scratch(0, size_t(kTile * d.Np));
+  for (int64_t t0 = i0; t0 < i1; t0 += kTile) {
+    const int64_t m = imin(kTile, i1 - t0);
+    dense_padded(in + t0 * ldi, ldi, d, o, d.Np, m);
+    for (int64_t i = 0; i < m; ++i)
+      std::memcpy(out + (t0 + i) * ldo, o + i * d.Np, size_t(N) * sizeof(float));
+  }
+}
+
+static void math(int f, const float* x, float* y, int64_t n) {
+  for (int64_t i = 0; i < n; i += W) {
+    float in[W] = {}, res[W];
+    const int64_t m = imin(W, n - i);
+    std::memcpy(in, x + i, size_t(m) * sizeof(float));
+    const V v = vload(in);
+    V r;
+    switch (f) {
+      case 0: r = vexp(v); break;
+      case 1: r = vsigmoid(v); break;
+      case 2: r = vsilu(v); break;
+      case 3: r = vsoftplus(v); break;
+      default: r = vgelu(v); break;
+    }
+    vstore(res, r);
+    std::memcpy(y + i, res, size_t(m) * sizeof(float));
+  }
+}
+
+static constexpr KernelTable table = {PM_NAME,   W,           mssm_project, mssm_single,
+                                      mssm_gate, mssm_scan,   mssm_output,  cpe_tail,
+                                      mlp,       sparse_conv, dense,        math};
