@@ -17,6 +17,10 @@ option(PREMAMBA_FUZZ "Build libFuzzer targets (needs clang)" OFF)
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
 
 find_package(Torch REQUIRED)
+# LibTorch's at::parallel_for (OpenMP backend in Debian's build) is inline in ATen/Parallel.h:
+# the `#pragma omp parallel` is compiled in OUR translation units, so without -fopenmp every
+# parallel_for here silently runs on one thread, whatever at::set_num_threads says.
+find_package(OpenMP REQUIRED)
 find_package(ZLIB REQUIRED)
 find_package(PNG REQUIRED)
 find_package(HDF5 REQUIRED COMPONENTS C)
@@ -63,7 +67,7 @@ target_include_directories(premamba
   PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include
   PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src ${FBS_OUT} ${HDF5_INCLUDE_DIRS})
 target_link_libraries(premamba
-  PUBLIC ${TORCH_LIBRARIES}
+  PUBLIC ${TORCH_LIBRARIES} OpenMP::OpenMP_CXX
   PRIVATE ZLIB::ZLIB PNG::PNG ${HDF5_C_LIBRARIES} PkgConfig::LZ4 PkgConfig::ZSTD PkgConfig::BLOSC fmt::fmt
           ${GLOO_LIBRARY})
 target_compile_definitions(premamba PRIVATE ${HDF5_DEFINITIONS})

@@ -13,7 +13,8 @@
 #   hd        1280x720 drive scene, 50 mm/h, 0.4 s (>= 2 M events)
 #   long      346x260 drive scene, 50 mm/h, 3.2 s (cost against length)
 # MODES (environment, default "chunked sliding") and ENGINES (default "reference fast") narrow
-# the runs.
+# the runs. BEFORE=/path/to/an/older/premamba adds a first row per mode, "before": that binary
+# with --engine reference (e.g. a build of an older commit), the speed-ups are relative to it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 T=${1:-2}
@@ -22,6 +23,7 @@ D=${BENCH_DIR:-/tmp/premamba_bench}
 B=build/premamba
 MODES=${MODES:-chunked sliding}
 ENGINES=${ENGINES:-reference fast}
+[ -n "${BEFORE:-}" ] && ENGINES="before $ENGINES"
 mkdir -p "$D"
 
 make_case() {  # name size duration
@@ -48,7 +50,9 @@ for c in "${cases[@]}"; do
     ref_wall=""
     for engine in $ENGINES; do
       log="$D/run_${c}_${mode}_${engine}.log"
-      /usr/bin/time -f "TIME %e %M" "$B" --threads "$T" --engine "$engine" derain "$in" \
+      bin=$B eng=$engine
+      [ "$engine" = before ] && bin=$BEFORE eng=reference
+      /usr/bin/time -f "TIME %e %M" "$bin" --threads "$T" --engine "$eng" derain "$in" \
         "$D/out.raw" --mode "$mode" >"$log" 2>&1
       wall=$(sed -n 's/^TIME \([0-9.]*\) .*/\1/p' "$log")
       rss=$(sed -n 's/^TIME [0-9.]* \([0-9]*\)/\1/p' "$log")

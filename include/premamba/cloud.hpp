@@ -67,6 +67,9 @@ Serialization serialize(const torch::Tensor& grid_coord, const torch::Tensor& ba
                         const std::vector<CurveOrder>& orders);
 /// The default orders of the official config: z, z-trans, hilbert, hilbert-trans.
 const std::vector<CurveOrder>& default_curve_orders();
+/// order[r] = the stable argsort of code[r] and inverse[r] its inverse, for code [k, n] int64
+/// (rows in parallel). What serialize and the pooled serialisation sort with.
+void sort_code_rows(const torch::Tensor& code, torch::Tensor& order, torch::Tensor& inverse);
 
 /// Point.__init__ (structure.py:40-58): batch index per point from cumulative offsets [B].
 torch::Tensor batch_from_offset(const torch::Tensor& offset);

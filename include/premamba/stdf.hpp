@@ -4,7 +4,13 @@
 
 #include <torch/torch.h>
 
+#include <memory>
+
 namespace premamba {
+
+namespace engine {
+struct PreparedStdf;
+}
 
 /// Submodules named as the official module tree (backbone.embedding.*), so that checkpoint keys
 /// map 1:1: stem.0 [C,4,3], tn_stem1.0 [1,1,3], tn_stem2.0 [C,1,3], t_stem.0 [1,1,3],
@@ -21,6 +27,10 @@ class StdfEmbeddingImpl : public torch::nn::Module {
 
   torch::nn::Sequential stem{nullptr}, tn_stem1{nullptr}, tn_stem2{nullptr}, t_stem{nullptr},
       stem_final{nullptr};
+
+ private:
+  /// The fast engine's packed weights (premamba/engine.hpp; one sample, B = 1, runs fused).
+  std::shared_ptr<engine::PreparedStdf> fast_;
 };
 TORCH_MODULE(StdfEmbedding);
 

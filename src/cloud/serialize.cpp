@@ -72,6 +72,33 @@ uint64_t hilbert_key(uint64_t x, uint64_t y, uint64_t t, int depth) {
   return key;
 }
 
+void sort_code_rows(const torch::Tensor& code_in, torch::Tensor& order, torch::Tensor& inverse) {
+  TORCH_CHECK(code_in.dim() == 2 && code_in.scalar_type() == torch::kInt64,
+              "sort_code_rows: code must be [k, n] int64, got ", code_in.sizes());
+  const torch::Tensor code = code_in.contiguous();
+  const int64_t k = code.size(0), n = code.size(1);
+  order = torch::empty({k, n}, torch::kInt64);
+  inverse = torch::empty({k, n}, torch::kInt64);
+  const int64_t* code_base = code.data_ptr<int64_t>();  // [k, n]
+  int64_t* order_base = order.data_ptr<int64_t>();      // [k, n]
+  int64_t* inv_base = inverse.data_ptr<int64_t>();      // [k, n]
+  // Sorting (code, index) pairs is the stable argsort without an indirect comparison.
+  at::parallel_for(0, k, 1, [&](int64_t r0, int64_t r1) {
+    std::vector<std::pair<int64_t, int64_t>> keyed(static_cast<size_t>(n));
+    for (int64_t r = r0; r < r1; ++r) {
+      const int64_t* pc = code_base + r * n;
+      for (int64_t i = 0; i < n; ++i) keyed[size_t(i)] = {pc[i], i};
+      std::sort(keyed.begin(), keyed.end());
+      int64_t* po = order_base + r * n;
+      int64_t* pi = inv_base + r * n;
+      for (int64_t j = 0; j < n; ++j) {
+        po[j] = keyed[size_t(j)].second;
+        pi[keyed[size_t(j)].second] = j;
+      }
+    }
+  });
+}
+
 Serialization serialize(const torch::Tensor& grid_coord, const torch::Tensor& batch,
                         const std::vector<CurveOrder>& orders) {
   TORCH_CHECK(
@@ -98,37 +125,24 @@ Serialization serialize(const torch::Tensor& grid_coord, const torch::Tensor& ba
                                 std::to_string(3 * s.depth + batch_bits) + " bits (> 63)");
   const int64_t k = int64_t(orders.size());
   s.code = torch::empty({k, n}, torch::kInt64);
-  s.order = torch::empty({k, n}, torch::kInt64);
-  s.inverse = torch::empty({k, n}, torch::kInt64);
-  int64_t* code_base = s.code.data_ptr<int64_t>();    // [k, n]
-  int64_t* order_base = s.order.data_ptr<int64_t>();  // [k, n]
-  int64_t* inv_base = s.inverse.data_ptr<int64_t>();  // [k, n]
+  int64_t* code_base = s.code.data_ptr<int64_t>();  // [k, n]
   const int depth = s.depth;
-  // The curves are independent: one task each. Codes are unique (batch bits included), so
-  // sorting (code, index) pairs gives the stable argsort without an indirect comparison.
+  // The curves are independent: one task each.
   at::parallel_for(0, k, 1, [&](int64_t r0, int64_t r1) {
     for (int64_t r = r0; r < r1; ++r) {
       int64_t* pc = code_base + r * n;
       const CurveOrder o = orders[size_t(r)];
       const bool trans = o == CurveOrder::ZTrans || o == CurveOrder::HilbertTrans;
       const bool hil = o == CurveOrder::Hilbert || o == CurveOrder::HilbertTrans;
-      std::vector<std::pair<int64_t, int64_t>> keyed(static_cast<size_t>(n));
       for (int64_t i = 0; i < n; ++i) {
         const uint64_t x = uint64_t(pg[3 * i + (trans ? 1 : 0)]),
                        y = uint64_t(pg[3 * i + (trans ? 0 : 1)]), t = uint64_t(pg[3 * i + 2]);
         const uint64_t key = hil ? hilbert_key(x, y, t, depth) : z_order_key(x, y, t, depth);
         pc[i] = int64_t(uint64_t(pb[i]) << (3 * depth) | key);
-        keyed[size_t(i)] = {pc[i], i};
-      }
-      std::sort(keyed.begin(), keyed.end());
-      int64_t* po = order_base + r * n;
-      int64_t* pi = inv_base + r * n;
-      for (int64_t j = 0; j < n; ++j) {
-        po[j] = keyed[size_t(j)].second;
-        pi[keyed[size_t(j)].second] = j;
       }
     }
   });
+  sort_code_rows(s.code, s.order, s.inverse);
   return s;
 }
 

@@ -2,6 +2,8 @@
 // norm2 -> MLP -> residual (PRE_Mamba.py:242-307), each part one pass over row tiles.
 #include <ATen/Parallel.h>
 
+#include <cmath>
+
 #include "engine/fused.hpp"
 #include "premamba/flops.hpp"
 #include "premamba/model.hpp"
@@ -144,6 +146,83 @@ torch::Tensor block_forward(const KernelTable& kt, const PreparedBlock& pb,
              b, e);
     });
   }
+  return out;
+}
+
+}  // namespace premamba::engine
+
+namespace premamba::engine {
+
+std::shared_ptr<PreparedStdf> prepare_stdf(const StdfEmbeddingImpl& m, const KernelTable& kt) {
+  auto ps = std::make_shared<PreparedStdf>();
+  StdfParams& p = ps->params;
+  const auto conv_w = [](const torch::nn::Sequential& s) {
+    return host(s->ptr<torch::nn::Conv1dImpl>(0)->weight);  // [out, in, 3]
+  };
+  const torch::Tensor stem = conv_w(m.stem), tn1 = conv_w(m.tn_stem1), tn2 = conv_w(m.tn_stem2),
+                      t = conv_w(m.t_stem), fin = conv_w(m.stem_final);
+  const int64_t C = stem.size(0), Cp = round_up(C, kt.width);
+  p.C = C;
+  p.Cp = Cp;
+  PackedStore& s = ps->store;
+  const size_t h_stem = s.reserve(size_t(3 * 4 * Cp)), h_tn2 = s.reserve(size_t(3 * Cp));
+  const size_t h_fin = s.reserve(size_t(3 * C * Cp)), h_sc = s.reserve(size_t(Cp)),
+               h_sh = s.reserve(size_t(Cp));
+  for (int64_t o = 0; o < C; ++o)
+    for (int k = 0; k < 3; ++k) {
+      for (int c = 0; c < 4; ++c)
+        s.at(h_stem)[(k * 4 + c) * Cp + o] = stem.data_ptr<float>()[(o * 4 + c) * 3 + k];
+      s.at(h_tn2)[k * Cp + o] = tn2.data_ptr<float>()[o * 3 + k];
+      for (int64_t c = 0; c < C; ++c)
+        s.at(h_fin)[(k * C + c) * Cp + o] = fin.data_ptr<float>()[(o * C + c) * 3 + k];
+    }
+  for (int k = 0; k < 3; ++k) {
+    p.tn1_w[k] = tn1.data_ptr<float>()[k];
+    p.t_w[k] = t.data_ptr<float>()[k];
+  }
+  // Eval BatchNorm: (v - mean) / sqrt(var + eps) * gamma + beta = v * scale + shift.
+  const auto& bn = *m.stem_final->ptr(1)->as<torch::nn::BatchNorm1dImpl>();
+  const torch::Tensor mean = host(bn.running_mean), var = host(bn.running_var),
+                      gamma = host(bn.weight), beta = host(bn.bias);
+  for (int64_t o = 0; o < C; ++o) {
+    const double scale =
+        double(gamma.data_ptr<float>()[o]) / std::sqrt(double(var.data_ptr<float>()[o]) + bn.options.eps());
+    s.at(h_sc)[o] = float(scale);
+    s.at(h_sh)[o] = float(double(beta.data_ptr<float>()[o]) - double(mean.data_ptr<float>()[o]) * scale);
+  }
+  p.stem_w = s.at(h_stem);
+  p.tn2_w = s.at(h_tn2);
+  p.final_w = s.at(h_fin);
+  p.bn_scale = s.at(h_sc);
+  p.bn_shift = s.at(h_sh);
+  ps->key = param_key(m, kt.width);
+  return ps;
+}
+
+torch::Tensor stdf_forward(const KernelTable& kt, const PreparedStdf& ps, const torch::Tensor& feat_in,
+                           const torch::Tensor& order_in) {
+  const int64_t n = feat_in.size(0), C = ps.params.C;
+  TORCH_CHECK(feat_in.dim() == 2 && feat_in.size(1) == 5 && order_in.numel() == n,
+              "fused STDF: feat must be [n, 5] and order [n], got ", feat_in.sizes(), " and ",
+              order_in.sizes());
+  const torch::Tensor feat = feat_in.to(torch::kFloat32).contiguous();
+  const torch::Tensor order = order_in.to(torch::kInt64).contiguous();
+  torch::Tensor out = torch::empty({n, C}, torch::kFloat32);  // [n, C]
+  const double nd = double(n), Cd = double(C);
+  // As the reference counts: stem 4 -> C, tn_stem1, tn_stem2, t_stem, stem_final C -> C (k3).
+  flops::conv1d(1, nd, 4, Cd, 3, 1, false);
+  flops::conv1d(1, nd, 1, 1, 3, 1, false);
+  flops::conv1d(1, nd, 1, Cd, 3, 1, false);
+  flops::conv1d(1, nd, 1, 1, 3, 1, false);
+  flops::conv1d(1, nd, Cd, Cd, 3, 1, false);
+  flops::elementwise(nd * (2 * Cd + 2));  // four GELUs
+  flops::elementwise(nd * Cd, 5);         // s + b + s a + s c
+  flops::batch_norm(nd * Cd);
+  flops::elementwise(nd * Cd);            // the last GELU
+  at::parallel_for(0, n, 256, [&](int64_t b, int64_t e) {
+    kt.stdf(ps.params, order.data_ptr<int64_t>(), n, feat.data_ptr<float>(), out.data_ptr<float>(),
+            b, e);
+  });
   return out;
 }
 

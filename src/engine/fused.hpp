@@ -13,6 +13,7 @@
 #include "premamba/engine.hpp"
 #include "premamba/kernel_map.hpp"
 #include "premamba/mssm.hpp"
+#include "premamba/stdf.hpp"
 
 namespace premamba {
 class BlockImpl;
@@ -56,6 +57,17 @@ std::shared_ptr<PreparedMssm> prepare_mssm(const MultiScaleStateSpaceModelImpl& 
 /// `residual`), [n, C]. `seq` is the layout of the block's order row.
 torch::Tensor mssm_forward(const KernelTable& kt, const PreparedMssm& pm, const MssmSequences& seq,
                            const torch::Tensor& x, bool residual);
+
+/// STDF (B = 1): packed weights and the fused forward over feat [n, 5] in point order with the
+/// z-order serialisation `order` [n]; returns [n, C] in point order.
+struct PreparedStdf {
+  ParamKey key;
+  PackedStore store;
+  StdfParams params;
+};
+std::shared_ptr<PreparedStdf> prepare_stdf(const StdfEmbeddingImpl& m, const KernelTable& kt);
+torch::Tensor stdf_forward(const KernelTable& kt, const PreparedStdf& ps, const torch::Tensor& feat,
+                           const torch::Tensor& order);
 
 /// The whole Block in the engine: cpe (SubMConv3d, Linear, LayerNorm, residual), MS3M with
 /// norm1 and the residual, MLP with norm2 and the residual. Writes p.feat and p.sparse_feat.

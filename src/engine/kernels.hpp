@@ -67,6 +67,18 @@ struct MssmBuffers {
   float* BC = nullptr;  // [n, 2N] B | C of every step
 };
 
+/// Prepared STDF embedding (stdf.hpp), B = 1: Conv1d k3 pad 1 without bias everywhere.
+struct StdfParams {
+  int64_t C = 0, Cp = 0;               // output channels (16), padded
+  const float* stem_w = nullptr;       // [3, 4, Cp] taps x input (x, y, t, p) x output
+  const float* tn2_w = nullptr;        // [3, Cp]    tn_stem2 (1 -> C)
+  float tn1_w[3] = {0, 0, 0};          // tn_stem1 (1 -> 1)
+  float t_w[3] = {0, 0, 0};            // t_stem (1 -> 1)
+  const float* final_w = nullptr;      // [3, C, Cp] stem_final conv
+  const float* bn_scale = nullptr;     // [Cp] eval BatchNorm as scale and shift
+  const float* bn_shift = nullptr;     // [Cp]
+};
+
 /// Dense rows: out[i, :Np] = bias + in[i, :K] W (W [K, Np], Np % W == 0), for i < m.
 struct DenseArgs {
   const float* w;     // [K, Np]
@@ -106,6 +118,10 @@ struct KernelTable {
   void (*sparse_conv)(const float* in, int64_t cin, const int32_t* nbr, const float* w,
                       const float* bias, int64_t cout, int64_t coutp, float* out, int64_t i0,
                       int64_t i1);
+  /// STDF over positions [j0, j1) of the one sequence (feat [n, 5] point rows x, y, t, p, tn
+  /// read in serialised order `order`); writes out[order[j]] ([n, C]).
+  void (*stdf)(const StdfParams&, const int64_t* order, int64_t n, const float* feat, float* out,
+               int64_t j0, int64_t j1);
   /// Plain dense rows (tests, heads): out[i, :N] = bias + in[i] W, stride ldo.
   void (*dense)(const float* in, int64_t ldi, DenseArgs d, float* out, int64_t ldo, int64_t N,
                 int64_t i0, int64_t i1);

@@ -54,12 +54,22 @@ static inline V vexp(V x) {
   std::memcpy(&scale, &bits, sizeof scale);
   return p * scale;
 }
-static inline V vsigmoid(V x) {
-  return vset(1.f) / (vset(1.f) + vexp(-x));
+/// 1 / x to about 1 ulp: the hardware estimate (14 bits on AVX-512, 12 on AVX) refined by one
+/// Newton step (r (2 - x r): 23+ bits), a plain division elsewhere. The activations below divide
+/// once per element, and a vector division costs several FMAs' time.
+static inline V vrecip(V x) {
+#if PM_W == 16 && defined(__AVX512F__)
+  const V r = (V)_mm512_maskz_rcp14_ps(__mmask16(0xFFFF), (__m512)x);
+  return r * (vset(2.f) - x * r);
+#elif PM_W == 8 && defined(__AVX__)
+  const V r = (V)_mm256_rcp_ps((__m256)x);
+  return r * (vset(2.f) - x * r);
+#else
+  return vset(1.f) / x;
+#endif
 }
-static inline V vsilu(V x) {
-  return x / (vset(1.f) + vexp(-x));
-}
+static inline V vsigmoid(V x) { return vrecip(vset(1.f) + vexp(-x)); }
+static inline V vsilu(V x) { return x * vrecip(vset(1.f) + vexp(-x)); }
 /// log1p(v), v in [0, 1] (see selective_scan_cpu.cpp log1p_unit).
 static inline V vlog1p_unit(V v) {
   const V s = v / (vset(2.f) + v), s2 = s * s;
@@ -82,7 +92,7 @@ static inline V vsoftplus(V x) {
 /// erfc(a) for a >= 0: t exp(q(t) - a^2), t = 1 / (1 + a / 2), the Chebyshev-fitted erfc of
 /// Numerical Recipes (erfcc; fractional error < 1.2e-7 everywhere).
 static inline V verfc_pos(V a) {
-  const V t = vset(1.f) / (vset(1.f) + vset(0.5f) * a);
+  const V t = vrecip(vset(1.f) + vset(0.5f) * a);
   V p = vset(0.17087277f);
   p = p * t + vset(-0.82215223f);
   p = p * t + vset(1.48851587f);
@@ -169,17 +179,28 @@ static float* scratch(int slot, size_t floats) {
   return s.p[slot];
 }
 
-/// Row-wise LayerNorm over C (biased variance, eps 1e-5, as torch), out rows of stride ldo.
+/// Row-wise LayerNorm over C (biased variance, eps 1e-5, as torch). The sums run in 4 partial
+/// sums (element c to partial c % 4, added in order), so that the row is not one long chain of
+/// dependent additions.
+static inline float sum4(const float* v, int64_t n) {
+  float s[4] = {0.f, 0.f, 0.f, 0.f};
+  int64_t c = 0;
+  for (; c + 4 <= n; c += 4)
+    for (int q = 0; q < 4; ++q) s[q] += v[c + q];
+  for (; c < n; ++c) s[0] += v[c];
+  return (s[0] + s[1]) + (s[2] + s[3]);
+}
 static inline void layer_norm_row(const float* x, int64_t C, const float* g, const float* b,
                                   float* out) {
-  float mean = 0.f;
-  for (int64_t c = 0; c < C; ++c) mean += x[c];
-  mean /= float(C);
-  float var = 0.f;
-  for (int64_t c = 0; c < C; ++c) var += (x[c] - mean) * (x[c] - mean);
-  var /= float(C);
+  const float mean = sum4(x, C) / float(C);
+  float d[4] = {0.f, 0.f, 0.f, 0.f};
+  int64_t c = 0;
+  for (; c + 4 <= C; c += 4)
+    for (int q = 0; q < 4; ++q) d[q] += (x[c + q] - mean) * (x[c + q] - mean);
+  for (; c < C; ++c) d[0] += (x[c] - mean) * (x[c] - mean);
+  const float var = ((d[0] + d[1]) + (d[2] + d[3])) / float(C);
   const float rstd = 1.f / std::sqrt(var + 1e-5f);
-  for (int64_t c = 0; c < C; ++c) out[c] = (x[c] - mean) * rstd * g[c] + b[c];
+  for (c = 0; c < C; ++c) out[c] = (x[c] - mean) * rstd * g[c] + b[c];
 }
 
 static constexpr int64_t kTile = 64;  // rows per scratch tile inside a kernel call
@@ -467,6 +488,66 @@ static void sparse_conv(const float* in, int64_t cin, const int32_t* nbr, const 
   }
 }
 
+/// STDF (stdf.cpp): per position j of the serialised sequence,
+///   s = GELU(stem(xytp)), a = GELU(tn_stem1(tn + 1)), b = GELU(tn_stem2(tn + 1)),
+///   c = GELU(t_stem(t)), f = s + b + s a + s c, out = GELU(BN(stem_final(f))),
+/// every conv k3 with zero padding at the sequence ends; f is recomputed on the 1-row halo of
+/// the tile.
+static void stdf(const StdfParams& p, const int64_t* order, int64_t n, const float* feat,
+                 float* out, int64_t j0, int64_t j1) {
+  const int64_t Cp = p.Cp, C = p.C;
+  const int64_t lo = j0 - 1 < 0 ? 0 : j0 - 1, hi = j1 + 1 > n ? n : j1 + 1;
+  float* f = scratch(0, size_t((j1 - j0 + 2) * Cp));  // rows j0 - 1 .. j1, zero outside [0, n)
+  for (int64_t r = j0 - 1; r <= j1; ++r) {
+    float* fr = f + (r - (j0 - 1)) * Cp;
+    if (r < lo || r >= hi) {
+      zero_fill(fr, Cp);
+      continue;
+    }
+    float in[3][4], tn1[3], t[3];
+    for (int k = 0; k < 3; ++k) {
+      const int64_t q = r + k - 1;
+      const bool ok = q >= 0 && q < n;
+      const float* row = ok ? feat + order[q] * 5 : nullptr;
+      for (int c = 0; c < 4; ++c) in[k][c] = ok ? row[c] : 0.f;
+      tn1[k] = ok ? row[4] + 1.f : 0.f;
+      t[k] = ok ? row[2] : 0.f;
+    }
+    float a = 0.f, cs = 0.f;
+    for (int k = 0; k < 3; ++k) {
+      a += p.tn1_w[k] * tn1[k];
+      cs += p.t_w[k] * t[k];
+    }
+    float sc[2 * W] = {};
+    sc[0] = a;
+    sc[1] = cs;
+    vstore(sc, vgelu(vload(sc)));  // the two scalar GELUs, in the vector code
+    const V av = vset(sc[0]), cv = vset(sc[1]);
+    for (int64_t o = 0; o < Cp; o += W) {
+      V sv = V{}, bv = V{};
+      for (int k = 0; k < 3; ++k) {
+        for (int c = 0; c < 4; ++c) sv += vset(in[k][c]) * vload(p.stem_w + (k * 4 + c) * Cp + o);
+        bv += vset(tn1[k]) * vload(p.tn2_w + k * Cp + o);
+      }
+      sv = vgelu(sv);
+      bv = vgelu(bv);
+      vstore(fr + o, sv + bv + sv * av + sv * cv);
+    }
+  }
+  float* res = scratch(1, size_t(Cp));
+  for (int64_t j = j0; j < j1; ++j) {
+    const float* fr = f + (j - j0) * Cp;  // row j - 1 (f starts at row j0 - 1)
+    for (int64_t o = 0; o < Cp; o += W) {
+      V v = V{};
+      for (int k = 0; k < 3; ++k)
+        for (int64_t c = 0; c < C; ++c)
+          v += vset(fr[k * Cp + c]) * vload(p.final_w + (k * C + c) * Cp + o);
+      vstore(res + o, vgelu(v * vload(p.bn_scale + o) + vload(p.bn_shift + o)));
+    }
+    std::memcpy(out + order[j] * C, res, size_t(C) * sizeof(float));
+  }
+}
+
 static void dense(const float* in, int64_t ldi, DenseArgs d, float* out, int64_t ldo, int64_t N,
                   int64_t i0, int64_t i1) {
   float* o = scratch(0, size_t(kTile * d.Np));
@@ -499,4 +580,5 @@ static void math(int f, const float* x, float* y, int64_t n) {
 
 static constexpr KernelTable table = {PM_NAME,   W,           mssm_project, mssm_single,
                                       mssm_gate, mssm_scan,   mssm_output,  cpe_tail,
-                                      mlp,       sparse_conv, dense,        math};
+                                      mlp,       sparse_conv, stdf,         dense,
+                                      math};

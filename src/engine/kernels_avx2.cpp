@@ -1,5 +1,7 @@
 // The engine's kernels (kernels.inc) for avx2: 8 floats per vector. Compiled with -mavx2 -mfma
 // (CMakeLists.txt); run only where the CPU reports both (isa.cpp).
+#include <immintrin.h>
+
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>

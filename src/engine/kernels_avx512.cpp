@@ -1,5 +1,7 @@
 // The engine's kernels (kernels.inc) for avx512: 16 floats per vector. Compiled with
 // -mavx512f/dq/bw/vl (CMakeLists.txt); run only where the CPU reports them (isa.cpp).
+#include <immintrin.h>
+
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>

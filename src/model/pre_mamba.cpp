@@ -171,30 +171,38 @@ PointState SerializedPoolingImpl::forward(const PointState& p, OrderPermutation&
   // PRE_Mamba.py:309-414 with stride 2 (pooling depth 1): clusters are the points whose codes
   // agree above the lowest 3 bits.
   const torch::Tensor code = torch::bitwise_right_shift(p.serial.code, 3);  // [4, n]
-  torch::Tensor unique_codes, counts;
-  std::tie(unique_codes, cluster, counts) =
-      torch::_unique2(code[0], /*sorted=*/true, /*return_inverse=*/true,
-                      /*return_counts=*/true);
-  const int64_t m = unique_codes.size(0), n = code.size(1);
-  // Head of a cluster: its smallest point index (what the stable sort of the official code
-  // yields, see golden/README.md).
-  torch::Tensor head = torch::full({m}, n, torch::kInt64);  // [m]
+  const int64_t n = code.size(1);
+  // Clusters = runs of equal code[0] >> 3 along the stage's z order (serial.order[0] sorts
+  // code[0]), numbered in ascending code: torch.unique(sorted=True)'s inverse. The head of a
+  // cluster is its smallest point index (what the stable sort of the official code yields, see
+  // golden/README.md).
+  cluster = torch::empty({n}, torch::kInt64);  // [n]
+  std::vector<int64_t> head_v, count_v;
   {
-    const int64_t* pc = cluster.data_ptr<int64_t>();
-    int64_t* ph = head.data_ptr<int64_t>();
-    for (int64_t i = n - 1; i >= 0; --i) ph[pc[i]] = i;  // smallest index wins
+    const int64_t* c0 = code.data_ptr<int64_t>();  // row 0
+    const torch::Tensor ord = p.serial.order[0].contiguous();
+    const int64_t* po = ord.data_ptr<int64_t>();
+    int64_t* pc = cluster.data_ptr<int64_t>();
+    for (int64_t j = 0; j < n; ++j) {
+      const int64_t i = po[j];
+      if (j == 0 || c0[i] != c0[po[j - 1]]) {
+        head_v.push_back(i);
+        count_v.push_back(0);
+      }
+      pc[i] = int64_t(head_v.size()) - 1;
+      head_v.back() = std::min(head_v.back(), i);
+      ++count_v.back();
+    }
   }
+  const int64_t m = int64_t(head_v.size());
+  const torch::Tensor head = torch::tensor(head_v, torch::kInt64);                // [m]
+  const torch::Tensor counts = torch::tensor(count_v, torch::kInt64);             // [m]
   PointState q;
   torch::Tensor new_code = code.index_select(1, head);  // [4, m]
   const std::vector<int64_t> pr = perm.draw();
   const torch::Tensor prt = torch::tensor(pr, torch::kInt64);
-  q.serial.code = new_code.index_select(0, prt);
-  q.serial.order = std::get<1>(
-      torch::sort(q.serial.code, c10::optional<bool>(true), /*dim=*/1, /*descending=*/false));
-  q.serial.inverse = torch::empty_like(q.serial.order);
-  q.serial.inverse.scatter_(
-      1, q.serial.order,
-      torch::arange(m, torch::kInt64).expand({q.serial.order.size(0), m}).contiguous());
+  q.serial.code = new_code.index_select(0, prt).contiguous();
+  sort_code_rows(q.serial.code, q.serial.order, q.serial.inverse);
   q.serial.depth = p.serial.depth - 1;
   // Features: max over cluster members of proj(feat) (bias before the max), then BN and GELU.
   const torch::Tensor projected = counted::linear(proj, p.feat);                  // [n, out]

@@ -1,5 +1,6 @@
 #include "premamba/stdf.hpp"
 
+#include "engine/fused.hpp"
 #include "model/counted.hpp"
 
 namespace premamba {
@@ -48,6 +49,14 @@ torch::Tensor StdfEmbeddingImpl::forward(const torch::Tensor& feat, const torch:
                                          const torch::Tensor& offset) {
   namespace F = torch::nn::functional;
   TORCH_CHECK(feat.dim() == 2 && feat.size(1) == 5, "STDF expects feat [n, 5], got ", feat.sizes());
+  if (offset.size(0) == 1 && fast_path_applies(*this, feat)) {
+    // One sample (the test protocol's case): the fused engine. Batches keep the reference, whose
+    // zero padding between samples is part of the official semantics (golden/README.md).
+    const engine::KernelTable& kt = engine::kernels();
+    if (!fast_ || !(fast_->key == engine::param_key(*this, kt.width)))
+      fast_ = engine::prepare_stdf(*this, kt);
+    return engine::stdf_forward(kt, *fast_, feat, order);
+  }
   // Sequences [B, 5, L]: channels x, y, t_norm, p, tn.
   auto [seq, pos] = pad_sequences(feat, order, offset);
   const torch::Tensor xytp = seq.slice(1, 0, 4);  // [B, 4, L]

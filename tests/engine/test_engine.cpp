@@ -355,3 +355,40 @@ TEST(Engine, WholeNetworkFastEqualsReferenceOnGoldenInputs) {
 }
 
 }  // namespace
+
+namespace {
+
+TEST(Engine, FusedStdfMatchesTheModule) {
+  EngineGuard guard;
+  for (int64_t n : {1, 2, 3, 17, 500}) {
+    SCOPED_TRACE("n=" + std::to_string(n));
+    StdfEmbedding stdf(16);
+    randomise(*stdf, uint64_t(n));
+    {  // non-trivial running statistics
+      torch::NoGradGuard g;
+      auto& bn = *stdf->stem_final->ptr(1)->as<torch::nn::BatchNorm1dImpl>();
+      bn.running_mean.copy_(torch::randn({16}) * 0.1);
+      bn.running_var.copy_(torch::rand({16}) + 0.5);
+    }
+    stdf->eval();
+    torch::NoGradGuard no_grad;
+    torch::Tensor feat = torch::rand({n, 5});
+    feat.select(1, 0).mul_(346).floor_();
+    feat.select(1, 1).mul_(260).floor_();
+    feat.select(1, 3).copy_(torch::randint(0, 2, {n}) * 2 - 1);
+    feat.select(1, 4).copy_(torch::randint(0, 5, {n}));
+    const torch::Tensor order = torch::randperm(n, torch::kInt64);
+    const torch::Tensor offset = torch::full({1}, n, torch::kInt64);
+    set_inference_engine(InferenceEngine::reference);
+    const torch::Tensor want = stdf->forward(feat, order, offset);
+    for (const auto* kt : tables()) {
+      SCOPED_TRACE(kt->name);
+      const auto ps = engine::prepare_stdf(*stdf, *kt);
+      EXPECT_TRUE(close_to_scale(engine::stdf_forward(*kt, *ps, feat, order), want));
+    }
+    set_inference_engine(InferenceEngine::fast);
+    EXPECT_TRUE(close_to_scale(stdf->forward(feat, order, offset), want));
+  }
+}
+
+}  // namespace
