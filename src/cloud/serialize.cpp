@@ -44,31 +44,26 @@ uint64_t z_order_key(uint64_t x, uint64_t y, uint64_t t, int depth) {
 }
 
 uint64_t hilbert_key(uint64_t x, uint64_t y, uint64_t t, int depth) {
-  // g[d][j]: bit (depth-1-j) of coordinate d, MSB first.
-  uint8_t g[3][16];
-  const uint64_t c[3] = {x, y, t};
-  for (int d = 0; d < 3; ++d)
-    for (int j = 0; j < depth; ++j) g[d][j] = uint8_t((c[d] >> (depth - 1 - j)) & 1);
-  // Skilling's inverse undo: for each bit plane (MSB first) and dimension, invert the lower bits
-  // of x where the bit is set, else exchange the lower bits of x and of this dimension.
-  for (int j = 0; j < depth; ++j)
+  // Skilling's inverse undo on whole words: for each bit plane q (MSB first) and dimension d,
+  // invert the lower bits of x where bit q of d is set, else exchange the lower bits of x and
+  // of d where they differ.
+  uint64_t X[3] = {x, y, t};
+  for (int j = depth - 1; j > 0; --j) {
+    const uint64_t q = uint64_t(1) << j, lower = q - 1;
     for (int d = 0; d < 3; ++d) {
-      const uint8_t m = g[d][j];
-      for (int k = j + 1; k < depth; ++k) g[0][k] ^= m;
-      for (int k = j + 1; k < depth; ++k) {
-        const uint8_t f = uint8_t((m ^ 1) & (g[0][k] ^ g[d][k]));  // m is 0 or 1
-        g[d][k] ^= f;
-        g[0][k] ^= f;
+      if (X[d] & q) {
+        X[0] ^= lower;
+      } else {
+        const uint64_t f = (X[0] ^ X[d]) & lower;
+        X[0] ^= f;
+        X[d] ^= f;
       }
     }
-  // Interleave MSB first (x, y, t per plane), Gray -> binary by a running XOR, read MSB first.
-  uint64_t key = 0;
-  uint8_t run = 0;
-  for (int j = 0; j < depth; ++j)
-    for (int d = 0; d < 3; ++d) {
-      run ^= g[d][j];
-      key = (key << 1) | run;
-    }
+  }
+  // Interleave MSB first (x, y, t per plane: the z-order layout), then Gray -> binary: every
+  // bit becomes the XOR of itself and all bits above it.
+  uint64_t key = z_order_key(X[0], X[1], X[2], depth);
+  for (int s = 1; s < 64; s <<= 1) key ^= key >> s;
   return key;
 }
 
