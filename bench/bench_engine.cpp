@@ -3,8 +3,8 @@
 //   build/bench/premamba_bench --benchmark_filter='Sgemm|Network'
 // BM_Sgemm/T: a 1024^3 float32 product through LibTorch (OpenBLAS) on T threads: the peak the
 // roofline table compares with. BM_NetworkFast/T and BM_NetworkReference/T: predict_sample (the
-// official test protocol, both fragments) with the shipped model on a toy-scene sample of about
-// 25 K events (5 windows of 100 ms, 346x260), on T threads. Counters: events/s, network points/s
+// official test protocol, all fragments) with the shipped model on a toy-scene sample of about
+// 27 K events (5 windows of 40 ms, 346x260), on T threads. Counters: events/s, network points/s
 // and GFLOP/s of the FLOPs each engine counts (the fast engine counts only the rows it
 // computes, the reference counts its padded sequences too; `unpadded_GFLOP/s` divides the
 // fast engine's count by the reference's time, for a like-for-like ratio).
@@ -40,16 +40,14 @@ void BM_Sgemm(benchmark::State& state) {
 }
 BENCHMARK(BM_Sgemm)->Arg(1)->Arg(2)->UseRealTime()->Unit(benchmark::kMillisecond);
 
-/// The sample of the last of 5 windows of a toy scene dense enough for ~25 K events.
+/// The sample of the last of 5 windows of 40 ms of the toy scene (346x260, its default density):
+/// about 27 K events, the size of the "one 25 K-event sample".
 const Sample& bench_sample() {
   static const Sample s = [] {
     ToySceneOptions o;
-    o.duration_us = 500000;
-    o.blocks = 24;
-    o.rain_drops_per_s = 1500;
-    o.noise_hz_per_pixel = 0.2;
+    o.duration_us = 200000;
     o.seed = 7;
-    const auto windows = split_windows(toy_rain_scene(o), 100000);
+    const auto windows = split_windows(toy_rain_scene(o), 40000);
     std::vector<const Window*> ws;
     for (auto it = windows.rbegin(); it != windows.rend() && ws.size() < 5; ++it)
       ws.push_back(&*it);

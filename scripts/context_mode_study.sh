@@ -18,8 +18,8 @@ RAIN=${RAIN:-10,50,150}
 MODELS=${MODELS:-models/premamba_sim.pth ../shared/weights/premamba_synthetic_official.pth}
 MODES=${MODES:-sliding chunked}
 for s in $SCENES; do
-  [ -d "$D/$s/recordings" ] || "$B" --threads "$T" simulate --out "$D/$s" --size 346x260 \
-    --scene "$s" --rain "$RAIN" --duration 3.2 --recordings raw --seed 11 -q
+  [ -f "$D/$s/recordings/$(echo "$RAIN" | cut -d, -f1)mm.npz" ] || "$B" --threads "$T" simulate --out "$D/$s" --size 346x260 \
+    --scene "$s" --rain "$RAIN" --duration 3.2 --recordings npz --seed 11 -q
 done
 echo "| model | scene | mm/h | mode | SR | NR | DA | wall s | events/s |"
 echo "|---|---|---|---|---|---|---|---|---|"
@@ -27,7 +27,7 @@ for m in $MODELS; do
   for s in $SCENES; do
     IFS=, read -ra rs <<<"$RAIN"
     for r in "${rs[@]}"; do
-      in="$D/$s/recordings/${r}mm.raw"
+      in="$D/$s/recordings/${r}mm.npz"
       for mode in $MODES; do
         log="$D/${s}_${r}_${mode}_$(basename "$m" .pth).log"
         start=$(date +%s.%N)

@@ -8,6 +8,7 @@
 
 int main(int argc, char** argv) {
   using namespace premamba::cli;
+  premamba::configure_allocator();
   CLI::App app{"premamba: rain and snow removal for event-camera streams (PRE-Mamba in C++)"};
   app.require_subcommand(1);
   int threads = 0;

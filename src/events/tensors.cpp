@@ -1,6 +1,9 @@
 #include "premamba/tensors.hpp"
 
 #include <cstdlib>
+#if defined(__GLIBC__)
+#include <malloc.h>
+#endif
 #include <thread>
 
 namespace premamba {
@@ -27,6 +30,13 @@ SampleTensors to_tensors(const Sample& s) {
   }
   out.offset = torch::full({1}, n, torch::kInt64);
   return out;
+}
+
+void configure_allocator() {
+#if defined(__GLIBC__)
+  mallopt(M_MMAP_THRESHOLD, 1 << 30);
+  mallopt(M_TRIM_THRESHOLD, 1 << 30);
+#endif
 }
 
 int configure_threads(int requested) {
