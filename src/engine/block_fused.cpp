@@ -185,10 +185,11 @@ std::shared_ptr<PreparedStdf> prepare_stdf(const StdfEmbeddingImpl& m, const Ker
   const torch::Tensor mean = host(bn.running_mean), var = host(bn.running_var),
                       gamma = host(bn.weight), beta = host(bn.bias);
   for (int64_t o = 0; o < C; ++o) {
-    const double scale =
-        double(gamma.data_ptr<float>()[o]) / std::sqrt(double(var.data_ptr<float>()[o]) + bn.options.eps());
+    const double scale = double(gamma.data_ptr<float>()[o]) /
+                         std::sqrt(double(var.data_ptr<float>()[o]) + bn.options.eps());
     s.at(h_sc)[o] = float(scale);
-    s.at(h_sh)[o] = float(double(beta.data_ptr<float>()[o]) - double(mean.data_ptr<float>()[o]) * scale);
+    s.at(h_sh)[o] =
+        float(double(beta.data_ptr<float>()[o]) - double(mean.data_ptr<float>()[o]) * scale);
   }
   p.stem_w = s.at(h_stem);
   p.tn2_w = s.at(h_tn2);
@@ -199,8 +200,8 @@ std::shared_ptr<PreparedStdf> prepare_stdf(const StdfEmbeddingImpl& m, const Ker
   return ps;
 }
 
-torch::Tensor stdf_forward(const KernelTable& kt, const PreparedStdf& ps, const torch::Tensor& feat_in,
-                           const torch::Tensor& order_in) {
+torch::Tensor stdf_forward(const KernelTable& kt, const PreparedStdf& ps,
+                           const torch::Tensor& feat_in, const torch::Tensor& order_in) {
   const int64_t n = feat_in.size(0), C = ps.params.C;
   TORCH_CHECK(feat_in.dim() == 2 && feat_in.size(1) == 5 && order_in.numel() == n,
               "fused STDF: feat must be [n, 5] and order [n], got ", feat_in.sizes(), " and ",
@@ -218,7 +219,7 @@ torch::Tensor stdf_forward(const KernelTable& kt, const PreparedStdf& ps, const 
   flops::elementwise(nd * (2 * Cd + 2));  // four GELUs
   flops::elementwise(nd * Cd, 5);         // s + b + s a + s c
   flops::batch_norm(nd * Cd);
-  flops::elementwise(nd * Cd);            // the last GELU
+  flops::elementwise(nd * Cd);  // the last GELU
   at::parallel_for(0, n, 256, [&](int64_t b, int64_t e) {
     kt.stdf(ps.params, order.data_ptr<int64_t>(), n, feat.data_ptr<float>(), out.data_ptr<float>(),
             b, e);

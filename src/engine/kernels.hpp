@@ -69,14 +69,14 @@ struct MssmBuffers {
 
 /// Prepared STDF embedding (stdf.hpp), B = 1: Conv1d k3 pad 1 without bias everywhere.
 struct StdfParams {
-  int64_t C = 0, Cp = 0;               // output channels (16), padded
-  const float* stem_w = nullptr;       // [3, 4, Cp] taps x input (x, y, t, p) x output
-  const float* tn2_w = nullptr;        // [3, Cp]    tn_stem2 (1 -> C)
-  float tn1_w[3] = {0, 0, 0};          // tn_stem1 (1 -> 1)
-  float t_w[3] = {0, 0, 0};            // t_stem (1 -> 1)
-  const float* final_w = nullptr;      // [3, C, Cp] stem_final conv
-  const float* bn_scale = nullptr;     // [Cp] eval BatchNorm as scale and shift
-  const float* bn_shift = nullptr;     // [Cp]
+  int64_t C = 0, Cp = 0;            // output channels (16), padded
+  const float* stem_w = nullptr;    // [3, 4, Cp] taps x input (x, y, t, p) x output
+  const float* tn2_w = nullptr;     // [3, Cp]    tn_stem2 (1 -> C)
+  float tn1_w[3] = {0, 0, 0};       // tn_stem1 (1 -> 1)
+  float t_w[3] = {0, 0, 0};         // t_stem (1 -> 1)
+  const float* final_w = nullptr;   // [3, C, Cp] stem_final conv
+  const float* bn_scale = nullptr;  // [Cp] eval BatchNorm as scale and shift
+  const float* bn_shift = nullptr;  // [Cp]
 };
 
 /// Dense rows: out[i, :Np] = bias + in[i, :K] W (W [K, Np], Np % W == 0), for i < m.

@@ -68,8 +68,12 @@ static inline V vrecip(V x) {
   return vset(1.f) / x;
 #endif
 }
-static inline V vsigmoid(V x) { return vrecip(vset(1.f) + vexp(-x)); }
-static inline V vsilu(V x) { return x * vrecip(vset(1.f) + vexp(-x)); }
+static inline V vsigmoid(V x) {
+  return vrecip(vset(1.f) + vexp(-x));
+}
+static inline V vsilu(V x) {
+  return x * vrecip(vset(1.f) + vexp(-x));
+}
 /// log1p(v), v in [0, 1] (see selective_scan_cpu.cpp log1p_unit).
 static inline V vlog1p_unit(V v) {
   const V s = v / (vset(2.f) + v), s2 = s * s;
@@ -578,7 +582,6 @@ static void math(int f, const float* x, float* y, int64_t n) {
   }
 }
 
-static constexpr KernelTable table = {PM_NAME,   W,           mssm_project, mssm_single,
-                                      mssm_gate, mssm_scan,   mssm_output,  cpe_tail,
-                                      mlp,       sparse_conv, stdf,         dense,
-                                      math};
+static constexpr KernelTable table = {
+    PM_NAME,  W,   mssm_project, mssm_single, mssm_gate, mssm_scan, mssm_output,
+    cpe_tail, mlp, sparse_conv,  stdf,        dense,     math};

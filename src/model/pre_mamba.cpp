@@ -195,8 +195,8 @@ PointState SerializedPoolingImpl::forward(const PointState& p, OrderPermutation&
     }
   }
   const int64_t m = int64_t(head_v.size());
-  const torch::Tensor head = torch::tensor(head_v, torch::kInt64);                // [m]
-  const torch::Tensor counts = torch::tensor(count_v, torch::kInt64);             // [m]
+  const torch::Tensor head = torch::tensor(head_v, torch::kInt64);     // [m]
+  const torch::Tensor counts = torch::tensor(count_v, torch::kInt64);  // [m]
   PointState q;
   torch::Tensor new_code = code.index_select(1, head);  // [4, m]
   const std::vector<int64_t> pr = perm.draw();
