@@ -14,24 +14,42 @@
 using namespace premamba;
 using namespace premamba::testing;
 
-TEST(ProtocolGolden, FragmentsProbSumAndPredictions) {
-  PreMamba model = official_model();
-  for (const auto& c : golden_cases()) {
-    SCOPED_TRACE(c);
-    const auto in = golden_arrays(c, "input");
-    const auto t = golden_arrays(c, "test");
-    const nlohmann::json meta =
-        nlohmann::json::parse(std::ifstream(golden_dir() + "/" + c + "_meta.json"));
-    const torch::Tensor coord = official_coord(in);
-    const torch::Tensor pre = t.at("presample_event_id").to(torch::kInt64);
-    const int64_t nf = t.at("n_fragments").item<int64_t>();
-    // Pre-sampled blocks per sample (one block for B = 1).
-    std::vector<int64_t> block_end = {pre.size(0)};
-    std::vector<int64_t> frag_sample(size_t(nf), 0);
+namespace {
+/// One golden case's test-protocol files: inputs, test arrays, meta, the official coordinates,
+/// and where each sample's pre-sampled block and fragments are (one block for B = 1).
+struct ProtocolCase {
+  std::map<std::string, torch::Tensor> in, t;
+  nlohmann::json meta;
+  torch::Tensor coord, pre;  // [n, 3] float64; [m] pre-sampled event rows
+  int64_t nf = 0;            // fragments
+  std::vector<int64_t> block_end, frag_sample;
+  explicit ProtocolCase(const std::string& c)
+      : in(golden_arrays(c, "input")),
+        t(golden_arrays(c, "test")),
+        meta(nlohmann::json::parse(std::ifstream(golden_dir() + "/" + c + "_meta.json"))),
+        coord(official_coord(in)),
+        pre(t.at("presample_event_id").to(torch::kInt64)),
+        nf(t.at("n_fragments").item<int64_t>()),
+        block_end({pre.size(0)}),
+        frag_sample(size_t(nf), 0) {
     if (meta["test"].contains("presample_offset")) {
       block_end = meta["test"]["presample_offset"].get<std::vector<int64_t>>();
       frag_sample = meta["test"]["fragment_sample"].get<std::vector<int64_t>>();
     }
+  }
+};
+}  // namespace
+
+TEST(ProtocolGolden, FragmentsProbSumAndPredictions) {
+  PreMamba model = official_model();
+  for (const auto& c : golden_cases()) {
+    SCOPED_TRACE(c);
+    const ProtocolCase pc(c);
+    const auto &in = pc.in, &t = pc.t;
+    const nlohmann::json& meta = pc.meta;
+    const torch::Tensor &coord = pc.coord, &pre = pc.pre;
+    const int64_t nf = pc.nf;
+    const std::vector<int64_t>&block_end = pc.block_end, &frag_sample = pc.frag_sample;
     torch::Tensor prob_sum = torch::zeros({pre.size(0), 2});
     for (int64_t i = 0; i < nf; ++i) {
       const std::string f = "frag" + std::to_string(i);
@@ -74,23 +92,18 @@ TEST(ProtocolGolden, PredictSampleEndToEnd) {
   ASSERT_FALSE(cases.empty());
   for (const auto& c : cases) {
     SCOPED_TRACE(c);
-    const auto in = golden_arrays(c, "input");
-    const auto t = golden_arrays(c, "test");
-    const nlohmann::json meta =
-        nlohmann::json::parse(std::ifstream(golden_dir() + "/" + c + "_meta.json"));
-    const torch::Tensor coord = official_coord(in);
-    const torch::Tensor pre_all = t.at("presample_event_id").to(torch::kInt64);
+    const ProtocolCase pc(c);
+    const auto &in = pc.in, &t = pc.t;
+    const torch::Tensor &coord = pc.coord, &pre_all = pc.pre;
     const torch::Tensor inverse_all = t.at("inverse").to(torch::kInt64);
     const torch::Tensor pred_all = t.at("pred_event").to(torch::kInt8);
     const torch::Tensor prob_all = t.at("prob_sum");
-    const int64_t nf = t.at("n_fragments").item<int64_t>();
+    const int64_t nf = pc.nf;
     const int64_t n_events = coord.size(0);
     // Per sample: its event rows, pre-sampled block and fragments.
-    std::vector<int64_t> event_end = {n_events}, block_end = {pre_all.size(0)};
-    std::vector<int64_t> frag_sample(size_t(nf), 0);
-    if (meta["test"].contains("presample_offset")) {
-      block_end = meta["test"]["presample_offset"].get<std::vector<int64_t>>();
-      frag_sample = meta["test"]["fragment_sample"].get<std::vector<int64_t>>();
+    const std::vector<int64_t>&block_end = pc.block_end, &frag_sample = pc.frag_sample;
+    std::vector<int64_t> event_end = {n_events};
+    if (in.count("sample_offset")) {
       const torch::Tensor so = in.at("sample_offset").to(torch::kInt64);
       event_end.assign(so.data_ptr<int64_t>(), so.data_ptr<int64_t>() + so.size(0));
     }
