@@ -251,8 +251,24 @@ static void mssm_single(const MssmParams& p, const MssmLayout& l, MssmBuffers& b
   // a = SiLU(adapt_up(lx)) at ranks [r0 - H, r1 + H): even / odd outputs of each group.
   const int64_t TA = T + 2 * H;
   float* a = scratch(1, size_t(2 * TA * Dp));  // [2, TA, Dp]
+  // The window's rows sit far apart in P (one every few serialised positions): fetch the rows a
+  // few ranks ahead, or the loads of each new rank stall on memory (most of this kernel's time
+  // without it, by perf).
+  constexpr int64_t kAhead = 8;
+  const auto prefetch_rank = [&](int64_t q) {
+    if (q < 0 || q >= cnt) return;
+    const float* base = buf.P + pos[q] * ld;
+    for (int64_t c = 0; c < Dp; c += 16) {
+      __builtin_prefetch(base + c);
+      __builtin_prefetch(base + 2 * Dp + c);
+      __builtin_prefetch(buf.SF + pos[q] * Dp + c, 1);
+      __builtin_prefetch(buf.LF + pos[q] * Dp + c, 1);
+    }
+  };
+  for (int64_t q = r0 - H; q < r0 - H + kAhead; ++q) prefetch_rank(q + H);
   for (int64_t i = 0; i < TA; ++i) {
     const int64_t q = r0 - H + i;
+    prefetch_rank(q + H + kAhead);
     float* ae = a + i * Dp;
     float* ao = a + (TA + i) * Dp;
     if (q < 0 || q >= l.BT_L) {  // the down convolution's own zero padding
