@@ -175,3 +175,33 @@ TEST(Derain, BothModesOnTheGoldenRecordings) {
     }
   }
 }
+
+// `--engine reference` (the LibTorch modules) and the default fast engine label a recording the
+// same way (the same seed draws the same choices; the two differ by float rounding only, far
+// from the 0.5 threshold on almost every event), and an unknown engine is refused.
+TEST(Derain, EnginesAgreeThroughTheCli) {
+  TempDir dir;
+  write_events(dir.file("in.raw"), scene(200000, 3));
+  const std::string base = "--threads 2 ";
+  const std::string args = " derain -q " + dir.file("in.raw") + " ";
+  const std::string tail = " --emit all --mode chunked --seed 4 --probabilities ";
+  ASSERT_EQ(
+      run_cli(base + "--engine reference" + args + dir.file("r.npz") + tail + dir.file("r.npy"))
+          .code,
+      0);
+  ASSERT_EQ(run_cli(base + args + dir.file("f.npz") + tail + dir.file("f.npy")).code, 0);
+  const EventBuffer r = read_events(dir.file("r.npy")), f = read_events(dir.file("f.npy"));
+  ASSERT_EQ(r.size(), f.size());
+  ASSERT_GT(r.size(), 1000u);
+  size_t flips = 0;
+  float worst = 0;
+  for (size_t i = 0; i < r.size(); ++i) {
+    worst = std::max(worst, std::abs(r.prob[i] - f.prob[i]));
+    flips += (r.prob[i] > 0.5f) != (f.prob[i] > 0.5f);
+  }
+  EXPECT_LT(worst, 1e-4f);
+  EXPECT_LE(flips, r.size() / 10000);
+  const CmdResult bad = run_cli(base + "--engine turbo" + args + dir.file("x.npz"));
+  EXPECT_NE(bad.code, 0);
+  EXPECT_FALSE(std::filesystem::exists(dir.file("x.npz")));
+}
