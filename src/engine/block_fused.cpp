@@ -11,21 +11,6 @@
 
 namespace premamba::engine {
 
-struct PreparedBlock {
-  ParamKey key;
-  PackedStore store;
-  int64_t C = 0, Cp = 0, H = 0, Hp = 0;
-  const float* conv_w = nullptr;  // [27, C, Cp] SubMConv3d taps (KRSC -> tap-major, Cout last)
-  const float* conv_b = nullptr;  // [Cp]
-  DenseArgs cpe_lin{}, fc1{}, fc2{};
-  const float *cpe_ln_w = nullptr, *cpe_ln_b = nullptr, *norm2_w = nullptr, *norm2_b = nullptr;
-  std::shared_ptr<PreparedMssm> mssm;  // with norm1 folded in
-};
-
-const ParamKey& prepared_key(const PreparedBlock& pb) {
-  return pb.key;
-}
-
 namespace {
 
 torch::Tensor host(const torch::Tensor& t) {
@@ -95,7 +80,6 @@ std::shared_ptr<PreparedBlock> prepare_block(const BlockImpl& b, const KernelTab
   pb->norm2_w = s.at(h_n2w);
   pb->norm2_b = s.at(h_n2b);
   pb->mssm = prepare_mssm(*b.attn->mamba, &only_norm(b.norm1), kt);
-  pb->key = param_key(b, W);
   return pb;
 }
 
@@ -196,7 +180,6 @@ std::shared_ptr<PreparedStdf> prepare_stdf(const StdfEmbeddingImpl& m, const Ker
   p.final_w = s.at(h_fin);
   p.bn_scale = s.at(h_sc);
   p.bn_shift = s.at(h_sh);
-  ps->key = param_key(m, kt.width);
   return ps;
 }
 

@@ -69,12 +69,34 @@ std::shared_ptr<PreparedStdf> prepare_stdf(const StdfEmbeddingImpl& m, const Ker
 torch::Tensor stdf_forward(const KernelTable& kt, const PreparedStdf& ps, const torch::Tensor& feat,
                            const torch::Tensor& order);
 
+/// The packed weights of module `m` for `kt`, kept in `slot`: packed again by `make()` when the
+/// slot is empty or any parameter of `m` changed since (the key is computed once per call).
+/// What every module's fast path goes through.
+template <class Prepared, class Make>
+const Prepared& prepared_for(std::shared_ptr<Prepared>& slot, const torch::nn::Module& m,
+                             const KernelTable& kt, Make make) {
+  ParamKey key = param_key(m, kt.width);
+  if (!slot || !(slot->key == key)) {
+    slot = make();
+    slot->key = std::move(key);
+  }
+  return *slot;
+}
+
 /// The whole Block in the engine: cpe (SubMConv3d, Linear, LayerNorm, residual), MS3M with
 /// norm1 and the residual, MLP with norm2 and the residual. Writes p.feat and p.sparse_feat.
 /// `kmap` is the stage's kernel map and `seq` the block's layout.
-struct PreparedBlock;
+struct PreparedBlock {
+  ParamKey key;
+  PackedStore store;
+  int64_t C = 0, Cp = 0, H = 0, Hp = 0;
+  const float* conv_w = nullptr;  // [27, C, Cp] SubMConv3d taps (KRSC -> tap-major, Cout last)
+  const float* conv_b = nullptr;  // [Cp]
+  DenseArgs cpe_lin{}, fc1{}, fc2{};
+  const float *cpe_ln_w = nullptr, *cpe_ln_b = nullptr, *norm2_w = nullptr, *norm2_b = nullptr;
+  std::shared_ptr<PreparedMssm> mssm;  // with norm1 folded in
+};
 std::shared_ptr<PreparedBlock> prepare_block(const BlockImpl& b, const KernelTable& kt);
-const ParamKey& prepared_key(const PreparedBlock& pb);
 /// Returns the block's output [n, C] for features `feat` and sparse-conv input `sparse_feat`.
 torch::Tensor block_forward(const KernelTable& kt, const PreparedBlock& pb,
                             const torch::Tensor& feat, const torch::Tensor& sparse_feat,

@@ -302,11 +302,9 @@ torch::Tensor MultiScaleStateSpaceModelBlockImpl::forward(const torch::Tensor& f
   const int64_t C = channels;
   if (fast_path_applies(*this, feat)) {
     const engine::KernelTable& kt = engine::kernels();
-    if (!fast_ || !(fast_->key == engine::param_key(*this, kt.width))) {
-      fast_ = engine::prepare_mssm(*mamba, nullptr, kt);
-      fast_->key = engine::param_key(*this, kt.width);
-    }
-    return engine::mssm_forward(kt, *fast_, seq, feat, /*residual=*/false);
+    const auto& pm = engine::prepared_for(
+        fast_, *this, kt, [&] { return engine::prepare_mssm(*mamba, nullptr, kt); });
+    return engine::mssm_forward(kt, pm, seq, feat, /*residual=*/false);
   }
   // PRE_Mamba.py:186-200: multi rows feat[sp_inds] and single rows feat[sp_inds[sptn_inds]],
   // scattered into zero-padded sequences.

@@ -103,12 +103,12 @@ void BlockImpl::forward(PointState& p) {
   if (fast_path_applies(*this, p.feat)) {
     // The fused block (src/engine/block_fused.cpp): the same result, on the real rows only.
     const engine::KernelTable& kt = engine::kernels();
-    if (!fast_ || !(engine::prepared_key(*fast_) == engine::param_key(*this, kt.width)))
-      fast_ = engine::prepare_block(*this, kt);
+    const auto& pb =
+        engine::prepared_for(fast_, *this, kt, [&] { return engine::prepare_block(*this, kt); });
     const int64_t k = order_index % p.serial.order.size(0);
     const MssmSequences& seq = p.mssm_layout(k, attn->gather_num);
     StageTimer timer(&StageProfile::block);
-    p.feat = engine::block_forward(kt, *fast_, p.feat, p.sparse_feat, *p.kmap, seq);
+    p.feat = engine::block_forward(kt, pb, p.feat, p.sparse_feat, *p.kmap, seq);
     p.sparse_feat = p.feat;
     return;
   }

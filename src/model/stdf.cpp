@@ -53,9 +53,9 @@ torch::Tensor StdfEmbeddingImpl::forward(const torch::Tensor& feat, const torch:
     // One sample (the test protocol's case): the fused engine. Batches keep the reference, whose
     // zero padding between samples is part of the official semantics (golden/README.md).
     const engine::KernelTable& kt = engine::kernels();
-    if (!fast_ || !(fast_->key == engine::param_key(*this, kt.width)))
-      fast_ = engine::prepare_stdf(*this, kt);
-    return engine::stdf_forward(kt, *fast_, feat, order);
+    const auto& ps =
+        engine::prepared_for(fast_, *this, kt, [&] { return engine::prepare_stdf(*this, kt); });
+    return engine::stdf_forward(kt, ps, feat, order);
   }
   // Sequences [B, 5, L]: channels x, y, t_norm, p, tn.
   auto [seq, pos] = pad_sequences(feat, order, offset);

@@ -59,7 +59,9 @@ TEST(Engine, TablesIncludeGenericAndTheDefaultIsTheWidest) {
   const auto t = tables();
   ASSERT_GE(t.size(), 1u);
   EXPECT_STREQ(t.back()->name, "generic");
-  if (!std::getenv("PREMAMBA_SIMD")) EXPECT_EQ(&engine::kernels(), t.front());
+  if (!std::getenv("PREMAMBA_SIMD")) {
+    EXPECT_EQ(&engine::kernels(), t.front());
+  }
   EXPECT_EQ(simd_level(), engine::kernels().name);
   EXPECT_EQ(parse_inference_engine("reference"), InferenceEngine::reference);
   EXPECT_THROW(parse_inference_engine("turbo"), std::invalid_argument);
