@@ -86,6 +86,37 @@ struct DenseArgs {
   int64_t K, Np;
 };
 
+/// One channel of the selective scan's backward over one sequence (training:
+/// ops/selective_scan_bwd_cpu.cpp drives it, selective_scan_bwd_ref is the definition). The N
+/// states are the vector lanes, padded to Np (a multiple of W) with zeros in A, B and C, which
+/// keeps a padded state, its adjoint and its gradients at zero.
+struct ScanBwdRow {
+  int64_t L = 0, Np = 0;
+  const float* u = nullptr;      // [L]
+  const float* delta = nullptr;  // [L] before bias and softplus
+  const float* z = nullptr;      // [L] or null (no SiLU(z) gate)
+  const float* dout = nullptr;   // [L]
+  const float* A = nullptr;      // [Np]
+  const float* B = nullptr;      // [L, Np]
+  const float* C = nullptr;      // [L, Np]
+  float bias = 0.f, skip = 0.f;  // delta_bias[d], D[d] (0 when absent)
+  bool softplus = false;
+  float* du = nullptr;         // [L] out
+  float* ddelta = nullptr;     // [L] out (gradient of delta before bias and softplus)
+  float* dz = nullptr;         // [L] out, when z
+  float* dB = nullptr;         // [L, Np] accumulated (+=): sums over channels
+  float* dC = nullptr;         // [L, Np] accumulated (+=)
+  double* dA = nullptr;        // [Np] out (=), summed over steps in double
+  double dD = 0, dbias = 0;    // out, summed over steps in double
+  float* h = nullptr;          // work [L, Np] states
+  float* a = nullptr;          // work [L, Np] exp(dt A)
+  float* carry = nullptr;      // work [Np]
+  float* dts = nullptr;        // work [L] dt
+  float* ys = nullptr;         // work [L] y before the gate
+  float* sig_delta = nullptr;  // work [L] sigmoid(delta + bias), when softplus
+  float* sig_z = nullptr;      // work [L] sigmoid(z), when z
+};
+
 struct KernelTable {
   const char* name;  // "avx512", "avx2", "generic"
   int width;         // floats per vector
@@ -128,6 +159,15 @@ struct KernelTable {
   /// Vector math checked against libm by the tests: y[i] = f(x[i]) for f in
   /// {0: exp, 1: sigmoid, 2: silu, 3: softplus (threshold 20), 4: gelu (erf form)}.
   void (*math)(int f, const float* x, float* y, int64_t n);
+
+  // Training kernels:
+  /// The selective scan's backward for one channel (ScanBwdRow).
+  void (*scan_bwd_row)(ScanBwdRow&);
+  /// A block of gathered pairs of the SubMConv3d weight gradient:
+  /// tot[o, c] += double(sum_k G[k, o] X[k, c]) for k < m, the inner sum in float32 in k order;
+  /// G [m, Coutq] (Coutq % 4 == 0), X [m, Cinp] (Cinp % W == 0), tot [Coutq, Cinp].
+  void (*outer_accumulate)(const float* G, int64_t coutq, const float* X, int64_t cinp, int64_t m,
+                           double* tot);
 };
 
 extern const KernelTable kernels_generic;

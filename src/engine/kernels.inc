@@ -598,6 +598,166 @@ static void math(int f, const float* x, float* y, int64_t n) {
   }
 }
 
+// ---------------------------------------------------------------------------------------------
+// Training: the selective scan's backward, one channel (ScanBwdRow), the states as lanes.
+// Forward: h_t = a_t h_{t-1} + dt_t B_t u_t with a_t = exp(dt_t A), y_t = C_t h_t + D u_t.
+// Backward in time with the adjoint g_t = C_t dy_t + a_{t+1} g_{t+1} (selective_scan.hpp).
+
+typedef double VD __attribute__((vector_size(W * 8)));
+
+/// Sum of the lanes, by halves in registers (a loop through memory stalls on store forwarding).
+static inline float hsum(V v) {
+#if PM_W == 16
+  typedef float V8 __attribute__((vector_size(32)));
+  typedef float V4 __attribute__((vector_size(16)));
+  const V8 a = __builtin_shufflevector(v, v, 0, 1, 2, 3, 4, 5, 6, 7) +
+               __builtin_shufflevector(v, v, 8, 9, 10, 11, 12, 13, 14, 15);
+  const V4 b =
+      __builtin_shufflevector(a, a, 0, 1, 2, 3) + __builtin_shufflevector(a, a, 4, 5, 6, 7);
+#elif PM_W == 8
+  typedef float V4 __attribute__((vector_size(16)));
+  const V4 b =
+      __builtin_shufflevector(v, v, 0, 1, 2, 3) + __builtin_shufflevector(v, v, 4, 5, 6, 7);
+#else
+  const V b = v;
+#endif
+  return (b[0] + b[2]) + (b[1] + b[3]);
+}
+
+/// y[t] = f(x[t] + bias), t < n, f = softplus (or the identity) / sigmoid, W steps at a time.
+static void row_map(const float* x, float bias, int f, float* y, int64_t n) {
+  for (int64_t i = 0; i < n; i += W) {
+    float in[W] = {}, res[W];
+    const int64_t m = imin(W, n - i);
+    std::memcpy(in, x + i, size_t(m) * sizeof(float));
+    const V v = vload(in) + vset(bias);
+    vstore(res, f == 0 ? v : f == 1 ? vsoftplus(v) : vsigmoid(v));
+    std::memcpy(y + i, res, size_t(m) * sizeof(float));
+  }
+}
+
+static void scan_bwd_row(ScanBwdRow& s) {
+  // Locals, so that the stores through the output rows cannot alias the argument's fields.
+  const int64_t L = s.L, Np = s.Np;
+  const float* __restrict u = s.u;
+  const float* __restrict z = s.z;
+  const float* __restrict dout = s.dout;
+  const float* __restrict A = s.A;
+  const float* __restrict Bm = s.B;
+  const float* __restrict Cm = s.C;
+  float* __restrict h = s.h;
+  float* __restrict a = s.a;
+  float* __restrict carry = s.carry;
+  float* __restrict dts = s.dts;
+  float* __restrict ys = s.ys;
+  float* __restrict sig_delta = s.sig_delta;
+  float* __restrict sig_z = s.sig_z;
+  float* __restrict dB = s.dB;
+  float* __restrict dC = s.dC;
+  double* __restrict dA = s.dA;
+  float* __restrict du = s.du;
+  float* __restrict ddelta = s.ddelta;
+  float* __restrict dz = s.dz;
+  const float skip = s.skip, bias = s.bias;
+  const bool softplus = s.softplus;
+  // The per-step scalar functions for every step at once, in vectors: dt, sigmoid of the raw
+  // delta (softplus' derivative) and sigmoid(z).
+  row_map(s.delta, bias, softplus ? 1 : 0, dts, L);
+  if (softplus) row_map(s.delta, bias, 2, sig_delta, L);
+  if (z) row_map(z, 0.f, 2, sig_z, L);
+  for (int64_t t = 0; t < L; ++t) {
+    const float dt = dts[t], ut = u[t];
+    const V vdt = vset(dt), dtu = vset(dt * ut);
+    V y = V{};
+    for (int64_t k = 0; k < Np; k += W) {
+      const int64_t o = t * Np + k;
+      const V at = vexp(vdt * vload(A + k));
+      const V prev = t > 0 ? vload(h + o - Np) : V{};
+      const V ht = at * prev + dtu * vload(Bm + o);
+      vstore(a + o, at);
+      vstore(h + o, ht);
+      y += vload(Cm + o) * ht;
+    }
+    ys[t] = hsum(y) + skip * ut;
+  }
+  zero_fill(carry, Np);
+  for (int64_t k = 0; k < Np; ++k) dA[k] = 0.0;
+  double dD = 0.0, dbias = 0.0;
+  for (int64_t t = L - 1; t >= 0; --t) {
+    const float ut = u[t], dt = dts[t];
+    float dy = dout[t];
+    if (z) {
+      const float zt = z[t], sg = sig_z[t];
+      dz[t] = dy * ys[t] * sg * (1.f + zt * (1.f - sg));
+      dy *= zt * sg;
+    }
+    dD += double(dy) * double(ut);
+    const V vdy = vset(dy), vdt = vset(dt), vu = vset(ut), dtu = vset(dt * ut);
+    V gB = V{}, gdt = V{};
+    for (int64_t k = 0; k < Np; k += W) {
+      const int64_t o = t * Np + k;
+      const V at = vload(a + o), Bt = vload(Bm + o);
+      const V prev = t > 0 ? vload(h + o - Np) : V{};
+      const V g = vload(Cm + o) * vdy + vload(carry + k);  // dL/dh_t
+      vstore(dC + o, vload(dC + o) + vload(h + o) * vdy);
+      vstore(dB + o, vload(dB + o) + g * dtu);
+      gB += g * Bt;
+      const V gap = g * at * prev;
+      gdt += gap * vload(A + k) + g * Bt * vu;
+      VD acc;
+      std::memcpy(&acc, dA + k, sizeof acc);
+      acc += __builtin_convertvector(gap * vdt, VD);
+      std::memcpy(dA + k, &acc, sizeof acc);
+      vstore(carry + k, at * g);
+    }
+    du[t] = skip * dy + dt * hsum(gB);
+    const float ddt = hsum(gdt);
+    // softplus' derivative is the sigmoid; above the threshold softplus is the identity.
+    const float draw = softplus && s.delta[t] + bias <= 20.f ? ddt * sig_delta[t] : ddt;
+    ddelta[t] = draw;
+    dbias += double(draw);
+  }
+  s.dD = dD;
+  s.dbias = dbias;
+}
+
+template <int NV>
+static void outer_tile(const float* G, int64_t coutq, const float* X, int64_t cinp, int64_t m,
+                       double* tot, int64_t o0, int64_t c0) {
+  constexpr int RB = 4;
+  V acc[RB][NV] = {};
+  for (int64_t k = 0; k < m; ++k) {
+    V x[NV];
+    for (int v = 0; v < NV; ++v) x[v] = vload(X + k * cinp + c0 + v * W);
+    for (int o = 0; o < RB; ++o) {
+      const V gb = vset(G[k * coutq + o0 + o]);
+      for (int v = 0; v < NV; ++v) acc[o][v] += gb * x[v];
+    }
+  }
+  for (int o = 0; o < RB; ++o)
+    for (int v = 0; v < NV; ++v) {
+      VD t;
+      double* dst = tot + (o0 + o) * cinp + c0 + v * W;
+      std::memcpy(&t, dst, sizeof t);
+      t += __builtin_convertvector(acc[o][v], VD);
+      std::memcpy(dst, &t, sizeof t);
+    }
+}
+
+static void outer_accumulate(const float* G, int64_t coutq, const float* X, int64_t cinp, int64_t m,
+                             double* tot) {
+  for (int64_t o0 = 0; o0 < coutq; o0 += 4)
+    for (int64_t c0 = 0; c0 < cinp; c0 += 4 * W) {
+      switch (imin(4, (cinp - c0) / W)) {
+        case 4: outer_tile<4>(G, coutq, X, cinp, m, tot, o0, c0); break;
+        case 3: outer_tile<3>(G, coutq, X, cinp, m, tot, o0, c0); break;
+        case 2: outer_tile<2>(G, coutq, X, cinp, m, tot, o0, c0); break;
+        default: outer_tile<1>(G, coutq, X, cinp, m, tot, o0, c0); break;
+      }
+    }
+}
+
 static constexpr KernelTable table = {
-    PM_NAME,  W,   mssm_project, mssm_single, mssm_gate, mssm_scan, mssm_output,
-    cpe_tail, mlp, sparse_conv,  stdf,        dense,     math};
+    PM_NAME,   W,           mssm_project, mssm_single,  mssm_gate,
+    mssm_scan, mssm_output, cpe_tail,     mlp,          sparse_conv,
+    stdf,      dense,       math,         scan_bwd_row, outer_accumulate};

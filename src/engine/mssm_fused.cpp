@@ -22,6 +22,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <memory>
 
 #include "engine/fused.hpp"
 #include "premamba/flops.hpp"
@@ -210,12 +211,23 @@ torch::Tensor mssm_forward(const KernelTable& kt, const PreparedMssm& pm, const 
                      seq.sptn_inds.data_ptr<int64_t>(),
                      seq.window_begin.data()};
 
-  // Work buffers, reused across calls on this thread (fresh pages are expensive here).
-  thread_local std::vector<float> ws;
+  // Work buffers, reused across calls on this thread (fresh pages are expensive here). Grown
+  // by half again when too small and never initialised (every element is written before it is
+  // read): a std::vector's resize would copy the old contents and zero the new, touching every
+  // fresh page of a buffer of hundreds of MiB each time a sample is a little larger.
+  struct WorkBuffer {
+    std::unique_ptr<float[]> p;
+    size_t n = 0;
+  };
+  thread_local WorkBuffer ws;
   const size_t need = size_t(n) * size_t(7 * Dp + 2 * N);
-  if (ws.size() < need) ws.resize(need);
+  if (ws.n < need) {
+    ws.p.reset();
+    ws.n = std::max(need, ws.n + ws.n / 2);
+    ws.p.reset(new float[ws.n]);
+  }
   MssmBuffers buf;
-  buf.P = ws.data();            // [n, 3Dp]
+  buf.P = ws.p.get();           // [n, 3Dp]
   buf.SF = buf.P + n * 3 * Dp;  // [n, Dp]
   buf.LF = buf.SF + n * Dp;     // [n, Dp]
   buf.U = buf.LF + n * Dp;      // [n, Dp]

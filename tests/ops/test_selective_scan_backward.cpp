@@ -5,12 +5,12 @@
 #include <torch/torch.h>
 
 #include <array>
-#include <chrono>
 #include <cmath>
-#include <cstdio>
 #include <string>
 #include <tuple>
 
+#include "engine/kernels.hpp"
+#include "ops/with_kernels.hpp"
 #include "premamba/ops/selective_scan.hpp"
 
 namespace {
@@ -171,24 +171,35 @@ TEST(SelectiveScanBackward, FastCpuMatchesRef) {
        {std::make_tuple(2, 13, 57, 16, true, true, true, true),
         std::make_tuple(1, 8, 40, 4, false, false, false, true),
         std::make_tuple(3, 5, 33, 16, true, false, true, false),
-        std::make_tuple(2, 17, 1, 3, false, true, false, true)}) {
+        std::make_tuple(2, 17, 1, 3, false, true, false, true),
+        std::make_tuple(1, 3, 0, 16, true, true, true, true),
+        std::make_tuple(2, 9, 21, 20, true, true, true, true),
+        std::make_tuple(1, 1, 300, 1, true, true, true, true)}) {
     Inputs s = random_inputs(Bt, D, L, N, with_D, with_z, with_bias, torch::kFloat32,
                              uint64_t(Bt * 100 + D));
     if (!softplus) keep_dt_positive(s);
     const torch::Tensor dout = torch::randn({Bt, D, L});
     const auto ref = grads_of(
         selective_scan_bwd_ref(s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], softplus, dout));
-    const auto cpu = grads_of(
-        selective_scan_bwd_cpu(s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], softplus, dout));
-    for (int i = 0; i < kInputs; ++i) {
-      const torch::Tensor &r = ref[size_t(i)], &c = cpu[size_t(i)];
-      ASSERT_EQ(r.defined(), c.defined()) << kNames[size_t(i)];
-      if (!r.defined()) continue;
-      ASSERT_EQ(c.sizes(), r.sizes()) << kNames[size_t(i)];
-      ASSERT_EQ(c.scalar_type(), torch::kFloat32);
-      const double scale = std::max(1.0, r.abs().max().item<double>());
-      EXPECT_LE((c - r).abs().max().item<double>(), 1e-4 * scale)
-          << kNames[size_t(i)] << " D=" << D << " L=" << L;
+    // Every instruction set this CPU runs (the kernels are one copy per set).
+    int n_tables = 0;
+    const premamba::engine::KernelTable* const* tables =
+        premamba::engine::available_kernels(&n_tables);
+    for (int k = 0; k < n_tables; ++k) {
+      const auto cpu = grads_of(premamba::ops::selective_scan_bwd_cpu_with(
+          *tables[k], s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], softplus, dout));
+      for (int i = 0; i < kInputs; ++i) {
+        const torch::Tensor &r = ref[size_t(i)], &c = cpu[size_t(i)];
+        ASSERT_EQ(r.defined(), c.defined()) << kNames[size_t(i)];
+        if (!r.defined()) continue;
+        ASSERT_EQ(c.sizes(), r.sizes()) << kNames[size_t(i)];
+        ASSERT_EQ(c.scalar_type(), torch::kFloat32);
+        if (r.numel() == 0) continue;  // L = 0: nothing to compare but the shapes
+        const double scale = std::max(1.0, r.abs().max().item<double>());
+        EXPECT_LE((c - r).abs().max().item<double>(), 1e-4 * scale)
+            << kNames[size_t(i)] << " D=" << D << " L=" << L << " N=" << N << " "
+            << tables[k]->name;
+      }
     }
   }
 }
@@ -215,28 +226,6 @@ TEST(SelectiveScanBackward, Float64ArgumentsValidated) {
   s = random_inputs(1, 2, 3, 4, true, true, true, torch::kFloat64, 3);
   s[4] = torch::zeros({1, 4, 5}, torch::kFloat64);  // C with the wrong L
   EXPECT_THROW(run(s, true), c10::Error);
-}
-
-}  // namespace
-
-namespace {
-
-// Timing of the fast backward against the ref (run with --gtest_also_run_disabled_tests).
-TEST(SelectiveScanBackward, DISABLED_TimingCpuVsRef) {
-  const Inputs s = random_inputs(2, 64, 4000, 16, true, true, true, torch::kFloat32, 1);
-  const torch::Tensor dout = torch::randn({2, 64, 4000});
-  const auto time = [&](auto fn) {
-    const auto t0 = std::chrono::steady_clock::now();
-    fn();
-    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  };
-  const double fwd = time([&] { selective_scan(s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7]); });
-  const double cpu = time(
-      [&] { selective_scan_bwd_cpu(s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], true, dout); });
-  const double ref = time(
-      [&] { selective_scan_bwd_ref(s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], true, dout); });
-  std::printf("Bt=2 D=64 L=4000 N=16 threads=%d: fwd %.4fs, bwd cpu %.4fs, bwd ref %.4fs\n",
-              at::get_num_threads(), fwd, cpu, ref);
 }
 
 }  // namespace

@@ -3,13 +3,14 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
-#include <chrono>
-#include <cstdio>
 #include <memory>
 #include <random>
 #include <set>
+#include <string>
 #include <tuple>
 
+#include "engine/kernels.hpp"
+#include "ops/with_kernels.hpp"
 #include "premamba/kernel_map.hpp"
 #include "premamba/ops/submanifold_conv.hpp"
 
@@ -59,7 +60,8 @@ TEST(SubmConvBackward, CpuMatchesRef) {
     bool bias;
   };
   for (const Shape& sh : {Shape{40, 16, 16, true}, Shape{50, 32, 32, true}, Shape{30, 5, 7, false},
-                          Shape{1, 3, 2, true}}) {
+                          Shape{1, 3, 2, true}, Shape{60, 64, 64, true}, Shape{45, 17, 33, false},
+                          Shape{40, 1, 1, true}}) {
     const auto km = random_cloud(sh.dense, 3, 3, uint64_t(sh.dense * 7 + sh.cin));
     const int64_t n = km->size();
     torch::manual_seed(uint64_t(n));
@@ -67,13 +69,22 @@ TEST(SubmConvBackward, CpuMatchesRef) {
     const auto b = sh.bias ? torch::randn({sh.cout}) : torch::Tensor();
     const auto g = torch::randn({n, sh.cout});
     const SubmConvGrads ref = submanifold_conv3d_bwd_ref(f, *km, w, b, g);
-    const SubmConvGrads cpu = submanifold_conv3d_bwd_cpu(f, *km, w, b, g);
-    ASSERT_EQ(cpu.grad_input.sizes(), f.sizes());
-    ASSERT_EQ(cpu.grad_weight.sizes(), w.sizes());
-    EXPECT_LE(max_rel(cpu.grad_input, ref.grad_input), 1e-5) << sh.dense << " " << sh.cin;
-    EXPECT_LE(max_rel(cpu.grad_weight, ref.grad_weight), 1e-5) << sh.dense << " " << sh.cin;
-    ASSERT_EQ(cpu.grad_bias.defined(), sh.bias);
-    if (sh.bias) EXPECT_LE(max_rel(cpu.grad_bias, ref.grad_bias), 1e-6);
+    // Every instruction set this CPU runs (the inner loops are the engine's kernels).
+    int n_tables = 0;
+    const premamba::engine::KernelTable* const* tables =
+        premamba::engine::available_kernels(&n_tables);
+    for (int k = 0; k < n_tables; ++k) {
+      const SubmConvGrads cpu =
+          premamba::ops::submanifold_conv3d_bwd_cpu_with(*tables[k], f, *km, w, b, g);
+      const std::string what = std::to_string(sh.dense) + " " + std::to_string(sh.cin) + " " +
+                               std::to_string(sh.cout) + " " + tables[k]->name;
+      ASSERT_EQ(cpu.grad_input.sizes(), f.sizes()) << what;
+      ASSERT_EQ(cpu.grad_weight.sizes(), w.sizes()) << what;
+      EXPECT_LE(max_rel(cpu.grad_input, ref.grad_input), 1e-5) << what;
+      EXPECT_LE(max_rel(cpu.grad_weight, ref.grad_weight), 1e-5) << what;
+      ASSERT_EQ(cpu.grad_bias.defined(), sh.bias);
+      if (sh.bias) EXPECT_LE(max_rel(cpu.grad_bias, ref.grad_bias), 1e-6);
+    }
   }
 }
 
@@ -171,40 +182,6 @@ TEST(SubmConvBackward, RejectsBadGradOutAndMixedDtypes) {
   EXPECT_THROW(submanifold_conv3d_autograd(f.to(torch::kFloat64).requires_grad_(), km, w, {}),
                c10::Error);
   EXPECT_THROW(submanifold_conv3d_autograd(f, nullptr, w, {}), c10::Error);
-}
-
-}  // namespace
-
-namespace {
-
-// Timing of the fast backward against the ref (run with --gtest_also_run_disabled_tests).
-TEST(SubmConvBackward, DISABLED_TimingCpuVsRef) {
-  std::mt19937_64 rng(2);
-  std::set<std::tuple<int64_t, int64_t, int64_t>> seen;
-  std::vector<int64_t> gv;
-  while (seen.size() < 20000) {
-    const auto s = std::make_tuple(int64_t(rng() % 200), int64_t(rng() % 200), int64_t(rng() % 5));
-    if (seen.insert(s).second)
-      gv.insert(gv.end(), {std::get<0>(s), std::get<1>(s), std::get<2>(s)});
-  }
-  const int64_t n = int64_t(seen.size());
-  const KernelMap big(torch::zeros({n}, torch::kInt64), torch::tensor(gv).reshape({n, 3}));
-  for (const int64_t c : {16, 32}) {
-    const auto f = torch::randn({n, c}), w = torch::randn({c, 3, 3, 3, c}), b = torch::randn({c});
-    const auto g = torch::randn({n, c});
-    const auto time = [&](auto fn) {
-      const auto t0 = std::chrono::steady_clock::now();
-      fn();
-      return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    };
-    const double fwd = time([&] { submanifold_conv3d_cpu(f, big, w, b); });
-    const double cpu = time([&] { submanifold_conv3d_bwd_cpu(f, big, w, b, g); });
-    const double ref = time([&] { submanifold_conv3d_bwd_ref(f, big, w, b, g); });
-    std::printf(
-        "n=%lld C=%lld pairs=%lld threads=%d: fwd cpu %.4fs, bwd cpu %.4fs, bwd ref %.4fs\n",
-        (long long)n, (long long)c, (long long)big.pair_count(), at::get_num_threads(), fwd, cpu,
-        ref);
-  }
 }
 
 }  // namespace
