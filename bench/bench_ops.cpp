@@ -21,16 +21,24 @@
 
 namespace {
 
-void BM_ScanBackward(benchmark::State& state) {
+/// The kernel table of argument 0 (an index into engine::available_kernels) with the thread
+/// count of argument 1 set; null (the benchmark skipped) when this CPU has fewer tables.
+const premamba::engine::KernelTable* table_for(benchmark::State& state) {
   int n_tables = 0;
   const premamba::engine::KernelTable* const* tables =
       premamba::engine::available_kernels(&n_tables);
   if (state.range(0) >= n_tables) {
     state.SkipWithError("this CPU has fewer instruction sets");
-    return;
+    return nullptr;
   }
-  const premamba::engine::KernelTable& kt = *tables[state.range(0)];
   at::set_num_threads(int(state.range(1)));
+  return tables[state.range(0)];
+}
+
+void BM_ScanBackward(benchmark::State& state) {
+  const premamba::engine::KernelTable* table = table_for(state);
+  if (!table) return;
+  const premamba::engine::KernelTable& kt = *table;
   torch::manual_seed(1);
   const int64_t Bt = 4, D = 64, L = 3000, N = 16;
   const torch::Tensor u = torch::randn({Bt, D, L}), delta = torch::randn({Bt, D, L}) * 0.5 - 1;
@@ -53,15 +61,9 @@ BENCHMARK(BM_ScanBackward)
     ->Unit(benchmark::kMillisecond);
 
 void BM_SubmConvBackward(benchmark::State& state) {
-  int n_tables = 0;
-  const premamba::engine::KernelTable* const* tables =
-      premamba::engine::available_kernels(&n_tables);
-  if (state.range(0) >= n_tables) {
-    state.SkipWithError("this CPU has fewer instruction sets");
-    return;
-  }
-  const premamba::engine::KernelTable& kt = *tables[state.range(0)];
-  at::set_num_threads(int(state.range(1)));
+  const premamba::engine::KernelTable* table = table_for(state);
+  if (!table) return;
+  const premamba::engine::KernelTable& kt = *table;
   std::mt19937_64 rng(2);
   std::set<std::tuple<int64_t, int64_t, int64_t>> seen;
   std::vector<int64_t> gv;

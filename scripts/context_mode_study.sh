@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Sliding against chunked context (issue 11, item 7): DA and cost of both `derain` modes on
+# Sliding against strided and chunked context (issue 11, item 7): DA and cost of `derain` modes on
 # simulated recordings of >= 30 windows at several intensities, for the shipped model and the
 # official weights. Prints a markdown table (docs/results.md keeps the measured one).
 #
@@ -7,7 +7,8 @@
 #
 # The recordings: `premamba simulate` drive and slide scenes, 346x260, 3.2 s (32 windows of
 # 100 ms), 10 / 50 / 150 mm/h, labelled (membership rule), seed 11 (scenes the shipped model did
-# not train on: its training used seeds 1-3).
+# not train on: its training used seeds 1-3). MODES (default "sliding chunked") may also name
+# strideK: sliding mode with --stride K (one pass every K windows); "sliding" is --stride 1.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 T=${THREADS:-2}
@@ -31,7 +32,12 @@ for m in $MODELS; do
       for mode in $MODES; do
         log="$D/${s}_${r}_${mode}_$(basename "$m" .pth).log"
         start=$(date +%s.%N)
-        "$B" --threads "$T" derain "$in" "$D/out.raw" --model "$m" --mode "$mode" >"$log" 2>&1
+        case $mode in
+          stride*) opts=(--mode sliding --stride "${mode#stride}") ;;  # stride2: --stride 2
+          sliding) opts=(--mode sliding --stride 1) ;;  # the official evaluation
+          *) opts=(--mode "$mode") ;;
+        esac
+        "$B" --threads "$T" derain "$in" "$D/out.raw" --model "$m" "${opts[@]}" >"$log" 2>&1
         end=$(date +%s.%N)
         events=$(sed -n 's/^\([0-9]*\) events in.*/\1/p' "$log")
         sed -n 's/.*SR \([0-9.]*\) .*NR \([0-9.]*\) .*DA \([0-9.]*\).*/\1 \2 \3/p' "$log" |

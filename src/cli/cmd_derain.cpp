@@ -2,6 +2,8 @@
 // with PRE-Mamba and write the background (or rain, or all with labels) events.
 #include <fmt/format.h>
 
+#include <algorithm>
+#include <cassert>
 #include <chrono>
 #include <optional>
 #include <random>
@@ -16,11 +18,16 @@ namespace premamba::cli {
 
 namespace {
 
+// Sliding mode's default stride: one pass every 2 windows costs half of the official one pass
+// per window and stayed within 0.01 DA of it on 32-window recordings (docs/results.md).
+constexpr int kDefaultStride = 2;
+
 struct DerainFlags {
   InputFlags in;
   std::string src, dst, model, emit = "background", mode = "sliding", probabilities, to = "auto";
   std::string window = "100ms", origin = "first";
   int windows = 5;
+  int stride = kDefaultStride;  // sliding: one pass every `stride` windows, for the newest
   double threshold = 0.5;
   uint64_t seed = 0;
   bool quiet = false, profile = false;
@@ -77,9 +84,17 @@ void register_derain(CLI::App& app, Command& run) {
       ->capture_default_str();
   cmd->add_option(
          "--mode", f->mode,
-         "sliding: every window is the current window of its own sample (official "
-         "evaluation); chunked: groups of n windows, each event classified once (n times cheaper)")
+         "sliding: a sample (the current window and n - 1 before it) per pass, every --stride "
+         "windows (--stride 1: every window the current window of its own sample, the official "
+         "evaluation); chunked: groups of n windows, each event classified once (n times "
+         "cheaper than --stride 1)")
       ->capture_default_str();
+  auto* stride_opt = cmd->add_option(
+      "--stride", f->stride,
+      "sliding mode: one network pass every k windows classifies the newest k of its "
+      "sample, each keeping at least n - k windows of context (k times cheaper than "
+      "k = 1, the official evaluation); 1..n, default 2 (measured within 0.01 DA of "
+      "k = 1, docs/results.md)");
   cmd->add_option("--threshold", f->threshold, "rain when the rain probability exceeds this")
       ->capture_default_str();
   cmd->add_option("--emit", f->emit,
@@ -93,14 +108,21 @@ void register_derain(CLI::App& app, Command& run) {
       ->capture_default_str();
   cmd->add_flag("-q,--quiet", f->quiet, "no progress line");
   cmd->add_flag("--profile", f->profile, "print the time spent per stage");
-  cmd->callback([f, &run] {
-    run = [f] {
+  cmd->callback([f, stride_opt, &run] {
+    const bool stride_given = stride_opt->count() > 0;
+    run = [f, stride_given] {
       if (f->emit != "background" && f->emit != "rain" && f->emit != "all")
         throw std::invalid_argument("--emit '" + f->emit + "' (expected background, rain or all)");
       if (f->mode != "sliding" && f->mode != "chunked")
         throw std::invalid_argument("--mode '" + f->mode + "' (expected sliding or chunked)");
       if (f->windows < 1 || f->windows > 64)
         throw std::invalid_argument("--windows must be in 1..64");
+      if (stride_given && f->mode != "sliding")
+        throw std::invalid_argument("--stride applies to --mode sliding only");
+      if (!stride_given) f->stride = std::min(kDefaultStride, f->windows);
+      if (f->stride < 1 || f->stride > f->windows)
+        throw std::invalid_argument("--stride " + std::to_string(f->stride) + " (expected 1..n = " +
+                                    std::to_string(f->windows) + ", the windows per sample)");
       const int64_t window_us = parse_duration_us(f->window);
       stage_profile() = StageProfile{};
       stage_profile().enabled = f->profile;
@@ -144,14 +166,27 @@ void register_derain(CLI::App& app, Command& run) {
         sink.out = open_writer(f->dst, geom, wo);
         if (!f->probabilities.empty()) sink.probs = open_writer(f->probabilities, geom, {});
       };
+      // Sliding: every window enters the sample history; a pass runs when `stride` windows are
+      // pending (and at the end for the rest) and classifies them: they are the newest points
+      // of the newest sample, positions 0 .. pending - 1 (newest first), with pending <= n.
+      std::vector<EventBuffer> pending;  // oldest first
+      std::optional<Sample> newest;
+      auto classify_pending = [&]() {
+        if (pending.empty()) return;
+        const SamplePrediction pr = predict_sample(model, *newest, topt, rng, perm);
+        for (size_t i = 0; i < pending.size(); ++i) {  // oldest first
+          const size_t k = pending.size() - 1 - i;     // its position in the sample
+          assert(newest->offsets[k + 1] - newest->offsets[k] == int64_t(pending[i].size()));
+          std::vector<float> prob(pr.rain_probability.begin() + newest->offsets[k],
+                                  pr.rain_probability.begin() + newest->offsets[k + 1]);
+          sink.put(pending[i], prob);
+        }
+        pending.clear();
+      };
       auto classify_sliding = [&](Window w) {
-        EventBuffer current = w.events;
-        const Sample s = builder.push(std::move(w));
-        const SamplePrediction pr = predict_sample(model, s, topt, rng, perm);
-        // The current window's events are the first points of the sample, in order.
-        std::vector<float> prob(pr.rain_probability.begin(),
-                                pr.rain_probability.begin() + long(current.size()));
-        sink.put(current, prob);
+        pending.push_back(w.events);
+        newest = builder.push(std::move(w));
+        if (int(pending.size()) == f->stride) classify_pending();
       };
       auto classify_group = [&]() {
         if (group.empty()) return;
@@ -193,6 +228,7 @@ void register_derain(CLI::App& app, Command& run) {
       windower.finish();
       open_outputs(g.known() ? g : Geometry{1, 1});
       drain();
+      classify_pending();
       classify_group();
       sink.out->close();
       if (sink.probs) sink.probs->close();

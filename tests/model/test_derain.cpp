@@ -205,3 +205,45 @@ TEST(Derain, EnginesAgreeThroughTheCli) {
   EXPECT_NE(bad.code, 0);
   EXPECT_FALSE(std::filesystem::exists(dir.file("x.npz")));
 }
+
+// `--stride k` (sliding mode, one pass every k windows): the default is k = 2; k = 1 is the
+// official evaluation (every window the current window of its own sample) and k = n is chunked
+// mode's grouping (on a recording of whole groups: the same samples, the same draws, so the same
+// probabilities bit for bit); any k classifies every event once, in order; k outside 1..n and
+// k with chunked mode are refused without an output file.
+TEST(Derain, StrideBetweenSlidingAndChunked) {
+  TempDir dir;
+  write_events(dir.file("in.raw"), scene(1000000, 6));  // 10 windows of 100 ms
+  const std::string args = "--threads 2 derain -q " + dir.file("in.raw") + " ";
+  const auto probs = [&](const std::string& name, const std::string& opts) {
+    const CmdResult r = run_cli(args + dir.file(name + ".npz") + " --emit all --seed 2 " + opts +
+                                " --probabilities " + dir.file(name + ".npy"));
+    EXPECT_EQ(r.code, 0) << r.out;
+    return read_events(dir.file(name + ".npy"));
+  };
+  const EventBuffer def = probs("default", "");
+  const EventBuffer s1 = probs("s1", "--stride 1");
+  const EventBuffer s2 = probs("s2", "--mode sliding --stride 2");
+  const EventBuffer s3 = probs("s3", "--stride 3");
+  const EventBuffer s5 = probs("s5", "--stride 5");
+  const EventBuffer chunked = probs("chunked", "--mode chunked");
+  ASSERT_GT(s1.size(), 1000u);
+  EXPECT_EQ(def.prob, s2.prob);
+  EXPECT_EQ(s5.prob, chunked.prob);
+  EXPECT_NE(s3.prob, s1.prob);  // other samples classify the older windows
+  EXPECT_NE(s2.prob, s1.prob);
+  for (const EventBuffer* b : {&def, &s3, &s5, &chunked}) {
+    ASSERT_EQ(b->size(), s1.size());
+    EXPECT_EQ(b->t, s1.t);
+    EXPECT_EQ(b->x, s1.x);
+    for (float p : b->prob) ASSERT_TRUE(p >= 0.f && p <= 1.f);
+  }
+  // --windows 1: the default stride is clamped to 1, the same as asking for it.
+  EXPECT_EQ(probs("w1", "--windows 1").prob, probs("w1s1", "--windows 1 --stride 1").prob);
+  for (const std::string bad : {"--stride 0", "--stride 6", "--stride 2 --mode chunked"}) {
+    const CmdResult r = run_cli(args + dir.file("bad.npz") + " " + bad);
+    EXPECT_NE(r.code, 0) << bad;
+    EXPECT_NE(r.out.find("--stride"), std::string::npos) << r.out;
+    EXPECT_FALSE(std::filesystem::exists(dir.file("bad.npz"))) << bad;
+  }
+}
