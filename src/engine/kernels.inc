@@ -34,6 +34,24 @@ static inline void zero_fill(float* p, int64_t n) {
 }
 
 static inline V vexp(V x) {
+#if PM_W == 16 && defined(__AVX512F__)
+  // AVX-512: round with vrndscaleps and scale with vscalefps (which underflows to 0 by itself,
+  // so only the upper clamp stays: exp(88) rather than inf, which vrecip's Newton step would
+  // turn into NaN): 13 operations instead of 17, the same value inside the range.
+  x = vmin(x, vset(88.f));
+  const V kf = (V)_mm512_roundscale_ps((__m512)(x * vset(1.44269504088896341f)),
+                                       _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  const V r = (x - kf * vset(0.693145751953125f)) - kf * vset(1.428606765330187e-06f);
+  V p = vset(1.f / 5040.f);
+  p = p * r + vset(1.f / 720.f);
+  p = p * r + vset(1.f / 120.f);
+  p = p * r + vset(1.f / 24.f);
+  p = p * r + vset(1.f / 6.f);
+  p = p * r + vset(0.5f);
+  p = p * r + vset(1.f);
+  p = p * r + vset(1.f);
+  return (V)_mm512_scalef_ps((__m512)p, (__m512)kf);
+#else
   const V lo = vset(-87.f), hi = vset(88.f);
   x = vmax(x, lo);
   x = vmin(x, hi);
@@ -53,6 +71,7 @@ static inline V vexp(V x) {
   V scale;
   std::memcpy(&scale, &bits, sizeof scale);
   return p * scale;
+#endif
 }
 /// 1 / x to about 1 ulp: the hardware estimate (14 bits on AVX-512, 12 on AVX) refined by one
 /// Newton step (r (2 - x r): 23+ bits), a plain division elsewhere. The activations below divide
