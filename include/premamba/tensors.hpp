@@ -30,8 +30,11 @@ SampleTensors to_tensors(const Sample& s);
 /// Keeps freed large blocks in the heap for reuse (glibc: mmap and trim thresholds of 1 GiB):
 /// by default every allocation above 128 KiB is a fresh mapping that page-faults again on
 /// first touch, and on this kind of virtual machine those faults cost 10-25 % of `derain`
-/// (docs/benchmarks.md). The CLI calls it first; a program embedding the library may. No-op
-/// where glibc is absent.
+/// (docs/benchmarks.md). Also caps oneDNN's primitive cache (LibTorch's CPU kernels keep one
+/// primitive per input shape, up to 1024; every sample has new shapes, so the cache only grew:
+/// about 280 MiB over a 9 M-event `derain`) at 16 entries, unless ONEDNN_PRIMITIVE_CACHE_CAPACITY
+/// is set. The CLI calls it first, before any tensor op; a program embedding the library may.
+/// The glibc part is a no-op where glibc is absent.
 void configure_allocator();
 int configure_threads(int requested = 0);
 

@@ -33,6 +33,9 @@ SampleTensors to_tensors(const Sample& s) {
 }
 
 void configure_allocator() {
+  // Read by oneDNN when its cache is first used; the older DNNL_ name for older builds.
+  setenv("ONEDNN_PRIMITIVE_CACHE_CAPACITY", "16", /*overwrite=*/0);
+  setenv("DNNL_PRIMITIVE_CACHE_CAPACITY", "16", /*overwrite=*/0);
 #if defined(__GLIBC__)
   mallopt(M_MMAP_THRESHOLD, 1 << 30);
   mallopt(M_TRIM_THRESHOLD, 1 << 30);

@@ -1,6 +1,7 @@
 // Windows and 4D multi-window samples: boundaries, clamping at the stream start as the official
 // loader does, z normalisation, and the defined behaviour for empty / single-timestamp windows.
 #include <cmath>
+#include <cstdlib>
 
 #include "premamba/tensors.hpp"
 #include "premamba/windows.hpp"
@@ -120,4 +121,15 @@ TEST(Threads, ConfigureSetsTheRequestedCount) {
   EXPECT_EQ(configure_threads(2), 2);
   EXPECT_EQ(at::get_num_threads(), 2);
   EXPECT_GE(configure_threads(0), 1);
+}
+
+// configure_allocator caps oneDNN's primitive cache (it grew by one primitive per new input shape,
+// about 280 MiB over a long derain) unless the user chose a capacity.
+TEST(Allocator, CapsTheOneDnnPrimitiveCacheUnlessSet) {
+  unsetenv("ONEDNN_PRIMITIVE_CACHE_CAPACITY");
+  setenv("DNNL_PRIMITIVE_CACHE_CAPACITY", "5", 1);
+  premamba::configure_allocator();
+  ASSERT_NE(std::getenv("ONEDNN_PRIMITIVE_CACHE_CAPACITY"), nullptr);
+  EXPECT_STREQ(std::getenv("ONEDNN_PRIMITIVE_CACHE_CAPACITY"), "16");
+  EXPECT_STREQ(std::getenv("DNNL_PRIMITIVE_CACHE_CAPACITY"), "5");  // the user's choice kept
 }
