@@ -35,10 +35,11 @@ static inline void zero_fill(float* p, int64_t n) {
 
 static inline V vexp(V x) {
 #if PM_W == 16 && defined(__AVX512F__)
-  // AVX-512: round with vrndscaleps and scale with vscalefps (which underflows to 0 by itself,
-  // so only the upper clamp stays: exp(88) rather than inf, which vrecip's Newton step would
-  // turn into NaN): 13 operations instead of 17, the same value inside the range.
-  x = vmin(x, vset(88.f));
+  // AVX-512: round with vrndscaleps and scale with vscalefps: 14 operations instead of 17, the
+  // same value. The clamps stay: above 88, inf would turn into NaN in vrecip's Newton step;
+  // far below -87 the reduction loses r (exp(-1e30) would come out inf), and the results
+  // between would be denormals, slow on some CPUs.
+  x = vmax(vmin(x, vset(88.f)), vset(-87.f));
   const V kf = (V)_mm512_roundscale_ps((__m512)(x * vset(1.44269504088896341f)),
                                        _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
   const V r = (x - kf * vset(0.693145751953125f)) - kf * vset(1.428606765330187e-06f);

@@ -101,6 +101,37 @@ TEST(Engine, VectorMathMatchesLibm) {
   }
 }
 
+// Far outside the range the functions are defined on (a corrupt feature, an extreme dt * A):
+// finite, the right limit, never NaN. exp clamps to [exp(-87), exp(88)].
+TEST(Engine, VectorMathHoldsAtExtremeInputs) {
+  const std::vector<float> x = {-1e30f, -1e8f, -1000.f, -100.f, 100.f, 1000.f, 1e8f, 1e30f};
+  for (const auto* kt : tables()) {
+    for (int f = 0; f < 5; ++f) {
+      SCOPED_TRACE(std::string(kt->name) + " f=" + std::to_string(f));
+      std::vector<float> y(x.size());
+      kt->math(f, x.data(), y.data(), int64_t(x.size()));
+      for (size_t i = 0; i < x.size(); ++i) {
+        ASSERT_TRUE(std::isfinite(y[i])) << x[i] << " -> " << y[i];
+        const bool neg = x[i] < 0;
+        switch (f) {
+          case 0:
+            EXPECT_NEAR(y[i], neg ? std::exp(-87.f) : std::exp(88.f), neg ? 1e-40 : 1e32) << x[i];
+            break;
+          case 1: EXPECT_NEAR(y[i], neg ? 0.f : 1.f, 1e-6) << x[i]; break;
+          case 2:  // SiLU: 0 below, x above
+          case 3:  // softplus: 0 below, x above
+          case 4:  // GELU: 0 below, x above
+            if (neg)
+              EXPECT_NEAR(y[i], 0.f, 1e-6) << x[i];
+            else
+              EXPECT_NEAR(y[i], x[i], 1e-6 * x[i]) << x[i];
+            break;
+        }
+      }
+    }
+  }
+}
+
 TEST(Engine, DenseKernelMatchesMatmul) {
   torch::manual_seed(1);
   for (const auto* kt : tables()) {
