@@ -12,8 +12,9 @@
 #   davis346  346x260 drive scene, 50 mm/h, 0.6 s (a DAVIS346-sized stream)
 #   hd        1280x720 drive scene, 50 mm/h, 0.4 s (>= 2 M events)
 #   long      346x260 drive scene, 50 mm/h, 3.2 s (cost against length)
-# MODES (environment, default "chunked sliding") and ENGINES (default "reference fast") narrow
-# the runs. BEFORE=/path/to/an/older/premamba adds a first row per mode, "before": that binary
+# MODES (environment, default "chunked sliding stride2": sliding is the official --stride 1,
+# strideK is sliding with --stride K, derain's default being stride2) and ENGINES (default
+# "reference fast") narrow the runs. BEFORE=/path/to/an/older/premamba adds a first row per mode, "before": that binary
 # with --engine reference (e.g. a build of an older commit), the speed-ups are relative to it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -21,7 +22,7 @@ T=${1:-2}
 CASES=${2:-davis346,hd}
 D=${BENCH_DIR:-/tmp/premamba_bench}
 B=build/premamba
-MODES=${MODES:-chunked sliding}
+MODES=${MODES:-chunked sliding stride2}
 ENGINES=${ENGINES:-reference fast}
 [ -n "${BEFORE:-}" ] && ENGINES="before $ENGINES"
 mkdir -p "$D"
@@ -52,8 +53,15 @@ for c in "${cases[@]}"; do
       log="$D/run_${c}_${mode}_${engine}.log"
       bin=$B eng=$engine
       [ "$engine" = before ] && bin=$BEFORE eng=reference
+      # sliding is the official --stride 1 (older builds without --stride: their only sliding);
+      # strideK is sliding with --stride K (the default is stride2), which older builds lack.
+      case $mode in
+        sliding) opts=(--mode sliding); [ "$engine" = before ] || opts+=(--stride 1) ;;
+        stride*) [ "$engine" = before ] && continue; opts=(--mode sliding --stride "${mode#stride}") ;;
+        *) opts=(--mode "$mode") ;;
+      esac
       /usr/bin/time -f "TIME %e %M" "$bin" --threads "$T" --engine "$eng" derain "$in" \
-        "$D/out.raw" --mode "$mode" >"$log" 2>&1
+        "$D/out.raw" "${opts[@]}" >"$log" 2>&1
       wall=$(sed -n 's/^TIME \([0-9.]*\) .*/\1/p' "$log")
       rss=$(sed -n 's/^TIME [0-9.]* \([0-9]*\)/\1/p' "$log")
       da=$(sed -n 's/.*DA \([0-9.]*\).*/\1/p' "$log" | head -1)
