@@ -56,14 +56,17 @@ struct MssmLayout {
   const int64_t* win_begin = nullptr;    // [BT + 1]
 };
 
-/// Work buffers of one MS3M forward, by serialised position.
+/// Work buffers of one MS3M forward, by serialised position. Buffers may share storage with
+/// one that is dead by then (mssm_fused.cpp: U over SF, DT over P's lx columns), hence the
+/// strides.
 struct MssmBuffers {
   float* P = nullptr;   // [n, 3Dp] x | z | lx
   float* SF = nullptr;  // [n, Dp] SiLU(conv1d_single(x)) of the single sequences
   float* LF = nullptr;  // [n, Dp] adapt_down(SiLU(adapt_up(lx)))
-  float* U = nullptr;   // [n, Dp] u = SiLU(sigmoid(mc) * sf + mc); the scan overwrites it with
-                        //          y * SiLU(z) + lf
-  float* DT = nullptr;  // [n, Dp] softplus(dt_proj(x_dbl[:R]) + bias)
+  float* U = nullptr;   // [n, Dp] u = SiLU(sigmoid(mc) * sf + mc) (the gate reads sf of its own
+                        //          row only); the scan overwrites it with y * SiLU(z) + lf
+  float* DT = nullptr;  // [n, ld_dt] softplus(dt_proj(x_dbl[:R]) + bias), Dp columns
+  int64_t ld_dt = 0;    // row stride of DT, elements
   float* BC = nullptr;  // [n, 2N] B | C of every step
 };
 

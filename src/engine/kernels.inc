@@ -360,7 +360,7 @@ static void mssm_gate(const MssmParams& p, const MssmLayout& l, MssmBuffers& buf
     dense_padded(buf.U + t0 * Dp, Dp, dx, xd, p.XPp, m);
     for (int64_t i = 0; i < m; ++i) {
       const float* x = xd + i * p.XPp;
-      float* dt = buf.DT + (t0 + i) * Dp;
+      float* dt = buf.DT + (t0 + i) * buf.ld_dt;
       for (int64_t c = 0; c < Dp; c += W) {
         V v = vload(p.b_dt + c);
         for (int64_t r = 0; r < R; ++r) v += vset(x[r]) * vload(p.w_dt + r * Dp + c);
@@ -385,7 +385,7 @@ static void scan_states(const MssmParams& p, MssmBuffers& buf, int64_t lo, int64
   const V Dsk = vload(p.Dskip + c0);
   for (int64_t j = lo; j < hi; ++j) {
     float* u_row = buf.U + j * Dp + c0;
-    const V dt = vload(buf.DT + j * Dp + c0), u = vload(u_row);
+    const V dt = vload(buf.DT + j * buf.ld_dt + c0), u = vload(u_row);
     const V z = vload(buf.P + j * ld + Dp + c0);
     const float* Bj = buf.BC + j * 2 * N;
     const float* Cj = Bj + N;

@@ -220,7 +220,7 @@ torch::Tensor mssm_forward(const KernelTable& kt, const PreparedMssm& pm, const 
     size_t n = 0;
   };
   thread_local WorkBuffer ws;
-  const size_t need = size_t(n) * size_t(7 * Dp + 2 * N);
+  const size_t need = size_t(n) * size_t(5 * Dp + 2 * N);
   if (ws.n < need) {
     ws.p.reset();
     ws.n = std::max(need, ws.n + ws.n / 2);
@@ -230,9 +230,14 @@ torch::Tensor mssm_forward(const KernelTable& kt, const PreparedMssm& pm, const 
   buf.P = ws.p.get();           // [n, 3Dp]
   buf.SF = buf.P + n * 3 * Dp;  // [n, Dp]
   buf.LF = buf.SF + n * Dp;     // [n, Dp]
-  buf.U = buf.LF + n * Dp;      // [n, Dp]
-  buf.DT = buf.U + n * Dp;      // [n, Dp]
-  buf.BC = buf.DT + n * Dp;     // [n, 2N]
+  buf.BC = buf.LF + n * Dp;     // [n, 2N]
+  // Storage shared with buffers dead by then (a 7Dp + 2N workspace becomes 5Dp + 2N: fewer
+  // fresh pages, which cost more than the arithmetic on this kind of VM): U over SF (the gate
+  // reads sf of its own row, then writes u there), DT over P's lx columns (lx is read by the
+  // single phase only, which has finished).
+  buf.U = buf.SF;           // [n, Dp]
+  buf.DT = buf.P + 2 * Dp;  // [n, 3Dp], Dp columns used
+  buf.ld_dt = 3 * Dp;
   const float* xp = x.data_ptr<float>();
   float* op = out.data_ptr<float>();
   const double Di = double(p.Di), Cd = double(C), nd = double(n), f4 = 4.0;
