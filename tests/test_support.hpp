@@ -12,7 +12,9 @@
 #include <iterator>
 #include <random>
 #include <string>
+#include <vector>
 
+#include "engine/kernels.hpp"
 #include "premamba/error.hpp"
 #include "premamba/events.hpp"
 #include "premamba/io.hpp"
@@ -22,6 +24,13 @@ namespace premamba::testing {
 inline std::string source_dir() {
   return PREMAMBA_SOURCE_DIR;
 }
+/// Every kernel table this CPU runs, widest first (tests compare each with the reference).
+inline std::vector<const engine::KernelTable*> kernel_tables() {
+  int n = 0;
+  const engine::KernelTable* const* t = engine::available_kernels(&n);
+  return std::vector<const engine::KernelTable*>(t, t + n);
+}
+
 /// ../shared next to the checkout (read-only data: recordings, golden, weights).
 inline std::string shared_dir() {
   if (const char* d = std::getenv("PREMAMBA_SHARED_DIR")) return d;

@@ -25,8 +25,6 @@ struct SampleTensors {
 };
 SampleTensors to_tensors(const Sample& s);
 
-/// Sets LibTorch's intra-op thread count: `requested` > 0, else $PREMAMBA_THREADS, else the
-/// number of cores. LibTorch here starts with one thread, so every entry point calls this.
 /// Keeps freed large blocks in the heap for reuse (glibc: mmap and trim thresholds of 1 GiB):
 /// by default every allocation above 128 KiB is a fresh mapping that page-faults again on
 /// first touch, and on this kind of virtual machine those faults cost 10-25 % of `derain`
@@ -36,6 +34,8 @@ SampleTensors to_tensors(const Sample& s);
 /// is set. The CLI calls it first, before any tensor op; a program embedding the library may.
 /// The glibc part is a no-op where glibc is absent.
 void configure_allocator();
+/// Sets LibTorch's intra-op thread count: `requested` > 0, else $PREMAMBA_THREADS, else the
+/// number of cores. LibTorch here starts with one thread, so every entry point calls this.
 int configure_threads(int requested = 0);
 
 }  // namespace premamba

@@ -599,23 +599,29 @@ static void dense(const float* in, int64_t ldi, DenseArgs d, float* out, int64_t
   }
 }
 
-static void math(int f, const float* x, float* y, int64_t n) {
+/// y[i] = f(x[i]) for i < n, W at a time, the last vector through a zero-filled copy (no read
+/// or write past n).
+template <class F>
+static inline void map_rows(const float* x, float* y, int64_t n, F f) {
   for (int64_t i = 0; i < n; i += W) {
     float in[W] = {}, res[W];
     const int64_t m = imin(W, n - i);
     std::memcpy(in, x + i, size_t(m) * sizeof(float));
-    const V v = vload(in);
-    V r;
-    switch (f) {
-      case 0: r = vexp(v); break;
-      case 1: r = vsigmoid(v); break;
-      case 2: r = vsilu(v); break;
-      case 3: r = vsoftplus(v); break;
-      default: r = vgelu(v); break;
-    }
-    vstore(res, r);
+    vstore(res, f(vload(in)));
     std::memcpy(y + i, res, size_t(m) * sizeof(float));
   }
+}
+
+static void math(int f, const float* x, float* y, int64_t n) {
+  map_rows(x, y, n, [f](V v) {
+    switch (f) {
+      case 0: return vexp(v);
+      case 1: return vsigmoid(v);
+      case 2: return vsilu(v);
+      case 3: return vsoftplus(v);
+      default: return vgelu(v);
+    }
+  });
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -644,16 +650,12 @@ static inline float hsum(V v) {
   return (b[0] + b[2]) + (b[1] + b[3]);
 }
 
-/// y[t] = f(x[t] + bias), t < n, f = softplus (or the identity) / sigmoid, W steps at a time.
+/// y[t] = f(x[t] + bias), t < n, f = the identity (0), softplus (1) or sigmoid (2).
 static void row_map(const float* x, float bias, int f, float* y, int64_t n) {
-  for (int64_t i = 0; i < n; i += W) {
-    float in[W] = {}, res[W];
-    const int64_t m = imin(W, n - i);
-    std::memcpy(in, x + i, size_t(m) * sizeof(float));
-    const V v = vload(in) + vset(bias);
-    vstore(res, f == 0 ? v : f == 1 ? vsoftplus(v) : vsigmoid(v));
-    std::memcpy(y + i, res, size_t(m) * sizeof(float));
-  }
+  map_rows(x, y, n, [bias, f](V v) {
+    v += vset(bias);
+    return f == 0 ? v : f == 1 ? vsoftplus(v) : vsigmoid(v);
+  });
 }
 
 static void scan_bwd_row(ScanBwdRow& s) {

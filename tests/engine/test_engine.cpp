@@ -22,6 +22,7 @@ namespace {
 
 using namespace premamba;
 using premamba::testing::all_close;
+using premamba::testing::kernel_tables;
 
 /// |got - want| <= tol * max(1, max |want|) everywhere: two float32 evaluations of a deep chain
 /// agree to rounding relative to the values' scale, not to each small entry (the reference
@@ -39,12 +40,6 @@ using premamba::testing::all_close;
          << "max abs diff " << diff << " > " << tol << " x scale " << scale;
 }
 
-std::vector<const engine::KernelTable*> tables() {
-  int n = 0;
-  const engine::KernelTable* const* t = engine::available_kernels(&n);
-  return std::vector<const engine::KernelTable*>(t, t + n);
-}
-
 /// Restores the engine selection and thread count on scope exit.
 struct EngineGuard {
   InferenceEngine e = inference_engine();
@@ -56,7 +51,7 @@ struct EngineGuard {
 };
 
 TEST(Engine, TablesIncludeGenericAndTheDefaultIsTheWidest) {
-  const auto t = tables();
+  const auto t = kernel_tables();
   ASSERT_GE(t.size(), 1u);
   EXPECT_STREQ(t.back()->name, "generic");
   if (!std::getenv("PREMAMBA_SIMD")) {
@@ -83,7 +78,7 @@ TEST(Engine, VectorMathMatchesLibm) {
       default: return 0.5 * v * (1 + std::erf(v / std::sqrt(2.0)));
     }
   };
-  for (const auto* kt : tables()) {
+  for (const auto* kt : kernel_tables()) {
     for (int f = 0; f < 5; ++f) {
       SCOPED_TRACE(std::string(kt->name) + " f=" + std::to_string(f));
       std::vector<float> y(x.size());
@@ -105,7 +100,7 @@ TEST(Engine, VectorMathMatchesLibm) {
 // finite, the right limit, never NaN. exp clamps to [exp(-87), exp(88)].
 TEST(Engine, VectorMathHoldsAtExtremeInputs) {
   const std::vector<float> x = {-1e30f, -1e8f, -1000.f, -100.f, 100.f, 1000.f, 1e8f, 1e30f};
-  for (const auto* kt : tables()) {
+  for (const auto* kt : kernel_tables()) {
     for (int f = 0; f < 5; ++f) {
       SCOPED_TRACE(std::string(kt->name) + " f=" + std::to_string(f));
       std::vector<float> y(x.size());
@@ -134,7 +129,7 @@ TEST(Engine, VectorMathHoldsAtExtremeInputs) {
 
 TEST(Engine, DenseKernelMatchesMatmul) {
   torch::manual_seed(1);
-  for (const auto* kt : tables()) {
+  for (const auto* kt : kernel_tables()) {
     for (int64_t K : {1, 3, 16, 33}) {
       for (int64_t N : {1, 5, 16, 17, 96}) {
         for (int64_t m : {0, 1, 3, 4, 5, 130}) {
@@ -158,7 +153,7 @@ TEST(Engine, DenseKernelMatchesMatmul) {
 
 TEST(Engine, SparseConvKernelMatchesReference) {
   torch::manual_seed(2);
-  for (const auto* kt : tables()) {
+  for (const auto* kt : kernel_tables()) {
     for (auto [cin, cout, n] : std::vector<std::array<int64_t, 3>>{
              {1, 1, 1}, {3, 5, 40}, {16, 16, 300}, {32, 32, 200}, {16, 33, 50}, {5, 130, 30}}) {
       SCOPED_TRACE(std::string(kt->name) + " " + std::to_string(cin) + "->" + std::to_string(cout) +
@@ -271,7 +266,7 @@ TEST(Engine, FusedMssmMatchesTheModuleOnRandomShapes) {
     }
     set_inference_engine(InferenceEngine::reference);
     const torch::Tensor want = block->forward(x, seq);
-    for (const auto* kt : tables()) {
+    for (const auto* kt : kernel_tables()) {
       SCOPED_TRACE(std::string(kt->name) + " C=" + std::to_string(c.C) +
                    " n=" + std::to_string(seq.n) + " B=" + std::to_string(seq.B));
       const auto pm = engine::prepare_mssm(*block->mamba, nullptr, *kt);
@@ -414,7 +409,7 @@ TEST(Engine, FusedStdfMatchesTheModule) {
     const torch::Tensor offset = torch::full({1}, n, torch::kInt64);
     set_inference_engine(InferenceEngine::reference);
     const torch::Tensor want = stdf->forward(feat, order, offset);
-    for (const auto* kt : tables()) {
+    for (const auto* kt : kernel_tables()) {
       SCOPED_TRACE(kt->name);
       const auto ps = engine::prepare_stdf(*stdf, *kt);
       EXPECT_TRUE(close_to_scale(engine::stdf_forward(*kt, *ps, feat, order), want));

@@ -12,6 +12,7 @@
 #include "engine/kernels.hpp"
 #include "ops/with_kernels.hpp"
 #include "premamba/ops/selective_scan.hpp"
+#include "test_support.hpp"
 
 namespace {
 
@@ -182,12 +183,9 @@ TEST(SelectiveScanBackward, FastCpuMatchesRef) {
     const auto ref = grads_of(
         selective_scan_bwd_ref(s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], softplus, dout));
     // Every instruction set this CPU runs (the kernels are one copy per set).
-    int n_tables = 0;
-    const premamba::engine::KernelTable* const* tables =
-        premamba::engine::available_kernels(&n_tables);
-    for (int k = 0; k < n_tables; ++k) {
+    for (const premamba::engine::KernelTable* kt : premamba::testing::kernel_tables()) {
       const auto cpu = grads_of(premamba::ops::selective_scan_bwd_cpu_with(
-          *tables[k], s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], softplus, dout));
+          *kt, s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], softplus, dout));
       for (int i = 0; i < kInputs; ++i) {
         const torch::Tensor &r = ref[size_t(i)], &c = cpu[size_t(i)];
         ASSERT_EQ(r.defined(), c.defined()) << kNames[size_t(i)];
@@ -197,8 +195,7 @@ TEST(SelectiveScanBackward, FastCpuMatchesRef) {
         if (r.numel() == 0) continue;  // L = 0: nothing to compare but the shapes
         const double scale = std::max(1.0, r.abs().max().item<double>());
         EXPECT_LE((c - r).abs().max().item<double>(), 1e-4 * scale)
-            << kNames[size_t(i)] << " D=" << D << " L=" << L << " N=" << N << " "
-            << tables[k]->name;
+            << kNames[size_t(i)] << " D=" << D << " L=" << L << " N=" << N << " " << kt->name;
       }
     }
   }

@@ -13,6 +13,7 @@
 #include "ops/with_kernels.hpp"
 #include "premamba/kernel_map.hpp"
 #include "premamba/ops/submanifold_conv.hpp"
+#include "test_support.hpp"
 
 using namespace premamba;
 using namespace premamba::ops;
@@ -70,14 +71,11 @@ TEST(SubmConvBackward, CpuMatchesRef) {
     const auto g = torch::randn({n, sh.cout});
     const SubmConvGrads ref = submanifold_conv3d_bwd_ref(f, *km, w, b, g);
     // Every instruction set this CPU runs (the inner loops are the engine's kernels).
-    int n_tables = 0;
-    const premamba::engine::KernelTable* const* tables =
-        premamba::engine::available_kernels(&n_tables);
-    for (int k = 0; k < n_tables; ++k) {
+    for (const premamba::engine::KernelTable* kt : premamba::testing::kernel_tables()) {
       const SubmConvGrads cpu =
-          premamba::ops::submanifold_conv3d_bwd_cpu_with(*tables[k], f, *km, w, b, g);
+          premamba::ops::submanifold_conv3d_bwd_cpu_with(*kt, f, *km, w, b, g);
       const std::string what = std::to_string(sh.dense) + " " + std::to_string(sh.cin) + " " +
-                               std::to_string(sh.cout) + " " + tables[k]->name;
+                               std::to_string(sh.cout) + " " + kt->name;
       ASSERT_EQ(cpu.grad_input.sizes(), f.sizes()) << what;
       ASSERT_EQ(cpu.grad_weight.sizes(), w.sizes()) << what;
       EXPECT_LE(max_rel(cpu.grad_input, ref.grad_input), 1e-5) << what;
