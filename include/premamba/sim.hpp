@@ -354,6 +354,23 @@ struct SimulateOptions {
   int64_t window_us = 100000;  // one EventRain file per window
   double preview_s = -1;       // time of the preview frames (< 0: the middle of the run)
   uint64_t seed = 1;
+  /// Real recordings as the clean events instead of a video (`simulate --background`; the
+  /// scene, images and camera size are then unused). Each file (any readable format) is one
+  /// segment: its events from `background_start_s` after its first event, for at most
+  /// duration_s, shifted to start at a window boundary after the previous segment (so window
+  /// indices run on across files). Its sensor size is the file's (else the events' extent);
+  /// the particles get a 60 degree camera of that size. The events are kept as they are (the
+  /// recording's own noise is background) and time-sorted within each window; an event whose
+  /// time falls in a window already written (times going back across a window boundary) is
+  /// dropped and counted in SimulatedRun::late. Only membership labels: the
+  /// rain layer is the particles over a uniform grey of `background_level` (linear) through
+  /// a noiseless sensor with `esim`'s thresholds, so the rain events' contrast is tied to
+  /// the thresholds, the level and the particles' brightness / environment, not to the
+  /// recording (an event stream has no intensity to composite with). A file that carries
+  /// rain labels is refused (a background must be dry).
+  std::vector<std::string> backgrounds;
+  double background_start_s = 0;
+  double background_level = 0.25;
 };
 
 /// Per-intensity figures (what the summary prints).
@@ -365,7 +382,9 @@ struct SimulatedRun {
                               // the same polarity at the pixel within one frame interval
   uint64_t suspect_rain = 0;  // Composite: rain-labelled events that have one
   uint64_t particles = 0;     // simulated particles (after culling)
+  uint64_t late = 0;          // background recordings: events dropped for arriving late
   double seconds = 0;         // wall time of the run
+  double simulated_s = 0;     // simulated time (the recordings' used lengths for backgrounds)
 };
 
 /// A frame pair and the events around it, for the preview picture.

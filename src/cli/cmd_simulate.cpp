@@ -1,6 +1,7 @@
 // premamba simulate --out DIR: labelled rain (or snow) events rendered into a clean video, in
 // the EventRain-27K synthetic layout, with a preview picture and a summary per intensity.
 #include <fmt/format.h>
+#include <fmt/ranges.h>
 
 #include <cmath>
 #include <filesystem>
@@ -25,6 +26,8 @@ struct SimulateFlags {
          shot_noise_hz = 0, leak_hz = 0, wind = 0, alpha_threshold = 0.02;
   bool snow = false, quiet = false;
   uint64_t seed = 1;
+  std::vector<std::string> backgrounds;
+  double background_start = 0, background_level = 0.25;
 };
 
 std::vector<double> parse_rates(const std::string& s) {
@@ -81,6 +84,16 @@ void register_simulate(CLI::App& app, Command& run) {
   cmd->add_option("--scene", f->scene, "procedural scene: drive, slide or fast")
       ->capture_default_str();
   cmd->add_option("--images", f->images, "a folder of PNG frames instead of a scene");
+  cmd->add_option("--background", f->backgrounds,
+                  "real recordings (any readable format, several allowed) as the clean events "
+                  "instead of a scene: rain rendered for each file's sensor, membership labels");
+  cmd->add_option("--background-start", f->background_start,
+                  "seconds of each background recording skipped (from its first event)")
+      ->capture_default_str();
+  cmd->add_option("--background-level", f->background_level,
+                  "linear grey the rain layer is rendered over for a recording background (with "
+                  "--contrast, it sets the rain events' contrast)")
+      ->capture_default_str();
   cmd->add_option("--fps", f->fps, "frame rate of --images")->capture_default_str();
   cmd->add_option("--size", f->size, "sensor size of the procedural scenes")->capture_default_str();
   cmd->add_flag("--snow", f->snow, "snowflakes instead of rain drops (water-equivalent rate)");
@@ -132,6 +145,9 @@ void register_simulate(CLI::App& app, Command& run) {
       o.esim.shot_noise_hz = f->shot_noise_hz;
       o.esim.leak_hz = f->leak_hz;
       o.seed = f->seed;
+      o.backgrounds = f->backgrounds;
+      o.background_start_s = f->background_start;
+      o.background_level = f->background_level;
 
       const fs::path out(f->out);
       fs::create_directories(out);
@@ -147,6 +163,7 @@ void register_simulate(CLI::App& app, Command& run) {
       auto file_name = [](int64_t idx) { return fmt::format("{:010d}.npz", idx); };
       std::unique_ptr<EventWriter> recording;
       double recording_rate = -1;
+      Geometry recording_geometry;
       std::vector<Image> tiles;
       sim::SimulationSink sink;
       sink.clean_window = [&](int64_t idx, const EventBuffer& clean) {
@@ -174,6 +191,13 @@ void register_simulate(CLI::App& app, Command& run) {
                 (out / "recordings" / (group_name(rate) + "." + f->recordings)).string(),
                 labelled.geometry);
             recording_rate = rate;
+            recording_geometry = labelled.geometry;
+          } else if (labelled.geometry != recording_geometry) {
+            throw std::invalid_argument(fmt::format(
+                "--recordings: the backgrounds have different sensor sizes ({}x{} and {}x{}); one "
+                "recording per intensity needs one size",
+                recording_geometry.width, recording_geometry.height, labelled.geometry.width,
+                labelled.geometry.height));
           }
           recording->write(labelled);
         }
@@ -196,18 +220,23 @@ void register_simulate(CLI::App& app, Command& run) {
 
       // Summary: printed (markdown) and summary.json.
       nlohmann::json js;
-      js["scene"] = o.images.empty() ? sim::scene_name(o.scene) : "images:" + o.images;
+      const std::string source =
+          !o.backgrounds.empty() ? "background:" + fmt::format("{}", fmt::join(o.backgrounds, ","))
+          : o.images.empty()     ? sim::scene_name(o.scene)
+                                 : "images:" + o.images;
+      js["scene"] = source;
       js["particle"] = f->snow ? "snow" : "rain";
       js["labels"] = f->labels;
-      js["sensor"] = {{"width", o.camera.width}, {"height", o.camera.height}};
+      if (o.backgrounds.empty())  // else each recording's own size
+        js["sensor"] = {{"width", o.camera.width}, {"height", o.camera.height}};
       js["duration_s"] = o.duration_s;
       js["seed"] = o.seed;
       js["window_us"] = o.window_us;
-      const double secs = o.duration_s;
       std::string table = "| rain (mm/h) | events/s | rain events/s | rain share | particles | " +
                           std::string(membership ? "collisions" : "suspect bg / rain") +
                           " | time |\n" + "|---|---|---|---|---|---|---|\n";
       for (const auto& r : runs) {
+        const double secs = std::max(r.simulated_s, 1e-9);
         const double share = r.events ? double(r.rain) / double(r.events) : 0;
         nlohmann::json jr = {{"rate_mm_h", r.rate_mm_h},
                              {"events", r.events},
@@ -217,7 +246,9 @@ void register_simulate(CLI::App& app, Command& run) {
                              {"rain_events_per_s", double(r.rain) / secs},
                              {"rain_share", share},
                              {"particles", r.particles},
-                             {"seconds", r.seconds}};
+                             {"late_background_events", r.late},
+                             {"seconds", r.seconds},
+                             {"simulated_s", r.simulated_s}};
         if (membership)
           jr["collisions"] = r.collisions;
         else
@@ -240,7 +271,7 @@ void register_simulate(CLI::App& app, Command& run) {
         fs::rename(tmp, out / "summary.json");
       }
       if (!f->quiet)
-        fmt::print("{}\n{} -> {} (preview.png, summary.json)\n", table, f->scene, f->out);
+        fmt::print("{}\n{} -> {} (preview.png, summary.json)\n", table, source, f->out);
       return 0;
     };
   });

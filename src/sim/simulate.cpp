@@ -9,36 +9,12 @@
 
 #include "premamba/eventrain.hpp"
 #include "premamba/sim.hpp"
+#include "sim/simulate_internal.hpp"
 
 namespace premamba::sim {
 
-LabelRule parse_label_rule(const std::string& name) {
-  if (name == "membership") return LabelRule::Membership;
-  if (name == "composite") return LabelRule::Composite;
-  throw std::invalid_argument("labels '" + name + "' (expected membership or composite)");
-}
+namespace detail {
 
-namespace {
-
-uint64_t mix(uint64_t a, uint64_t b) {  // splitmix64 of a combined key: independent seeds
-  uint64_t z = a + 0x9E3779B97F4A7C15ULL * (b + 1);
-  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
-  z = (z ^ (z >> 27)) * 0x94D049BB133111EBULL;
-  return z ^ (z >> 31);
-}
-
-/// The clean frame at t, rows rendered in parallel (sources are immutable).
-void render_clean(const VideoSource& src, double t, float* out) {
-  at::parallel_for(0, src.height(), 16,
-                   [&](int64_t y0, int64_t y1) { src.render(t, out, int(y0), int(y1)); });
-}
-
-/// First event at or after time t of a time-sorted buffer.
-size_t lower_bound_time(const EventBuffer& ev, int64_t t) {
-  return size_t(std::lower_bound(ev.t.begin(), ev.t.end(), t) - ev.t.begin());
-}
-
-/// Merges two time-sorted buffers; at equal times the events of `a` come first.
 EventBuffer merge_by_time(const EventBuffer& a, const EventBuffer& b) {
   EventBuffer out;
   out.geometry = a.geometry;
@@ -51,6 +27,46 @@ EventBuffer merge_by_time(const EventBuffer& a, const EventBuffer& b) {
     out.push_back(s.x[k], s.y[k], s.t[k], s.p[k]);
   }
   return out;
+}
+
+EventBuffer membership_window(const EventBuffer& clean, const EventBuffer& rain,
+                              SimulatedRun& run) {
+  EventBuffer labelled = merge_by_time(clean, rain);
+  labelled.label = label_by_membership(labelled, clean);
+  uint64_t rain_labelled = 0;
+  for (int8_t l : labelled.label) rain_labelled += l == kLabelRain;
+  run.collisions += rain.size() - rain_labelled;
+  run.rain += rain_labelled;
+  run.background += labelled.size() - rain_labelled;
+  run.events += labelled.size();
+  return labelled;
+}
+
+ParticleOptions run_particles(const SimulateOptions& opt, double rate_mm_h, double p90) {
+  ParticleOptions po = opt.particles;
+  po.kind = opt.particle;
+  po.rate_mm_h = rate_mm_h;
+  po.environment = std::max(po.environment, p90);
+  return po;
+}
+
+}  // namespace detail
+
+using detail::lower_bound_time;
+using detail::mix;
+
+LabelRule parse_label_rule(const std::string& name) {
+  if (name == "membership") return LabelRule::Membership;
+  if (name == "composite") return LabelRule::Composite;
+  throw std::invalid_argument("labels '" + name + "' (expected membership or composite)");
+}
+
+namespace {
+
+/// The clean frame at t, rows rendered in parallel (sources are immutable).
+void render_clean(const VideoSource& src, double t, float* out) {
+  at::parallel_for(0, src.height(), 16,
+                   [&](int64_t y0, int64_t y1) { src.render(t, out, int(y0), int(y1)); });
 }
 
 /// The clean events by pixel (times sorted per pixel and polarity), for the composite rule's
@@ -96,6 +112,16 @@ void check_options(const SimulateOptions& o) {
   if (o.camera.width < 1 || o.camera.height < 1 || o.camera.width > 65536 ||
       o.camera.height > 65536)
     bad("sensor size " + std::to_string(o.camera.width) + "x" + std::to_string(o.camera.height));
+  if (!o.backgrounds.empty()) {
+    if (o.labels != LabelRule::Membership)
+      bad("a recording background takes membership labels only (composite labels need the clean "
+          "video's frames, which a recording does not have)");
+    if (!o.images.empty()) bad("give either --images or a recording background, not both");
+    if (!(o.background_start_s >= 0) || !std::isfinite(o.background_start_s))
+      bad("background start must be >= 0 s, got " + std::to_string(o.background_start_s));
+    if (!(o.background_level > 0 && o.background_level <= 1))
+      bad("background level must be in (0, 1], got " + std::to_string(o.background_level));
+  }
 }
 
 }  // namespace
@@ -103,6 +129,7 @@ void check_options(const SimulateOptions& o) {
 std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationSink& sink,
                                    const SimProgress& progress) {
   check_options(opt);
+  if (!opt.backgrounds.empty()) return detail::simulate_over_recordings(opt, sink, progress);
   PinholeCamera cam = opt.camera;
   std::unique_ptr<VideoSource> src = opt.images.empty()
                                          ? make_scene(opt.scene, cam.width, cam.height, opt.seed)
@@ -131,7 +158,7 @@ std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationS
   const int64_t preview_k = std::clamp<int64_t>(
       std::llround((opt.preview_s >= 0 ? opt.preview_s : duration / 2) * rate), 1, frames - 1);
   const int64_t preview_us = frame_us(preview_k), preview_half = 10000;
-  const uint64_t esim_seed = mix(opt.seed, 0xE51Au);  // one sensor for every pass
+  const uint64_t esim_seed = detail::esim_seed(opt.seed);  // one sensor for every pass
   const double total_work = double(frames) * double(1 + opt.rates_mm_h.size());
   double work = 0;
   uint64_t events_so_far = 0;
@@ -182,13 +209,10 @@ std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationS
     const auto t_run = std::chrono::steady_clock::now();
     SimulatedRun run;
     run.rate_mm_h = opt.rates_mm_h[ri];
-    ParticleOptions po = opt.particles;
-    po.kind = opt.particle;
-    po.rate_mm_h = run.rate_mm_h;
+    ParticleOptions po = detail::run_particles(opt, run.rate_mm_h, double(p90));
     if (opt.scene == SceneKind::Drive && opt.images.empty() && po.wind_z_mps == 0)
       po.wind_z_mps = -10;  // the camera drives forward
-    po.environment = std::max(po.environment, double(p90));
-    ParticleField field(cam, po, mix(opt.seed, 1000 + ri));
+    ParticleField field(cam, po, detail::particle_seed(opt.seed, ri));
     EsimOptions eo = opt.esim;
     if (opt.labels == LabelRule::Membership)
       eo.shot_noise_hz = eo.leak_hz = 0;  // noise is
@@ -212,12 +236,7 @@ std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationS
         if (opt.labels == LabelRule::Membership) {
           const EventBuffer clean_w =
               clean.slice(lower_bound_time(clean, a), lower_bound_time(clean, b));
-          const EventBuffer rain_w = pending.slice(0, end);
-          labelled = merge_by_time(clean_w, rain_w);
-          labelled.label = label_by_membership(labelled, clean_w);
-          uint64_t rain_labelled = 0;
-          for (int8_t l : labelled.label) rain_labelled += l == kLabelRain;
-          run.collisions += rain_w.size() - rain_labelled;
+          labelled = detail::membership_window(clean_w, pending.slice(0, end), run);
         } else {
           labelled = pending.slice(0, end);
           labelled.label.assign(pending_label.begin(), pending_label.begin() + long(end));
@@ -230,10 +249,10 @@ std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationS
               run.suspect_bg += !near;
           }
           pending_label.erase(pending_label.begin(), pending_label.begin() + long(end));
+          for (int8_t l : labelled.label) (l == kLabelRain ? run.rain : run.background)++;
+          run.events += labelled.size();
         }
         pending = pending.slice(end, pending.size());
-        for (int8_t l : labelled.label) (l == kLabelRain ? run.rain : run.background)++;
-        run.events += labelled.size();
         const size_t p0 = lower_bound_time(labelled, preview_us - preview_half),
                      p1 = lower_bound_time(labelled, preview_us + preview_half);
         pv.events.append(labelled, p0, p1);
@@ -281,6 +300,7 @@ std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationS
     }
     flush(windows * opt.window_us);
     run.particles = field.particles().size();
+    run.simulated_s = double(end_us) * 1e-6;
     run.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_run).count();
     if (sink.preview) sink.preview(pv);
     runs.push_back(run);
