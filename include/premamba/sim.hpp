@@ -66,11 +66,14 @@ class VideoSource {
 };
 
 enum class SceneKind {
-  Drive,  // driving: textured road in perspective, facades, poles, cars crossing; camera moves
-  Slide,  // static scene, camera on a slide rail moving slowly sideways (the paper's EVK4 set-up)
-  Fast,   // textured background with fast objects (balls, bars) crossing
+  Drive,   // driving: textured road in perspective, facades, poles, cars crossing; camera moves
+  Slide,   // static scene, camera on a slide rail moving slowly sideways (the paper's EVK4 set-up)
+  Fast,    // textured background with fast objects (balls, bars) crossing
+  Street,  // static camera (surveillance): pedestrians and cars walking / driving by
+  Night,   // Drive at night: dark street, headlights with glow, street lamps, some lit windows
 };
-SceneKind parse_scene(const std::string& name);  // "drive", "slide", "fast"; throws otherwise
+/// "drive", "slide", "fast", "street", "night"; throws otherwise.
+SceneKind parse_scene(const std::string& name);
 std::string scene_name(SceneKind k);
 
 /// Procedural scene, reproducible for a seed (layout, tones and speeds come from the seed),
@@ -80,8 +83,22 @@ std::string scene_name(SceneKind k);
 ///     460 px: up to ~850 px/s at the bottom corners, 100-400 px/s over most of the frame).
 ///   Slide: three static layers at 1.5-3 m seen by a camera sliding sideways (20-60 px/s).
 ///   Fast: static textured background, balls and bars crossing at 500-1500 px/s.
+///   Street: Fast's kind of background seen by a static camera, 3-8 pedestrians (15-60 px/s)
+///     and cars (60-160 px/s) crossing the lower part of the frame (sizes and speeds scaled with
+///     the width from 346 px), someone almost always in view.
+///   Night: Drive with every surface's light scaled by 0.06 (sky, road, facades: 0.01-0.05),
+///     and lamps kept bright: oncoming cars' headlights with a glow, tail lights, a lamp with a
+///     glow on every pole, a third of the buildings with lit windows.
 /// Throws std::invalid_argument unless width, height > 0.
 std::unique_ptr<VideoSource> make_scene(SceneKind kind, int width, int height, uint64_t seed);
+
+/// The source seen by a hand-held camera: the image translated by a smooth random offset (per
+/// axis three sinusoids of amplitude_px / 3 each at 1.5-9 Hz, random phases from the seed),
+/// resampled bilinearly with the border pixels repeated. max_motion_px_s() grows by the shake's
+/// peak speed. amplitude_px = 0 returns src itself; < 0 or not finite throws
+/// std::invalid_argument.
+std::unique_ptr<VideoSource> with_shake(std::unique_ptr<VideoSource> src, double amplitude_px,
+                                        uint64_t seed);
 
 /// A folder of PNG frames (sorted by file name) played at `fps`, converted to linear intensity
 /// (sRGB decoding, Rec. 709 luma, floored at 1/255) and interpolated linearly in time between
@@ -338,6 +355,7 @@ struct SimulateOptions {
   SceneKind scene = SceneKind::Drive;
   std::string images;  // a PNG folder instead of a procedural scene (played at images_fps)
   double images_fps = 30;
+  double shake_px = 0;  // hand-held shake of the scene or images (with_shake), pixels
   std::vector<double> rates_mm_h = {5, 20, 50, 80, 125, 150};
   ParticleKind particle = ParticleKind::Rain;
   /// rate_mm_h and kind are set per run from the fields above; for the Drive scene wind_z_mps

@@ -23,7 +23,8 @@ struct SimulateFlags {
   std::string out, rain = "5,20,50,80,125,150", scene = "drive", images, labels = "membership",
                    size = "460x352", window = "100ms", recordings;
   double duration = 10, fps = 30, frame_rate = 0, contrast = 0.2, sigma = 0.03, refractory_us = 100,
-         shot_noise_hz = 0, leak_hz = 0, wind = 0, alpha_threshold = 0.02;
+         shot_noise_hz = 0, leak_hz = 0, wind = 0, alpha_threshold = 0.02, shake = 0;
+  std::string drop_size = "0.5,6";
   bool snow = false, quiet = false;
   uint64_t seed = 1;
   std::vector<std::string> backgrounds;
@@ -81,7 +82,12 @@ void register_simulate(CLI::App& app, Command& run) {
       ->capture_default_str();
   cmd->add_option("--duration", f->duration, "seconds of video per intensity")
       ->capture_default_str();
-  cmd->add_option("--scene", f->scene, "procedural scene: drive, slide or fast")
+  cmd->add_option("--scene", f->scene, "procedural scene: drive, slide, fast, street or night")
+      ->capture_default_str();
+  cmd->add_option("--shake", f->shake, "hand-held shake of the scene, amplitude in pixels")
+      ->capture_default_str();
+  cmd->add_option("--drop-size", f->drop_size,
+                  "rain drop diameters MIN,MAX in mm (Marshall-Palmer)")
       ->capture_default_str();
   cmd->add_option("--images", f->images, "a folder of PNG frames instead of a scene");
   cmd->add_option("--background", f->backgrounds,
@@ -134,6 +140,25 @@ void register_simulate(CLI::App& app, Command& run) {
       o.rates_mm_h = parse_rates(f->rain);
       o.particle = f->snow ? sim::ParticleKind::Snow : sim::ParticleKind::Rain;
       o.particles.wind_x_mps = f->wind;
+      o.shake_px = f->shake;
+      {
+        const size_t comma = f->drop_size.find(',');
+        double lo = 0, hi = 0;
+        size_t used_lo = 0, used_hi = 0;
+        try {
+          if (comma == std::string::npos) throw std::invalid_argument("no comma");
+          lo = std::stod(f->drop_size.substr(0, comma), &used_lo);
+          hi = std::stod(f->drop_size.substr(comma + 1), &used_hi);
+        } catch (const std::exception&) {
+          used_lo = used_hi = 0;
+        }
+        if (comma == std::string::npos || used_lo != comma ||
+            used_hi != f->drop_size.size() - comma - 1 || !(lo > 0) || !(hi > lo) || hi > 20)
+          throw std::invalid_argument("--drop-size '" + f->drop_size +
+                                      "': expected MIN,MAX in mm with 0 < MIN < MAX <= 20");
+        o.particles.d_min_mm = lo;
+        o.particles.d_max_mm = hi;
+      }
       o.labels = sim::parse_label_rule(f->labels);
       o.alpha_threshold = f->alpha_threshold;
       o.duration_s = f->duration;
@@ -231,6 +256,9 @@ void register_simulate(CLI::App& app, Command& run) {
         js["sensor"] = {{"width", o.camera.width}, {"height", o.camera.height}};
       js["duration_s"] = o.duration_s;
       js["seed"] = o.seed;
+      js["shake_px"] = o.shake_px;
+      js["drop_size_mm"] = {o.particles.d_min_mm, o.particles.d_max_mm};
+      js["wind_mps"] = o.particles.wind_x_mps;
       js["window_us"] = o.window_us;
       std::string table = "| rain (mm/h) | events/s | rain events/s | rain share | particles | " +
                           std::string(membership ? "collisions" : "suspect bg / rain") +

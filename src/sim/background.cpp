@@ -200,7 +200,7 @@ std::vector<SimulatedRun> simulate_over_recordings(const SimulateOptions& opt,
       cam.exposure_s = 1.0 / rate;
       cam.aperture_f = opt.camera.aperture_f;
       cam.focus_m = opt.camera.focus_m;
-      const ParticleOptions po = run_particles(opt, run.rate_mm_h, 0.0);
+      const ParticleOptions po = run_particles(opt, run.rate_mm_h, 0.0, opt.particles);
       ParticleField field(cam, po, mix(particle_seed(opt.seed, ri), si));
       EventSimulator esim(W, H, eo, mix(esim_seed(opt.seed), si));
       const std::vector<float> grey(size_t(W) * size_t(H), float(opt.background_level));

@@ -1,4 +1,5 @@
-// Procedural clean videos: a driving scene (KITTI-like), a slide-rail scene and fast objects.
+// Procedural clean videos: a driving scene (KITTI-like) by day and night, a slide-rail scene, fast
+// objects and a street seen by a static camera; hand-held shake over any of them.
 // Everything is a function of (seed, t, pixel): no state changes after construction, so render()
 // may run from several threads on disjoint rows, and a band of rows equals the same rows of a
 // full frame bit for bit. Edges are box-filtered analytically (coverage of the pixel square) and
@@ -54,7 +55,15 @@ double focal_for(int width) {
 
 class DriveScene final : public VideoSource {
  public:
-  DriveScene(int w, int h, uint64_t seed) : w_(w), h_(h), seed_(seed), noise_(hash3(seed, 1, 0)) {
+  /// night: the same street at night (see make_scene): everything lit by the sky scaled by
+  /// kNightGain, lamps (car lights, street lamps, some windows) as bright as by day or brighter.
+  DriveScene(int w, int h, uint64_t seed, bool night = false)
+      : w_(w),
+        h_(h),
+        seed_(seed),
+        noise_(hash3(seed, 1, 0)),
+        night_(night),
+        gain_(night ? kNightGain : 1.0f) {
     CellRng r(hash3(seed, 1, 1));
     f_ = focal_for(w);
     cx_ = 0.5 * w;
@@ -113,11 +122,12 @@ class DriveScene final : public VideoSource {
       float* row = out + size_t(y) * size_t(w_);
       render_row(y, travel, cols, row);
       paint_row(prims, noise_, y, w_, row);
-      for (int x = 0; x < w_; ++x) row[x] = finish(row[x]);
+      for (int x = 0; x < w_; ++x) row[x] = finish(row[x] * gain_);
     }
   }
 
  private:
+  static constexpr float kNightGain = 0.06f;            // night: scene light / day light
   static constexpr double kCam = 1.65;                  // camera height, m
   static constexpr double kFog = 160;                   // haze distance, m
   static constexpr float kHaze = 0.78f;                 // haze (horizon) value
@@ -153,6 +163,7 @@ class DriveScene final : public VideoSource {
     b.tone = float(r.uniform(0.25, 0.6));
     b.win = float(r.uniform(0.06, 0.2));
     b.win_off = r.uniform(0, 2.6);
+    if (night_ && r.uniform() < 0.35) b.win = float(r.uniform(0.3, 0.6)) / gain_;  // lit windows
     return b;
   }
 
@@ -313,6 +324,16 @@ class DriveScene final : public VideoSource {
         pr.shade = 0.45f;
         pr.alpha = fade(z);
         objs.push_back({z, {pr}});
+        if (night_) {  // a lamp on the pole's top and its glow in the rain-free air
+          const double lx = cx_ + f_ * xp / z, ly = cy_ - f_ * (7 - kCam) / z;
+          Prim glow = Prim::disc(lx, ly, std::max(1.0, f_ * 0.9 / z), 0.35f / gain_);
+          glow.alpha = 0.35f * fade(z);
+          glow.shade = 0.9f;
+          Prim lamp = Prim::disc(lx, ly, std::max(0.6, f_ * 0.2 / z), 1.0f / gain_);
+          lamp.alpha = fade(z);
+          objs.back().parts.push_back(glow);
+          objs.back().parts.push_back(lamp);
+        }
       }
     }
     // Cars: one ahead in our lane (seen from behind), others oncoming in the left lane.
@@ -356,9 +377,17 @@ class DriveScene final : public VideoSource {
     parts.push_back(box(-0.9, 0.9, 0.3, 1.0, tone));            // body
     parts.push_back(box(-0.75, 0.75, 1.0, 1.45, tone * 0.9f));  // cabin
     parts.push_back(box(-0.65, 0.65, 1.05, 1.4, 0.1f));         // windows
-    const float lamp = front ? 0.95f : 0.45f;
+    const float lamp = (front ? 0.95f : 0.45f) / (night_ ? gain_ : 1.0f);
     parts.push_back(box(-0.82, -0.55, 0.7, 0.85, lamp));
     parts.push_back(box(0.55, 0.82, 0.7, 0.85, lamp));
+    if (night_ && front)  // headlight glow
+      for (double lx : {-0.68, 0.68}) {
+        Prim glow = Prim::disc(cx_ + f_ * (xc + lx) / z, cy_ + f_ * (kCam - 0.78) / z,
+                               std::max(1.0, f_ * 0.6 / z), 0.5f / gain_);
+        glow.alpha = 0.4f * alpha;
+        glow.shade = 0.9f;
+        parts.push_back(glow);
+      }
     parts.push_back(box(-0.25, 0.25, 0.42, 0.55, 0.8f));  // plate
     return parts;
   }
@@ -374,6 +403,8 @@ class DriveScene final : public VideoSource {
   double ahead_period_, oncoming_speed_, oncoming_pause_;
   double max_motion_;
   std::vector<float> sky_;
+  bool night_;
+  float gain_;
 };
 
 // ------------------------------------------------------------------------------------------------
@@ -509,12 +540,14 @@ constexpr double SlideScene::kCell[3];
 
 // ------------------------------------------------------------------------------------------------
 // Fast: a static textured background (precomputed) with balls and bars crossing at speed.
+// Street: the same static camera with pedestrians and cars walking / driving by.
 
 class FastScene final : public VideoSource {
  public:
-  FastScene(int w, int h, uint64_t seed)
-      : w_(w), h_(h), noise_(hash3(seed, 3, 0)), bg_(size_t(w) * size_t(h)) {
-    CellRng r(hash3(seed, 3, 1));
+  /// street: the static-camera variant (see make_scene): slow pedestrians and cars.
+  FastScene(int w, int h, uint64_t seed, bool street = false)
+      : w_(w), h_(h), noise_(hash3(seed, street ? 4 : 3, 0)), bg_(size_t(w) * size_t(h)) {
+    CellRng r(hash3(seed, street ? 4 : 3, 1));
     // Background: value noise over a few soft rectangles.
     const float base = float(r.uniform(0.3, 0.5));
     std::vector<Prim> rects;
@@ -535,30 +568,49 @@ class FastScene final : public VideoSource {
       paint_row(rects, noise_, y, w, row);
     }
     // Movers: a line through a random point of the frame, run from outside to outside.
-    const int n = 4 + r.below(4);
+    const double scale = street ? w / 346.0 : 1.0;  // street: sizes and speeds for the sensor
+    const int n = street ? 3 + r.below(6) : 4 + r.below(4);
     for (int i = 0; i < n; ++i) {
       Mover m;
-      m.ball = r.uniform() < 0.6;
-      m.speed = r.uniform(500, 1500);
-      const bool horizontal = r.uniform() < 0.6;
-      const double ang =
-          r.uniform(-0.5, 0.5) + (horizontal ? 0 : M_PI / 2) + (r.uniform() < 0.5 ? M_PI : 0);
-      m.dx = std::cos(ang);
-      m.dy = std::sin(ang);
-      if (m.ball) {
-        m.a = m.b = r.uniform(5, 28);
+      bool horizontal;
+      auto direction = [&](double spread) {  // drawn here: the fast scene's draw order
+        const double ang = r.uniform(-0.5, 0.5) * spread + (horizontal ? 0 : M_PI / 2) +
+                           (r.uniform() < 0.5 ? M_PI : 0);
+        m.dx = std::cos(ang);
+        m.dy = std::sin(ang);
+      };
+      if (street) {  // pedestrians (a head over a tall body) and cars, walking / driving by
+        const bool walker = r.uniform() < 0.6;
+        m.ball = false;
+        m.head = walker;
+        m.speed = scale * (walker ? r.uniform(15, 60) : r.uniform(60, 160));
+        horizontal = true;
+        direction(0.1);
+        m.a = scale * (walker ? r.uniform(3, 7) : r.uniform(25, 55));
+        m.b = scale * (walker ? r.uniform(14, 30) : r.uniform(9, 18));
+        m.tone = float(r.uniform(0.05, 0.75));
       } else {
-        m.a = r.uniform(4, 12);   // half extent along the motion... as axis-aligned box:
-        m.b = r.uniform(20, 75);  // half extent across
-        if (!horizontal) std::swap(m.a, m.b);
+        m.ball = r.uniform() < 0.6;
+        m.speed = r.uniform(500, 1500);
+        horizontal = r.uniform() < 0.6;
+        direction(1);
+        if (m.ball) {
+          m.a = m.b = r.uniform(5, 28);
+        } else {
+          m.a = r.uniform(4, 12);   // half extent along the motion... as axis-aligned box:
+          m.b = r.uniform(20, 75);  // half extent across
+          if (!horizontal) std::swap(m.a, m.b);
+        }
+        m.tone = r.uniform() < 0.5 ? float(r.uniform(0.85, 1.0)) : float(r.uniform(0.02, 0.1));
       }
-      m.tone = r.uniform() < 0.5 ? float(r.uniform(0.85, 1.0)) : float(r.uniform(0.02, 0.1));
-      const double px = r.uniform(0.15, 0.85) * w, py = r.uniform(0.15, 0.85) * h;
+      const double px = r.uniform(0.15, 0.85) * w,
+                   py = street ? r.uniform(0.45, 0.85) * h : r.uniform(0.15, 0.85) * h;
       const double reach = std::hypot(w, h) + 2 * std::max(m.a, m.b) + 4;  // outside from px
       m.x0 = px - m.dx * reach;
       m.y0 = py - m.dy * reach;
       m.run = 2 * reach / m.speed;
-      m.period = m.run + r.uniform(0.05, 0.6);
+      // Street: someone is always in view (pause short against the crossing time).
+      m.period = m.run + (street ? r.uniform(0.0, 0.3) * m.run : r.uniform(0.05, 0.6));
       m.phase = r.uniform(0, m.period);
       movers_.push_back(m);
       max_motion_ = std::max(max_motion_, m.speed);
@@ -581,6 +633,11 @@ class FastScene final : public VideoSource {
                       : Prim::rect(x - m.a, y - m.b, x + m.a, y + m.b, m.tone);
       p.shade = m.ball ? 0.35f : 0.25f;
       prims.push_back(p);
+      if (m.head) {
+        Prim head = Prim::disc(x, y - m.b - 1.1 * m.a, 1.1 * m.a, m.tone * 1.3f);
+        head.shade = 0.35f;
+        prims.push_back(head);
+      }
     }
     for (int y = y0; y < y1; ++y) {
       float* row = out + size_t(y) * size_t(w_);
@@ -592,7 +649,7 @@ class FastScene final : public VideoSource {
 
  private:
   struct Mover {
-    bool ball;
+    bool ball, head = false;
     double speed, dx, dy, a, b, x0, y0, run, period, phase;
     float tone;
   };
@@ -609,7 +666,10 @@ SceneKind parse_scene(const std::string& name) {
   if (name == "drive") return SceneKind::Drive;
   if (name == "slide") return SceneKind::Slide;
   if (name == "fast") return SceneKind::Fast;
-  throw std::invalid_argument("unknown scene '" + name + "' (expected drive, slide or fast)");
+  if (name == "street") return SceneKind::Street;
+  if (name == "night") return SceneKind::Night;
+  throw std::invalid_argument("unknown scene '" + name +
+                              "' (expected drive, slide, fast, street or night)");
 }
 
 std::string scene_name(SceneKind k) {
@@ -617,6 +677,8 @@ std::string scene_name(SceneKind k) {
     case SceneKind::Drive: return "drive";
     case SceneKind::Slide: return "slide";
     case SceneKind::Fast: return "fast";
+    case SceneKind::Street: return "street";
+    case SceneKind::Night: return "night";
   }
   return "?";
 }
@@ -627,8 +689,95 @@ std::unique_ptr<VideoSource> make_scene(SceneKind kind, int width, int height, u
     case SceneKind::Drive: return std::make_unique<DriveScene>(width, height, seed);
     case SceneKind::Slide: return std::make_unique<SlideScene>(width, height, seed);
     case SceneKind::Fast: return std::make_unique<FastScene>(width, height, seed);
+    case SceneKind::Street: return std::make_unique<FastScene>(width, height, seed, true);
+    case SceneKind::Night: return std::make_unique<DriveScene>(width, height, seed, true);
   }
   throw std::invalid_argument("unknown scene kind " + std::to_string(int(kind)));
+}
+
+// ------------------------------------------------------------------------------------------------
+// Hand-held shake: the image translated by a smooth random offset, resampled bilinearly.
+
+namespace {
+
+class ShakenSource final : public VideoSource {
+ public:
+  ShakenSource(std::unique_ptr<VideoSource> src, double amplitude_px, uint64_t seed)
+      : src_(std::move(src)) {
+    CellRng r(hash3(seed, 7, 0));
+    double speed = 0;
+    for (int axis = 0; axis < 2; ++axis)
+      for (int k = 0; k < kWaves; ++k) {
+        Wave& w = waves_[axis][k];
+        w.amp = amplitude_px / kWaves;
+        w.omega = 2 * M_PI * r.uniform(1.5, 9.0);  // hand tremor and walking sway
+        w.phase = r.uniform(0, 2 * M_PI);
+        speed += w.amp * w.omega;
+      }
+    max_motion_ = src_->max_motion_px_s() + speed;
+  }
+  int width() const override { return src_->width(); }
+  int height() const override { return src_->height(); }
+  double duration_s() const override { return src_->duration_s(); }
+  double max_motion_px_s() const override { return max_motion_; }
+
+  void render(double t, float* out, int y0, int y1) const override {
+    check_rows(height(), y0, y1);
+    if (y0 == y1) return;
+    const int w = width(), h = height();
+    double off[2] = {0, 0};  // the scene point seen at pixel p is at p + off
+    for (int axis = 0; axis < 2; ++axis)
+      for (const Wave& wv : waves_[axis]) off[axis] += wv.amp * std::sin(wv.omega * t + wv.phase);
+    // Source rows needed by rows [y0, y1): floor(y + off) and the next, clamped to the frame.
+    auto src_row = [&](double yy) { return std::clamp(int(std::floor(yy)), 0, h - 1); };
+    const int r0 = src_row(y0 + off[1]), r1 = std::min(h - 1, src_row(y1 - 1 + off[1]) + 1);
+    thread_local std::vector<float> frame;  // [h, w]; only rows [r0, r1] are rendered
+    frame.resize(size_t(w) * size_t(h));
+    src_->render(t, frame.data(), r0, r1 + 1);
+    const size_t cols = static_cast<size_t>(w);
+    std::vector<int> x_lo(cols), x_hi(cols);  // [w] source columns of each output column
+    std::vector<float> x_f(cols);             // [w] weight of x_hi
+    for (int x = 0; x < w; ++x) {
+      const double xs = std::clamp(x + off[0], 0.0, double(w - 1));
+      x_lo[size_t(x)] = int(std::floor(xs));
+      x_hi[size_t(x)] = std::min(w - 1, x_lo[size_t(x)] + 1);
+      x_f[size_t(x)] = float(xs - x_lo[size_t(x)]);
+    }
+    for (int y = y0; y < y1; ++y) {
+      const double ys = std::clamp(y + off[1], 0.0, double(h - 1));
+      const int ya = int(std::floor(ys)), yb = std::min(h - 1, ya + 1);
+      const float fy = float(ys - ya);
+      const float* a = frame.data() + size_t(ya) * size_t(w);
+      const float* b = frame.data() + size_t(yb) * size_t(w);
+      float* row = out + size_t(y) * size_t(w);
+      for (int x = 0; x < w; ++x) {
+        const size_t l = size_t(x_lo[size_t(x)]), u = size_t(x_hi[size_t(x)]);
+        const float fx = x_f[size_t(x)];
+        const float top = a[l] + fx * (a[u] - a[l]), bottom = b[l] + fx * (b[u] - b[l]);
+        row[x] = top + fy * (bottom - top);
+      }
+    }
+  }
+
+ private:
+  static constexpr int kWaves = 3;
+  struct Wave {
+    double amp, omega, phase;
+  };
+  std::unique_ptr<VideoSource> src_;
+  Wave waves_[2][kWaves];
+  double max_motion_ = 0;
+};
+
+}  // namespace
+
+std::unique_ptr<VideoSource> with_shake(std::unique_ptr<VideoSource> src, double amplitude_px,
+                                        uint64_t seed) {
+  if (!(amplitude_px >= 0) || !std::isfinite(amplitude_px))
+    throw std::invalid_argument("shake amplitude must be >= 0 px, got " +
+                                std::to_string(amplitude_px));
+  if (amplitude_px == 0) return src;
+  return std::make_unique<ShakenSource>(std::move(src), amplitude_px, seed);
 }
 
 }  // namespace premamba::sim

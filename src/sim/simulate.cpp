@@ -42,8 +42,8 @@ EventBuffer membership_window(const EventBuffer& clean, const EventBuffer& rain,
   return labelled;
 }
 
-ParticleOptions run_particles(const SimulateOptions& opt, double rate_mm_h, double p90) {
-  ParticleOptions po = opt.particles;
+ParticleOptions run_particles(const SimulateOptions& opt, double rate_mm_h, double p90,
+                              ParticleOptions po) {
   po.kind = opt.particle;
   po.rate_mm_h = rate_mm_h;
   po.environment = std::max(po.environment, p90);
@@ -134,6 +134,10 @@ std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationS
   std::unique_ptr<VideoSource> src = opt.images.empty()
                                          ? make_scene(opt.scene, cam.width, cam.height, opt.seed)
                                          : image_sequence(opt.images, opt.images_fps);
+  src = with_shake(std::move(src), opt.shake_px, mix(opt.seed, 0x5A4Bu));
+  const bool procedural = opt.images.empty();
+  const bool driving =
+      procedural && (opt.scene == SceneKind::Drive || opt.scene == SceneKind::Night);
   if (src->width() != cam.width || src->height() != cam.height) {
     // The images decide the sensor size; keep the 60 degree camera for the particles.
     const PinholeCamera sized = PinholeCamera::with_size(src->width(), src->height());
@@ -209,9 +213,12 @@ std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationS
     const auto t_run = std::chrono::steady_clock::now();
     SimulatedRun run;
     run.rate_mm_h = opt.rates_mm_h[ri];
-    ParticleOptions po = detail::run_particles(opt, run.rate_mm_h, double(p90));
-    if (opt.scene == SceneKind::Drive && opt.images.empty() && po.wind_z_mps == 0)
-      po.wind_z_mps = -10;  // the camera drives forward
+    ParticleOptions po = opt.particles;
+    // At night the drops refract a dark sky; the lamps still light them through p90.
+    if (procedural && opt.scene == SceneKind::Night)
+      po.environment = std::min(po.environment, 0.08);
+    po = detail::run_particles(opt, run.rate_mm_h, double(p90), po);
+    if (driving && po.wind_z_mps == 0) po.wind_z_mps = -10;  // the camera drives forward
     ParticleField field(cam, po, detail::particle_seed(opt.seed, ri));
     EsimOptions eo = opt.esim;
     if (opt.labels == LabelRule::Membership)

@@ -40,9 +40,11 @@ EventBuffer merge_by_time(const EventBuffer& a, const EventBuffer& b);
 /// background, collisions: rain events that coincide with a clean one).
 EventBuffer membership_window(const EventBuffer& clean, const EventBuffer& rain, SimulatedRun& run);
 
-/// Particle options of one intensity run: `opt.particles` with the run's kind and rate and the
-/// environment raised to the clean scene's bright level `p90` (sim.hpp, ParticleField::render).
-ParticleOptions run_particles(const SimulateOptions& opt, double rate_mm_h, double p90);
+/// Particle options of one intensity run: `po` (opt.particles, possibly adjusted for the scene)
+/// with the run's kind and rate and the environment raised to the clean scene's bright level
+/// `p90` (sim.hpp, ParticleField::render).
+ParticleOptions run_particles(const SimulateOptions& opt, double rate_mm_h, double p90,
+                              ParticleOptions po);
 
 /// Simulation over real recordings (SimulateOptions::backgrounds), background.cpp.
 std::vector<SimulatedRun> simulate_over_recordings(const SimulateOptions& opt,

@@ -15,7 +15,8 @@ using namespace premamba::testing;
 
 namespace {
 
-const SceneKind kKinds[] = {SceneKind::Drive, SceneKind::Slide, SceneKind::Fast};
+const SceneKind kKinds[] = {SceneKind::Drive, SceneKind::Slide, SceneKind::Fast, SceneKind::Street,
+                            SceneKind::Night};
 
 std::vector<float> frame(const VideoSource& s, double t) {
   std::vector<float> f(size_t(s.width()) * size_t(s.height()));
@@ -111,8 +112,12 @@ TEST(SimScenes, MaxMotionBoundsTheMeasuredMotion) {
   for (SceneKind k : kKinds) {
     auto s = make_scene(k, 460, 352, 5);
     const double bound = s->max_motion_px_s();
-    const double lo = k == SceneKind::Drive ? 300 : k == SceneKind::Slide ? 20 : 500;
-    const double hi = k == SceneKind::Drive ? 1200 : k == SceneKind::Slide ? 80 : 1500;
+    const bool drive = k == SceneKind::Drive || k == SceneKind::Night;
+    const double lo = drive ? 300 : k == SceneKind::Slide ? 20 : k == SceneKind::Street ? 20 : 500;
+    const double hi = drive                    ? 1200
+                      : k == SceneKind::Slide  ? 80
+                      : k == SceneKind::Street ? 220
+                                               : 1500;
     EXPECT_GT(bound, lo) << scene_name(k);
     EXPECT_LE(bound, hi) << scene_name(k);
     double measured = 0;
@@ -149,6 +154,94 @@ TEST(SimScenes, RowBandsEqualTheFullFrameAlsoFromThreads) {
     EXPECT_EQ(threaded, full) << scene_name(k);
     EXPECT_THROW(s->render(t, band.data(), 10, 151), std::invalid_argument);
   }
+}
+
+TEST(SimScenes, NightIsTheDriveDarkWithBrightLamps) {
+  auto day = make_scene(SceneKind::Drive, 346, 260, 6),
+       night = make_scene(SceneKind::Night, 346, 260, 6);
+  for (double t : {0.2, 1.7}) {
+    const auto d = frame(*day, t), n = frame(*night, t);
+    double sum_d = 0, sum_n = 0;
+    size_t lit = 0;  // pixels of the night frame as bright as a lamp
+    for (size_t i = 0; i < d.size(); ++i) {
+      sum_d += d[i];
+      sum_n += n[i];
+      lit += n[i] > 0.8f;
+    }
+    EXPECT_LT(sum_n, 0.2 * sum_d) << t;
+    EXPECT_GT(lit, 20u) << t;  // lamps, headlights, lit windows
+    EXPECT_LT(lit, d.size() / 20) << t;
+  }
+  // Street: a static camera, so the background does not move: most pixels keep their value.
+  auto street = make_scene(SceneKind::Street, 346, 260, 6);
+  const auto a = frame(*street, 1.0), b = frame(*street, 1.05);
+  size_t same = 0;
+  for (size_t i = 0; i < a.size(); ++i) same += a[i] == b[i];
+  EXPECT_GT(double(same), 0.8 * double(a.size()));
+  EXPECT_LT(same, a.size());  // but someone moves
+}
+
+namespace {
+
+/// A static ramp along one axis, I = 0.1 + 0.004 * coordinate (pixel centres): bilinear
+/// resampling of it is exact, so a shaken frame tells the shake's offset along that axis.
+class Ramp final : public VideoSource {
+ public:
+  explicit Ramp(bool along_x) : along_x_(along_x) {}
+  int width() const override { return 120; }
+  int height() const override { return 90; }
+  double duration_s() const override { return 3; }
+  double max_motion_px_s() const override { return 0; }
+  void render(double, float* out, int y0, int y1) const override {
+    for (int y = y0; y < y1; ++y)
+      for (int x = 0; x < 120; ++x) out[y * 120 + x] = value(along_x_ ? x : y);
+  }
+  static float value(double c) { return float(0.1 + 0.004 * c); }
+
+ private:
+  bool along_x_;
+};
+
+}  // namespace
+
+TEST(SimScenes, ShakeTranslatesSmoothlyWithinItsAmplitude) {
+  EXPECT_THROW(with_shake(std::make_unique<Ramp>(true), -1, 1), std::invalid_argument);
+  auto plain = std::make_unique<Ramp>(true);
+  const VideoSource* raw = plain.get();
+  EXPECT_EQ(with_shake(std::move(plain), 0, 1).get(), raw);  // no shake: the source itself
+  const double amp = 3;
+  const auto sx = with_shake(std::make_unique<Ramp>(true), amp, 9),
+             sy = with_shake(std::make_unique<Ramp>(false), amp, 9);  // the same shake
+  EXPECT_EQ(sx->duration_s(), 3);
+  const double bound = sx->max_motion_px_s();
+  EXPECT_GT(bound, 2 * M_PI * 1.5 * amp / 3);  // at least one tremor wave's peak speed
+  EXPECT_LE(bound, 2 * 2 * M_PI * 9 * amp);    // both axes at the fastest tremor
+  double max_off = 0, max_speed = 0, px = 0, py = 0;
+  const double dt = 1e-3;
+  for (int k = 0; k <= 2000; ++k) {
+    const auto fx = frame(*sx, k * dt), fy = frame(*sy, k * dt);
+    const size_t centre = 45 * 120 + 60;  // far from the repeated borders
+    const double dx = (fx[centre] - Ramp::value(60)) / 0.004,
+                 dy = (fy[centre] - Ramp::value(45)) / 0.004;
+    // A pure translation: every interior pixel has the same offset.
+    ASSERT_NEAR((fx[30 * 120 + 20] - Ramp::value(20)) / 0.004, dx, 1e-2);
+    ASSERT_NEAR((fy[60 * 120 + 90] - Ramp::value(60)) / 0.004, dy, 1e-2);
+    max_off = std::max({max_off, std::fabs(dx), std::fabs(dy)});
+    if (k > 0) max_speed = std::max(max_speed, std::hypot(dx - px, dy - py) / dt);
+    px = dx;
+    py = dy;
+  }
+  EXPECT_GT(max_off, 0.5);
+  EXPECT_LE(max_off, amp + 1e-2);
+  EXPECT_LE(max_speed, bound);
+  // Rows rendered in bands equal the full frame (the shake resamples across band edges).
+  const auto scene = with_shake(make_scene(SceneKind::Slide, 200, 150, 2), 2.5, 4);
+  const auto full = frame(*scene, 0.77);
+  std::vector<float> band(full.size(), -1.0f);
+  scene->render(0.77, band.data(), 40, 41);
+  scene->render(0.77, band.data(), 41, 150);
+  scene->render(0.77, band.data(), 0, 40);
+  EXPECT_EQ(band, full);
 }
 
 // ------------------------------------------------------------------------------------------------

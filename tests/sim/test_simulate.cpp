@@ -211,4 +211,10 @@ TEST(Simulate, CommandWritesTheEventRainLayout) {
   const std::string bad = std::string(PREMAMBA_CLI) + " simulate -q --out " + out +
                           " --rain 2.5 --duration 0.1 > /dev/null 2>&1";
   EXPECT_NE(std::system(bad.c_str()), 0);
+  for (const char* drops : {"3,1", "2", "0,4", "1,x"}) {
+    const CmdResult r =
+        run_cli("simulate -q --out " + out + " --drop-size " + drops + " --duration 0.1");
+    EXPECT_NE(r.code, 0) << drops;
+    EXPECT_NE(r.out.find("--drop-size"), std::string::npos) << r.out;
+  }
 }
