@@ -1,0 +1,67 @@
+#!/usr/bin/env bash
+# Simulates the data of the general default model (issue 12) into data/general: training,
+# validation and held-out test sets. Training: drive / slide / street / night scenes at sensor
+# sizes 240x180 .. 1280x720, shake, wind, drop sizes, snow, both label rules, and rain over the
+# real recordings dvxplorer_320x240.aedat4 and ncars_sample.dat. Held out (never trained on):
+# new seeds of every scene, the fast scene, snow at new seeds, and rain over the real
+# recordings evt3_1280x720.raw and evt3_pedestrians.raw. Run from the repository root after
+# scripts/setup.sh; JOBS=2 runs two simulations at once. Existing folders are kept.
+set -euo pipefail
+S=${PREMAMBA:-build/premamba}
+D=${DATA:-data/general}
+REAL=${REAL:-../shared/data/real}
+JOBS=${JOBS:-2}
+TRAIN_RATES=1,10,25,40,60,100,175,200  # the official training intensities
+TEST_RATES=5,20,50,80,125,150          # the official test / validation ones and more
+mkdir -p "$D"
+
+jobs_list=()
+add() { jobs_list+=("$*"); }  # NAME then simulate's options
+
+# Training (name, then options).
+add train_drive --scene drive --seed 101 --size 346x260 --duration 1.5 --rain $TRAIN_RATES
+add train_slide --scene slide --seed 102 --size 346x260 --duration 1.5 --rain $TRAIN_RATES
+add train_street --scene street --seed 104 --size 346x260 --duration 1.5 --rain $TRAIN_RATES --shot-noise-hz 0.1
+add train_night --scene night --seed 105 --size 346x260 --duration 1.5 --rain $TRAIN_RATES --shot-noise-hz 0.5
+add train_drive_vga --scene drive --seed 106 --size 640x480 --duration 1 --rain $TRAIN_RATES --shake 2 --wind 3
+add train_street_snow --scene street --seed 107 --size 240x180 --duration 1.5 --rain $TRAIN_RATES --snow
+add train_slide_hd --scene slide --seed 108 --size 1280x720 --duration 0.5 --rain 10,60,175 --drop-size 0.5,8
+add train_slide_shake --scene slide --seed 110 --size 320x240 --duration 1.5 --rain $TRAIN_RATES --shake 1.5 --wind -4
+add train_drive_composite --scene drive --seed 109 --size 346x260 --duration 1 --rain 10,40,100,200 --labels composite --shot-noise-hz 0.2
+add train_real --background "$REAL/dvxplorer_320x240.aedat4" "$REAL/ncars_sample.dat" --seed 111 --rain $TRAIN_RATES
+add train_real_snow --background "$REAL/dvxplorer_320x240.aedat4" --seed 112 --rain 10,60,175 --snow --background-level 0.4
+# Validation (checkpoint choice, threshold).
+add val_drive --scene drive --seed 201 --size 346x260 --duration 0.8 --rain 50
+add val_street --scene street --seed 202 --size 346x260 --duration 0.8 --rain 50
+add val_night --scene night --seed 203 --size 346x260 --duration 0.8 --rain 50 --shot-noise-hz 0.5
+# Held-out tests.
+add test_drive --scene drive --seed 301 --size 346x260 --duration 1 --rain $TEST_RATES
+add test_slide --scene slide --seed 302 --size 346x260 --duration 1 --rain $TEST_RATES
+add test_street --scene street --seed 303 --size 346x260 --duration 1 --rain $TEST_RATES --shot-noise-hz 0.1
+add test_night --scene night --seed 304 --size 346x260 --duration 1 --rain $TEST_RATES --shot-noise-hz 0.5
+add test_fast --scene fast --seed 305 --size 346x260 --duration 1 --rain $TEST_RATES
+add test_snow --scene slide --seed 306 --size 346x260 --duration 1 --rain $TEST_RATES --snow
+add test_real --background "$REAL/evt3_1280x720.raw" "$REAL/evt3_pedestrians.raw" --seed 307 --rain $TEST_RATES
+
+run_one() {
+  local name=$1
+  shift
+  [ -d "$D/$name/sythetic" ] || [ -d "$D/$name/composite_10mm" ] && return 0
+  echo "simulate $name $*"
+  $S --threads 1 simulate -q -o "$D/$name.tmp" "$@" > "$D/$name.log" 2>&1
+  rm -rf "$D/$name"
+  mv "$D/$name.tmp" "$D/$name"
+}
+
+running=0
+for job in "${jobs_list[@]}"; do
+  # shellcheck disable=SC2086
+  run_one $job &
+  running=$((running + 1))
+  if [ "$running" -ge "$JOBS" ]; then
+    wait -n
+    running=$((running - 1))
+  fi
+done
+wait
+echo "data in $D"
