@@ -27,7 +27,8 @@ namespace {
 
 struct EvalFlags {
   InputFlags in;
-  std::string data, split = "test", methods = "all", model, out, window = "100ms";
+  std::string data, split = "test", methods = "all", model, out, window = "100ms",
+                    thresholds = "0.5";
   int windows = 5, limit = 0;
   uint64_t seed = 0;
   bool quiet = false, no_roc = false;
@@ -50,8 +51,32 @@ std::vector<uint8_t> pick(size_t n, int limit) {
   return s;
 }
 
+/// "0.3,0.5,0.7" -> thresholds in [0, 1), in the order given.
+std::vector<double> parse_thresholds(const std::string& text) {
+  std::vector<double> out;
+  for (size_t i = 0; i <= text.size();) {
+    const size_t j = std::min(text.find(',', i), text.size());
+    const std::string item = text.substr(i, j - i);
+    size_t used = 0;
+    double v = -1;
+    try {
+      v = std::stod(item, &used);
+    } catch (const std::exception&) {
+      used = 0;
+    }
+    if (item.empty() || used != item.size() || !(v >= 0 && v < 1))
+      throw std::invalid_argument("--threshold '" + text + "': '" + item +
+                                  "' is not a probability in [0, 1)");
+    out.push_back(v);
+    i = j + 1;
+  }
+  return out;
+}
+
 struct MethodResult {
   std::string method, title;
+  bool model = false;    // the network (one result per threshold), else a filter
+  double threshold = 0;  // model: rain when the rain probability exceeds this
   std::map<std::string, ScoreAccumulator> by_group;
   ScoreAccumulator all;
   double seconds = 0;
@@ -88,12 +113,17 @@ void register_eval(CLI::App& app, Command& run) {
   cmd->add_option("--windows", f->windows, "windows per model sample")->capture_default_str();
   cmd->add_option("--seed", f->seed, "seed of the model's voxel picks and order permutation")
       ->capture_default_str();
+  cmd->add_option("--threshold", f->thresholds,
+                  "model: rain when the rain probability exceeds this; a comma-separated list "
+                  "scores each from one pass (rows model@T, and the model's ROC curve)")
+      ->capture_default_str();
   cmd->add_option("--out", f->out, "folder for table.md, results.csv and results.json");
   f->in.add_to(*cmd);
   cmd->add_flag("--no-roc", f->no_roc, "skip the filters' parameter sweeps (roc.png)");
   cmd->add_flag("-q,--quiet", f->quiet, "no progress line");
   cmd->callback([f, &run] {
     run = [f] {
+      const std::vector<double> thresholds = parse_thresholds(f->thresholds);
       // Methods.
       std::vector<std::string> methods;
       for (size_t i = 0; i <= f->methods.size();) {
@@ -187,10 +217,13 @@ void register_eval(CLI::App& app, Command& run) {
       std::vector<MethodResult> results;
       Progress prog("evaluating", stderr_is_terminal() && !f->quiet);
       uint64_t seen = 0;
+      std::vector<MethodResult> extra;  // the model at the second and further thresholds
       for (const std::string& m : methods) {
         MethodResult r;
         r.method = m;
         if (m == "model") {
+          r.model = true;
+          extra.assign(thresholds.size() - 1, MethodResult{});
           r.title = "PRE-Mamba (" + fs::path(f->model).filename().string() + ")";
           const Checkpoint ck = load_checkpoint(f->model);
           PreMamba model;
@@ -225,11 +258,18 @@ void register_eval(CLI::App& app, Command& run) {
               const size_t cur = s.current_size();
               std::vector<int8_t> label(s.label.begin(), s.label.begin() + long(cur));
               std::vector<uint8_t> removed(cur);
-              for (size_t i = 0; i < cur; ++i)
-                removed[i] = pr.predicted.size() > i && pr.predicted[i] == 1;
-              const Confusion c = confusion(label, removed);
-              r.by_group[g.name].add(c);
-              r.all.add(c);
+              for (size_t ti = 0; ti < thresholds.size(); ++ti) {
+                // 0.5 is the official argmax of the two summed softmax scores.
+                const double th = thresholds[ti];
+                for (size_t i = 0; i < cur; ++i)
+                  removed[i] = th == 0.5
+                                   ? pr.predicted.size() > i && pr.predicted[i] == 1
+                                   : pr.rain_probability.size() > i && pr.rain_probability[i] > th;
+                const Confusion c = confusion(label, removed);
+                MethodResult& dst = ti == 0 ? r : extra[ti - 1];
+                dst.by_group[g.name].add(c);
+                dst.all.add(c);
+              }
               r.events += cur;
               r.processed += s.size();
               seen += cur;
@@ -237,12 +277,24 @@ void register_eval(CLI::App& app, Command& run) {
             }
           }
           r.flops = fc.total();
+          for (size_t ti = 0; ti < thresholds.size(); ++ti) {
+            MethodResult& dst = ti == 0 ? r : extra[ti - 1];
+            if (ti > 0) {  // the same pass: its cost and sizes
+              dst.title = r.title, dst.parameters = r.parameters, dst.flops = r.flops;
+              dst.seconds = r.seconds, dst.events = r.events, dst.processed = r.processed;
+            }
+            dst.model = true;
+            dst.threshold = thresholds[ti];
+            dst.method = thresholds.size() == 1 ? "model" : fmt::format("model@{}", thresholds[ti]);
+          }
         } else {
           r = score_filter(m, filters::FilterOptions{});
           seen += r.events;
           prog.update(seen, -1);
         }
         results.push_back(std::move(r));
+        for (auto& e : extra) results.push_back(std::move(e));
+        extra.clear();
       }
       prog.done(seen);
 
@@ -271,13 +323,13 @@ void register_eval(CLI::App& app, Command& run) {
           "|\n|---|---|---|---|---|\n";
       for (const auto& r : results) {
         const double per = r.processed ? r.seconds / double(r.processed) : 0;
-        t2 += fmt::format("| {} | {} | {} | {:.4f} | {:.1f}x |\n", r.method,
-                          r.method == "model" ? fmt::format("{:.2f} K", double(r.parameters) / 1e3)
-                                              : std::string("0"),
-                          r.method == "model" && r.processed
-                              ? fmt::format("{:.2f}", r.flops / double(r.processed) * 1e5 / 1e9)
-                              : std::string("-"),
-                          per * 1e5, per > 0 ? slowest / per : 0.0);
+        t2 += fmt::format(
+            "| {} | {} | {} | {:.4f} | {:.1f}x |\n", r.method,
+            r.model ? fmt::format("{:.2f} K", double(r.parameters) / 1e3) : std::string("0"),
+            r.model && r.processed
+                ? fmt::format("{:.2f}", r.flops / double(r.processed) * 1e5 / 1e9)
+                : std::string("-"),
+            per * 1e5, per > 0 ? slowest / per : 0.0);
       }
       // Machine-readable results.
       nlohmann::json js;
@@ -287,6 +339,7 @@ void register_eval(CLI::App& app, Command& run) {
         nlohmann::json jm = {{"method", r.method},         {"title", r.title},
                              {"seconds", r.seconds},       {"events", r.events},
                              {"parameters", r.parameters}, {"flops", r.flops}};
+        if (r.model) jm["threshold"] = r.threshold;
         auto add = [&](const std::string& g, const Scores& s) {
           jm["groups"][g] = {
               {"samples", s.samples},      {"SR", s.mean.sr},          {"NR", s.mean.nr},
@@ -333,12 +386,15 @@ void register_eval(CLI::App& app, Command& run) {
           std::vector<PlotSeries> roc;
           nlohmann::json jroc;
           size_t colour = 0;
+          PlotSeries model_curve{"model", series_colour(colour++), {}, {}, thresholds.size() > 1};
           for (const auto& r : results) {
             const Score p = r.all.result().pooled;
-            if (r.method == "model") {
-              roc.push_back(
-                  PlotSeries{"model", series_colour(colour++), {1 - p.sr}, {p.nr}, false});
-              jroc["model"] = {{"removed_background", 1 - p.sr}, {"removed_rain", p.nr}};
+            if (r.model) {
+              model_curve.x.push_back(1 - p.sr);
+              model_curve.y.push_back(p.nr);
+              jroc["model"].push_back({{"threshold", r.threshold},
+                                       {"removed_background", 1 - p.sr},
+                                       {"removed_rain", p.nr}});
               continue;
             }
             const filters::MethodInfo& info = filters::filter_method_info(r.method);
@@ -362,6 +418,16 @@ void register_eval(CLI::App& app, Command& run) {
             for (size_t i = 0; i < order.size(); ++i)
               sorted.x[i] = s.x[order[i]], sorted.y[i] = s.y[order[i]];
             roc.push_back(sorted);
+          }
+          if (!model_curve.x.empty()) {  // left to right, as the filters' curves
+            std::vector<size_t> order(model_curve.x.size());
+            for (size_t i = 0; i < order.size(); ++i) order[i] = i;
+            std::sort(order.begin(), order.end(),
+                      [&](size_t a, size_t b) { return model_curve.x[a] < model_curve.x[b]; });
+            PlotSeries sorted = model_curve;
+            for (size_t i = 0; i < order.size(); ++i)
+              sorted.x[i] = model_curve.x[order[i]], sorted.y[i] = model_curve.y[order[i]];
+            roc.insert(roc.begin(), sorted);
           }
           PlotOptions ro;
           ro.title = "ROC: rain removed vs background removed";

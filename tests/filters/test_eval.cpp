@@ -68,6 +68,37 @@ TEST(Eval, TablesFilesAndPlotsOnASimulatedDataset) {
   }
   // A method that does not exist is a clear error.
   EXPECT_NE(std::system((cli + "eval -q " + data + " --methods rbf > /dev/null 2>&1").c_str()), 0);
+
+  // Several thresholds from one pass: a row each, 0.5 equal to the plain run's, NR falling and
+  // SR rising with the threshold, and the model's ROC curve with one point per threshold.
+  const std::string out2 = dir.file("out2");
+  const CmdResult r =
+      run_cli("--threads 2 eval -q " + data + " --split all --methods model --model " + w +
+              " --limit 1 --threshold 0.05,0.5,0.95 --out " + out2);
+  ASSERT_EQ(r.code, 0) << r.out;
+  std::ifstream in2(out2 + "/results.json");
+  const nlohmann::json j2 = nlohmann::json::parse(in2);
+  ASSERT_EQ(j2["methods"].size(), 3u);
+  EXPECT_EQ(j2["methods"][1]["method"], "model@0.5");
+  for (const char* key : {"SR", "NR", "DA"})
+    EXPECT_EQ(j2["methods"][1]["groups"]["all"][key], js["methods"][0]["groups"]["all"][key])
+        << key;
+  for (int k = 0; k + 1 < 3; ++k) {
+    const auto& lo = j2["methods"][k]["groups"]["all"];
+    const auto& hi = j2["methods"][k + 1]["groups"]["all"];
+    EXPECT_GE(lo["pooled_NR"].get<double>(), hi["pooled_NR"].get<double>());
+    EXPECT_LE(lo["pooled_SR"].get<double>(), hi["pooled_SR"].get<double>());
+  }
+  EXPECT_GT(j2["methods"][0]["groups"]["all"]["pooled_NR"].get<double>(),
+            j2["methods"][2]["groups"]["all"]["pooled_NR"].get<double>());
+  std::ifstream roc_in(out2 + "/roc.json");
+  EXPECT_EQ(nlohmann::json::parse(roc_in)["model"].size(), 3u);
+  for (const char* bad : {"1.5", "0.5,x", "-0.1", ""}) {
+    const CmdResult b =
+        run_cli("eval -q " + data + " --methods model --model " + w + " --threshold '" + bad + "'");
+    EXPECT_NE(b.code, 0) << bad;
+    EXPECT_NE(b.out.find("--threshold"), std::string::npos) << b.out;
+  }
 }
 
 TEST(Eval, ALabelledRecordingIsOneGroupOfWindows) {
