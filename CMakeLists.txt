@@ -71,6 +71,10 @@ target_link_libraries(premamba
   PRIVATE ZLIB::ZLIB PNG::PNG ${HDF5_C_LIBRARIES} PkgConfig::LZ4 PkgConfig::ZSTD PkgConfig::BLOSC fmt::fmt
           ${GLOO_LIBRARY})
 target_compile_definitions(premamba PRIVATE ${HDF5_DEFINITIONS})
+# The default model's place in the source tree (derainer.cpp only: a flag on every source would
+# rebuild the library when the checkout moves).
+set_source_files_properties(src/derain/derainer.cpp PROPERTIES
+  COMPILE_DEFINITIONS PREMAMBA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
 # Torch's config already defines USE_C10D_GLOO; the gloo headers sit in /usr/include (system).
 
 file(GLOB PREMAMBA_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/cli/*.cpp)

@@ -16,6 +16,7 @@
 
 #include "premamba/checkpoint.hpp"
 #include "premamba/derain.hpp"
+#include "premamba/derainer.hpp"
 #include "premamba/engine.hpp"
 #include "premamba/flops.hpp"
 #include "premamba/toy_scene.hpp"
@@ -57,13 +58,7 @@ const Sample& bench_sample() {
 }
 
 PreMamba& bench_model() {
-  static PreMamba m = [] {
-    PreMamba model;
-    load_into(*model,
-              load_checkpoint(std::string(PREMAMBA_SOURCE_DIR) + "/models/premamba_sim.pth"));
-    model->eval();
-    return model;
-  }();
+  static PreMamba m = load_model(std::string(PREMAMBA_SOURCE_DIR) + "/models/premamba_sim.pth");
   return m;
 }
 

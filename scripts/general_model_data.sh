@@ -24,7 +24,7 @@ add train_slide --scene slide --seed 102 --size 346x260 --duration 1.5 --rain $T
 add train_street --scene street --seed 104 --size 346x260 --duration 1.5 --rain $TRAIN_RATES --shot-noise-hz 0.1
 add train_night --scene night --seed 105 --size 346x260 --duration 1.5 --rain $TRAIN_RATES --shot-noise-hz 0.5
 add train_drive_vga --scene drive --seed 106 --size 640x480 --duration 1 --rain $TRAIN_RATES --shake 2 --wind 3
-add train_street_snow --scene street --seed 107 --size 240x180 --duration 1.5 --rain $TRAIN_RATES --snow
+add train_street_snow --scene street --seed 107 --size 240x180 --duration 1.5 --rain 1,10,25,40 --snow
 add train_slide_hd --scene slide --seed 108 --size 1280x720 --duration 0.5 --rain 10,60,175 --drop-size 0.5,8
 add train_slide_shake --scene slide --seed 110 --size 320x240 --duration 1.5 --rain $TRAIN_RATES --shake 1.5 --wind -4
 add train_drive_composite --scene drive --seed 109 --size 346x260 --duration 1 --rain 10,40,100,200 --labels composite --shot-noise-hz 0.2
@@ -40,7 +40,7 @@ add test_slide --scene slide --seed 302 --size 346x260 --duration 1 --rain $TEST
 add test_street --scene street --seed 303 --size 346x260 --duration 1 --rain $TEST_RATES --shot-noise-hz 0.1
 add test_night --scene night --seed 304 --size 346x260 --duration 1 --rain $TEST_RATES --shot-noise-hz 0.5
 add test_fast --scene fast --seed 305 --size 346x260 --duration 1 --rain $TEST_RATES
-add test_snow --scene slide --seed 306 --size 346x260 --duration 1 --rain $TEST_RATES --snow
+add test_snow --scene slide --seed 306 --size 346x260 --duration 1 --rain 5,20,50 --snow
 add test_real --background "$REAL/evt3_1280x720.raw" "$REAL/evt3_pedestrians.raw" --seed 307 --rain $TEST_RATES
 
 run_one() {

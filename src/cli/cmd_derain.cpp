@@ -3,24 +3,18 @@
 #include <fmt/format.h>
 
 #include <algorithm>
-#include <cassert>
 #include <chrono>
 #include <optional>
-#include <random>
 
 #include "cli/common.hpp"
-#include "premamba/checkpoint.hpp"
 #include "premamba/derain.hpp"
+#include "premamba/derainer.hpp"
 #include "premamba/engine.hpp"
 #include "premamba/profile.hpp"
 
 namespace premamba::cli {
 
 namespace {
-
-// Sliding mode's default stride: one pass every 2 windows costs half of the official one pass
-// per window and stayed within 0.01 DA of it on 32-window recordings (docs/results.md).
-constexpr int kDefaultStride = 2;
 
 struct DerainFlags {
   InputFlags in;
@@ -33,31 +27,29 @@ struct DerainFlags {
   bool quiet = false, profile = false;
 };
 
-/// Streaming sink: events of classified windows go to the output (and the side file).
+/// Streaming sink: events whose labels are final go to the output (and the side file).
 struct Sink {
   std::unique_ptr<EventWriter> out, probs;
   std::string emit;
-  double threshold;
   uint64_t written = 0, seen = 0;
-  // Confusion counts against the input's labels, where it has them (current-window events).
+  // Confusion counts against the input's labels, where it has them.
   Confusion scores;
 
-  void put(const EventBuffer& ev, const std::vector<float>& prob) {
-    std::vector<uint8_t> keep(ev.size()), removed(ev.size());
-    EventBuffer labelled = ev;
-    labelled.prob = prob;
-    labelled.label.resize(ev.size());
-    for (size_t i = 0; i < ev.size(); ++i) {
-      const bool rain = prob[i] > threshold;
-      labelled.label[i] = rain ? kLabelRain : kLabelBackground;
-      keep[i] = emit == "all" || (emit == "rain") == rain;
-      removed[i] = rain;
-    }
-    if (ev.has_labels()) scores += confusion(ev.label, removed);
-    seen += ev.size();
+  void put(const DerainedEvents& d) {
+    if (d.size() == 0) return;
+    if (d.events.has_labels()) scores += confusion(d.events.label, d.rain);
+    seen += d.size();
+    const EventBuffer labelled = d.labelled();
     if (probs) probs->write(labelled);
-    EventBuffer sel = emit == "all" ? labelled : ev.select(keep);
-    if (emit != "all") sel.label.clear();  // the input's labels stay out of the output stream
+    EventBuffer sel;
+    if (emit == "all") {
+      sel = labelled;
+    } else {
+      std::vector<uint8_t> keep(d.size());
+      for (size_t i = 0; i < keep.size(); ++i) keep[i] = (emit == "rain") == bool(d.rain[i]);
+      sel = d.events.select(keep);
+      sel.label.clear();  // the input's labels stay out of the output stream
+    }
     written += sel.size();
     out->write(sel);
   }
@@ -113,17 +105,26 @@ void register_derain(CLI::App& app, Command& run) {
     run = [f, stride_given] {
       if (f->emit != "background" && f->emit != "rain" && f->emit != "all")
         throw std::invalid_argument("--emit '" + f->emit + "' (expected background, rain or all)");
-      if (f->mode != "sliding" && f->mode != "chunked")
+      DerainerOptions dopt;
+      try {
+        dopt.mode = parse_context_mode(f->mode);
+      } catch (const std::invalid_argument&) {
         throw std::invalid_argument("--mode '" + f->mode + "' (expected sliding or chunked)");
+      }
       if (f->windows < 1 || f->windows > 64)
         throw std::invalid_argument("--windows must be in 1..64");
-      if (stride_given && f->mode != "sliding")
+      if (stride_given && dopt.mode != ContextMode::Sliding)
         throw std::invalid_argument("--stride applies to --mode sliding only");
       if (!stride_given) f->stride = std::min(kDefaultStride, f->windows);
       if (f->stride < 1 || f->stride > f->windows)
         throw std::invalid_argument("--stride " + std::to_string(f->stride) + " (expected 1..n = " +
                                     std::to_string(f->windows) + ", the windows per sample)");
-      const int64_t window_us = parse_duration_us(f->window);
+      dopt.windows = f->windows;
+      dopt.stride = f->stride;
+      dopt.window_us = parse_duration_us(f->window);
+      if (f->origin != "first") dopt.origin_us = parse_duration_us(f->origin);
+      dopt.threshold = f->threshold;
+      dopt.seed = f->seed;
       stage_profile() = StageProfile{};
       stage_profile().enabled = f->profile;
       OpProfile ops;
@@ -135,104 +136,32 @@ void register_derain(CLI::App& app, Command& run) {
         flop_scope.emplace(flop_count);
       }
       const auto t_start = std::chrono::steady_clock::now();
-      if (f->model.empty()) f->model = default_model_path();
-      const Checkpoint ck = load_checkpoint(f->model);
-      PreMamba model;
-      load_into(*model, ck);
-      model->eval();
-      torch::NoGradGuard no_grad;
-
       auto reader = open_reader(f->src, f->in.options());
-      Geometry g = reader->info().geometry;
+      dopt.geometry = reader->info().geometry;
+      Derainer derainer(f->model, dopt);
       WriteOptions wo;
       wo.format = parse_format(f->to);
       Sink sink;
       sink.emit = f->emit;
-      sink.threshold = f->threshold;
-      std::mt19937_64 rng(f->seed);
-      OrderPermutation perm;
-      perm.rng = &rng;
-      TestProtocolOptions topt;
-      std::optional<int64_t> origin;
-      if (f->origin != "first") origin = parse_duration_us(f->origin);
-      Windower windower(window_us, origin);
-      SampleBuilder builder(f->windows);
-      std::vector<Window> group;  // chunked mode
       Progress prog("deraining", stderr_is_terminal() && !f->quiet);
-      uint64_t done = 0;
-
+      Geometry g = dopt.geometry;
       auto open_outputs = [&](const Geometry& geom) {
         if (sink.out) return;
         sink.out = open_writer(f->dst, geom, wo);
         if (!f->probabilities.empty()) sink.probs = open_writer(f->probabilities, geom, {});
       };
-      // Sliding: every window enters the sample history; a pass runs when `stride` windows are
-      // pending (and at the end for the rest) and classifies them: they are the newest points
-      // of the newest sample, positions 0 .. pending - 1 (newest first), with pending <= n.
-      std::vector<EventBuffer> pending;  // oldest first
-      std::optional<Sample> newest;
-      auto classify_pending = [&]() {
-        if (pending.empty()) return;
-        const SamplePrediction pr = predict_sample(model, *newest, topt, rng, perm);
-        for (size_t i = 0; i < pending.size(); ++i) {  // oldest first
-          const size_t k = pending.size() - 1 - i;     // its position in the sample
-          assert(newest->offsets[k + 1] - newest->offsets[k] == int64_t(pending[i].size()));
-          std::vector<float> prob(pr.rain_probability.begin() + newest->offsets[k],
-                                  pr.rain_probability.begin() + newest->offsets[k + 1]);
-          sink.put(pending[i], prob);
-        }
-        pending.clear();
-      };
-      auto classify_sliding = [&](Window w) {
-        pending.push_back(w.events);
-        newest = builder.push(std::move(w));
-        if (int(pending.size()) == f->stride) classify_pending();
-      };
-      auto classify_group = [&]() {
-        if (group.empty()) return;
-        std::vector<const Window*> ws;
-        for (auto it = group.rbegin(); it != group.rend(); ++it)
-          ws.push_back(&*it);  // newest first
-        const Sample s = make_sample(ws);
-        const SamplePrediction pr = predict_sample(model, s, topt, rng, perm);
-        for (const Window& w : group) {  // oldest first: tn = group.size() - 1 - position
-          const size_t tn = size_t(&w - &group.front());
-          const size_t k = group.size() - 1 - tn;
-          std::vector<float> prob(pr.rain_probability.begin() + s.offsets[k],
-                                  pr.rain_probability.begin() + s.offsets[k + 1]);
-          sink.put(w.events, prob);
-        }
-        group.clear();
-      };
-      auto drain = [&]() {
-        Window w;
-        while (windower.pop(w)) {
-          if (!w.events.geometry.known()) w.events.geometry = g;
-          done += w.events.size();
-          if (f->mode == "sliding") {
-            classify_sliding(std::move(w));
-          } else {
-            group.push_back(std::move(w));
-            if (int(group.size()) == f->windows) classify_group();
-          }
-          prog.update(done, reader->progress());
-        }
-      };
       EventBuffer chunk;
       while (reader->read_chunk(chunk, size_t(1) << 18)) {
         if (!g.known()) g = chunk.geometry_or_extent();  // formats without geometry
         open_outputs(g);
-        windower.push(chunk);
-        drain();
+        sink.put(derainer.push(chunk));
+        prog.update(derainer.events_in(), reader->progress());
       }
-      windower.finish();
       open_outputs(g.known() ? g : Geometry{1, 1});
-      drain();
-      classify_pending();
-      classify_group();
+      sink.put(derainer.finish());
       sink.out->close();
       if (sink.probs) sink.probs->close();
-      prog.done(done);
+      prog.done(sink.seen);
       const double wall =
           std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
       if (f->profile) {

@@ -13,6 +13,7 @@
 #include "cli/common.hpp"
 #include "premamba/checkpoint.hpp"
 #include "premamba/derain.hpp"
+#include "premamba/derainer.hpp"
 #include "premamba/eval.hpp"
 #include "premamba/eventrain.hpp"
 #include "premamba/filters.hpp"
@@ -225,15 +226,14 @@ void register_eval(CLI::App& app, Command& run) {
           r.model = true;
           extra.assign(thresholds.size() - 1, MethodResult{});
           r.title = "PRE-Mamba (" + fs::path(f->model).filename().string() + ")";
-          const Checkpoint ck = load_checkpoint(f->model);
-          PreMamba model;
-          load_into(*model, ck);
-          model->eval();
-          r.parameters = ck.parameter_count();
-          torch::NoGradGuard no_grad;
-          std::mt19937_64 rng(f->seed);
-          OrderPermutation perm;
-          perm.rng = &rng;
+          // The samples are built here (dataset windows, or the official sliding samples of a
+          // recording); the Derainer runs the test protocol on each with its seeded state.
+          DerainerOptions dopt;
+          dopt.seed = f->seed;
+          dopt.windows = f->windows;
+          dopt.stride = 1;
+          Derainer derainer(f->model, dopt);
+          for (const auto& p : derainer.model()->parameters()) r.parameters += p.numel();
           FlopCount fc;
           for (const Group& g : groups) {
             SampleBuilder builder(f->windows);
@@ -251,7 +251,7 @@ void register_eval(CLI::App& app, Command& run) {
               SamplePrediction pr;
               {
                 FlopScope scope(fc);
-                pr = predict_sample(model, s, TestProtocolOptions{}, rng, perm);
+                pr = derainer.predict(s);
               }
               r.seconds +=
                   std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();

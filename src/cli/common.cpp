@@ -63,23 +63,6 @@ Geometry parse_geometry(const std::string& s) {
   return g;
 }
 
-std::string default_model_path() {
-  namespace fs = std::filesystem;
-  if (const char* env = std::getenv("PREMAMBA_MODEL"); env && *env) return env;
-  std::vector<fs::path> tried;
-  std::error_code ec;
-  const fs::path exe = fs::read_symlink("/proc/self/exe", ec);
-  if (!ec) tried.push_back(exe.parent_path().parent_path() / "models" / "premamba_sim.pth");
-  tried.push_back(fs::path("models") / "premamba_sim.pth");
-  std::string list;
-  for (const fs::path& p : tried) {
-    if (fs::exists(p)) return p.string();
-    list += (list.empty() ? "" : ", ") + p.string();
-  }
-  throw std::invalid_argument("no --model given and no default model found (tried " + list +
-                              "; set PREMAMBA_MODEL or pass --model)");
-}
-
 std::string human_count(double n) {
   if (n >= 1e9) return fmt::format("{:.2f} G", n / 1e9);
   if (n >= 1e6) return fmt::format("{:.2f} M", n / 1e6);

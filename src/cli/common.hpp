@@ -7,6 +7,7 @@
 #include <cstdint>
 #include <string>
 
+#include "premamba/derainer.hpp"  // default_model_path, load_model
 #include "premamba/eval.hpp"
 #include "premamba/io.hpp"
 #include "premamba/profile.hpp"
@@ -26,12 +27,8 @@ struct InputFlags {
 /// "100ms", "0.5s", "2500us", "3min"; a bare number is microseconds. Throws std::invalid_argument.
 int64_t parse_duration_us(const std::string& s);
 Geometry parse_geometry(const std::string& s);  // "1280x720"
-/// The model `derain` and `eval` use without --model: $PREMAMBA_MODEL, else
-/// models/premamba_sim.pth next to the executable's folder (build/premamba -> models/), else in
-/// the working directory. Throws std::invalid_argument listing the places tried.
-std::string default_model_path();
-std::string human_count(double n);           // 1.23 M
-std::string human_duration(double seconds);  // 1 h 02 min, 3.2 s, 850 ms
+std::string human_count(double n);              // 1.23 M
+std::string human_duration(double seconds);     // 1 h 02 min, 3.2 s, 850 ms
 
 /// Progress on stderr (only when stderr is a terminal, or forced): events, events/s, ETA.
 class Progress {

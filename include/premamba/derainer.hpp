@@ -1,0 +1,128 @@
+// The deraining pipeline as a library object: a model, windows cut from a stream of event
+// chunks, the context mode (which windows form each network sample) and the official test
+// protocol per sample, and the events whose labels are final handed back with their rain
+// probability. `premamba derain`, `eval` and the Python bindings are thin layers over it.
+//
+//   Derainer d("models/premamba_sim.pth", opt);
+//   while (reader->read_chunk(chunk, n)) consume(d.push(chunk));
+//   consume(d.finish());
+#pragma once
+
+#include <cstdint>
+#include <optional>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "premamba/derain.hpp"
+#include "premamba/events.hpp"
+#include "premamba/model.hpp"
+#include "premamba/windows.hpp"
+
+namespace premamba {
+
+/// The shipped default model: $PREMAMBA_MODEL if set, else models/premamba_sim.pth next to the
+/// running program's folder (build/premamba -> models/), in the source tree this library was
+/// built from, or in the current directory. Throws std::invalid_argument listing the places
+/// tried.
+std::string default_model_path();
+
+/// A checkpoint (.pth: ours or the official layout) as an eval-mode model; "" = the default
+/// model. Throws what load_checkpoint / load_into throw (FormatError / IoError naming the file).
+PreMamba load_model(const std::string& path = "");
+
+/// Which windows form the network's samples.
+enum class ContextMode {
+  /// A sample of the current window and the n - 1 before it (the official evaluation at
+  /// stride 1); one pass every `stride` windows classifies the newest `stride` of its sample.
+  Sliding,
+  /// Consecutive groups of n windows, each a sample; every event classified once.
+  Chunked,
+};
+ContextMode parse_context_mode(const std::string& name);  // "sliding" | "chunked"
+std::string to_string(ContextMode m);
+
+/// Sliding mode's default stride: one pass every 2 windows costs half of the official one pass
+/// per window and stayed within 0.01 DA of it on 32-window recordings (docs/results.md).
+constexpr int kDefaultStride = 2;
+
+struct DerainerOptions {
+  int64_t window_us = 100000;        // window length (the models were trained on 100 ms)
+  std::optional<int64_t> origin_us;  // start of the first window; none: the first event's time
+  int windows = 5;                   // windows per sample: the current one and n - 1 before it
+  ContextMode mode = ContextMode::Sliding;
+  int stride = kDefaultStride;  // sliding: windows classified per pass, 1..windows (<= windows)
+  double threshold = 0.5;       // rain when the rain probability exceeds this, in [0, 1)
+  uint64_t seed = 0;            // the test protocol's voxel picks and order permutations
+  /// Sensor size; unknown: each chunk's geometry, else the first chunk's events' extent.
+  Geometry geometry;
+  /// Throws std::invalid_argument naming the field and its value: window_us <= 0, windows
+  /// outside 1..64, a sliding stride outside 1..windows (chunked mode ignores it), threshold
+  /// outside [0, 1) or NaN, a negative geometry.
+  void validate() const;
+};
+
+/// What push() and finish() hand back: events whose labels are final, in stream order (window
+/// by window; within a window, input order), with the input's columns (its labels, if any, are
+/// the ground truth and stay as they were).
+struct DerainedEvents {
+  EventBuffer events;
+  std::vector<float> rain_probability;  // [events.size()] in [0, 1]
+  std::vector<uint8_t> rain;            // [events.size()] rain_probability > threshold
+  size_t size() const { return events.size(); }
+  /// The events predicted background (rain = false), i.e. the derained stream; input labels
+  /// dropped.
+  EventBuffer background() const;
+  /// The input events with `prob` set and `label` replaced by the prediction (0 / 1).
+  EventBuffer labelled() const;
+};
+
+class Derainer {
+ public:
+  /// model_path "" = default_model_path(). Throws std::invalid_argument for bad options (before
+  /// the model is read) and what load_model throws.
+  explicit Derainer(const std::string& model_path = "", const DerainerOptions& opt = {});
+  Derainer(PreMamba model, const DerainerOptions& opt);
+  Derainer(const Derainer&) = delete;  // holds a pointer to its own generator
+  Derainer& operator=(const Derainer&) = delete;
+
+  /// Feeds the next chunk (events in time order, also across chunks; a chunk that goes back in
+  /// time throws std::invalid_argument naming the event). Returns the events whose labels
+  /// became final: those of windows that closed and, in sliding mode, whose pass ran.
+  DerainedEvents push(const EventBuffer& chunk);
+  /// Ends the stream: classifies what is left (the last, partial window and group). The
+  /// Derainer can then be used for a new stream (window origin, context and seed restart).
+  DerainedEvents finish();
+
+  /// The official test protocol on one ready-made sample (eval on dataset samples): the rain
+  /// probability of each of its events. Uses and advances the Derainer's random state.
+  SamplePrediction predict(const Sample& s);
+
+  const DerainerOptions& options() const { return opt_; }
+  PreMamba& model() { return model_; }
+  /// Events pushed and events handed back since construction (over every stream).
+  uint64_t events_in() const { return events_in_; }
+  uint64_t events_out() const { return events_out_; }
+
+ private:
+  void reset();
+  void drain(DerainedEvents& out);
+  void classify_pending(DerainedEvents& out);
+  void classify_group(DerainedEvents& out);
+  void emit(const EventBuffer& events, const std::vector<float>& prob, int64_t begin,
+            DerainedEvents& out);
+
+  PreMamba model_;
+  DerainerOptions opt_;
+  Geometry geometry_;
+  std::mt19937_64 rng_;
+  OrderPermutation perm_;
+  std::optional<Windower> windower_;
+  std::optional<SampleBuilder> builder_;
+  std::vector<EventBuffer> pending_;  // sliding: windows awaiting their pass, oldest first
+  std::optional<Sample> newest_;      // sliding: the sample of the newest window
+  std::vector<Window> group_;         // chunked: the group being filled, oldest first
+  uint64_t events_in_ = 0, events_out_ = 0;
+};
+
+}  // namespace premamba

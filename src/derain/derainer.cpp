@@ -1,0 +1,201 @@
+// Derainer (derainer.hpp): windows from chunks, the context modes, the test protocol per sample.
+#include "premamba/derainer.hpp"
+
+#include <torch/torch.h>
+
+#include <cassert>
+#include <cmath>
+#include <cstdlib>
+#include <filesystem>
+#include <stdexcept>
+
+#include "premamba/checkpoint.hpp"
+
+#ifndef PREMAMBA_SOURCE_DIR
+#define PREMAMBA_SOURCE_DIR ""
+#endif
+
+namespace premamba {
+
+namespace fs = std::filesystem;
+
+std::string default_model_path() {
+  if (const char* env = std::getenv("PREMAMBA_MODEL"); env && *env) return env;
+  std::vector<fs::path> tried;
+  std::error_code ec;
+  const fs::path exe = fs::read_symlink("/proc/self/exe", ec);
+  if (!ec) tried.push_back(exe.parent_path().parent_path() / "models" / "premamba_sim.pth");
+  if (*PREMAMBA_SOURCE_DIR)
+    tried.push_back(fs::path(PREMAMBA_SOURCE_DIR) / "models" / "premamba_sim.pth");
+  tried.push_back(fs::path("models") / "premamba_sim.pth");
+  std::string list;
+  for (const fs::path& p : tried) {
+    if (fs::exists(p)) return p.string();
+    list += (list.empty() ? "" : ", ") + p.string();
+  }
+  throw std::invalid_argument("no model given and no default model found (tried " + list +
+                              "; set PREMAMBA_MODEL or pass a model path)");
+}
+
+PreMamba load_model(const std::string& path) {
+  const Checkpoint ck = load_checkpoint(path.empty() ? default_model_path() : path);
+  PreMamba model;
+  load_into(*model, ck);
+  model->eval();
+  return model;
+}
+
+ContextMode parse_context_mode(const std::string& name) {
+  if (name == "sliding") return ContextMode::Sliding;
+  if (name == "chunked") return ContextMode::Chunked;
+  throw std::invalid_argument("mode '" + name + "' (expected sliding or chunked)");
+}
+
+std::string to_string(ContextMode m) {
+  return m == ContextMode::Sliding ? "sliding" : "chunked";
+}
+
+void DerainerOptions::validate() const {
+  auto bad = [](const std::string& what) { throw std::invalid_argument(what); };
+  if (window_us <= 0) bad("window must be > 0 us, got " + std::to_string(window_us));
+  if (windows < 1 || windows > 64)
+    bad("windows per sample must be in 1..64, got " + std::to_string(windows));
+  if (mode == ContextMode::Sliding && (stride < 1 || stride > windows))
+    bad("stride " + std::to_string(stride) + " (expected 1..n = " + std::to_string(windows) +
+        ", the windows per sample)");
+  if (!(threshold >= 0 && threshold < 1))
+    bad("threshold must be a probability in [0, 1), got " + std::to_string(threshold));
+  if (geometry.width < 0 || geometry.height < 0)
+    bad("geometry " + std::to_string(geometry.width) + "x" + std::to_string(geometry.height));
+}
+
+EventBuffer DerainedEvents::background() const {
+  std::vector<uint8_t> keep(rain.size());
+  for (size_t i = 0; i < keep.size(); ++i) keep[i] = !rain[i];
+  EventBuffer out = events.select(keep);
+  out.label.clear();
+  return out;
+}
+
+EventBuffer DerainedEvents::labelled() const {
+  EventBuffer out = events;
+  out.prob = rain_probability;
+  out.label.resize(rain.size());
+  for (size_t i = 0; i < rain.size(); ++i) out.label[i] = rain[i] ? kLabelRain : kLabelBackground;
+  return out;
+}
+
+namespace {
+
+const DerainerOptions& checked(const DerainerOptions& opt) {
+  opt.validate();
+  return opt;
+}
+
+}  // namespace
+
+// The options are checked before the (slow) model load.
+Derainer::Derainer(const std::string& model_path, const DerainerOptions& opt)
+    : Derainer((checked(opt), load_model(model_path)), opt) {}
+
+Derainer::Derainer(PreMamba model, const DerainerOptions& opt)
+    : model_(std::move(model)), opt_(checked(opt)) {
+  model_->eval();
+  perm_.rng = &rng_;
+  reset();
+}
+
+void Derainer::reset() {
+  geometry_ = opt_.geometry;
+  rng_.seed(opt_.seed);
+  perm_.next = 0;
+  windower_.emplace(opt_.window_us, opt_.origin_us);
+  builder_.emplace(opt_.windows);
+  pending_.clear();
+  newest_.reset();
+  group_.clear();
+}
+
+SamplePrediction Derainer::predict(const Sample& s) {
+  torch::NoGradGuard no_grad;
+  return predict_sample(model_, s, TestProtocolOptions{}, rng_, perm_);
+}
+
+void Derainer::emit(const EventBuffer& events, const std::vector<float>& prob, int64_t begin,
+                    DerainedEvents& out) {
+  assert(begin >= 0 && size_t(begin) + events.size() <= prob.size());
+  out.events.append(events);
+  for (size_t i = 0; i < events.size(); ++i) {
+    const float pr = prob[size_t(begin) + i];
+    out.rain_probability.push_back(pr);
+    out.rain.push_back(pr > opt_.threshold);
+  }
+  events_out_ += events.size();
+}
+
+// Sliding: every window enters the sample history; a pass runs when `stride` windows are pending
+// (and at the end for the rest) and classifies them: they are the newest windows of the newest
+// sample, positions 0 .. pending - 1 (newest first), with pending <= n.
+void Derainer::classify_pending(DerainedEvents& out) {
+  if (pending_.empty()) return;
+  const SamplePrediction pr = predict(*newest_);
+  for (size_t i = 0; i < pending_.size(); ++i) {  // oldest first
+    const size_t k = pending_.size() - 1 - i;     // its position in the sample
+    assert(newest_->offsets[k + 1] - newest_->offsets[k] == int64_t(pending_[i].size()));
+    emit(pending_[i], pr.rain_probability, newest_->offsets[k], out);
+  }
+  pending_.clear();
+}
+
+void Derainer::classify_group(DerainedEvents& out) {
+  if (group_.empty()) return;
+  std::vector<const Window*> ws;
+  for (auto it = group_.rbegin(); it != group_.rend(); ++it) ws.push_back(&*it);  // newest first
+  const Sample s = make_sample(ws);
+  const SamplePrediction pr = predict(s);
+  for (size_t tn = 0; tn < group_.size(); ++tn) {  // oldest first
+    const size_t k = group_.size() - 1 - tn;       // its position in the sample
+    emit(group_[tn].events, pr.rain_probability, s.offsets[k], out);
+  }
+  group_.clear();
+}
+
+void Derainer::drain(DerainedEvents& out) {
+  Window w;
+  while (windower_->pop(w)) {
+    if (!w.events.geometry.known()) w.events.geometry = geometry_;
+    if (opt_.mode == ContextMode::Sliding) {
+      pending_.push_back(w.events);
+      newest_ = builder_->push(std::move(w));
+      if (int(pending_.size()) == opt_.stride) classify_pending(out);
+    } else {
+      group_.push_back(std::move(w));
+      if (int(group_.size()) == opt_.windows) classify_group(out);
+    }
+  }
+}
+
+DerainedEvents Derainer::push(const EventBuffer& chunk) {
+  DerainedEvents out;
+  if (!geometry_.known()) {
+    geometry_ = chunk.geometry.known() ? chunk.geometry : chunk.geometry_or_extent();
+  }
+  out.events.geometry = geometry_;
+  windower_->push(chunk);
+  events_in_ += chunk.size();
+  drain(out);
+  return out;
+}
+
+DerainedEvents Derainer::finish() {
+  DerainedEvents out;
+  out.events.geometry = geometry_;
+  windower_->finish();
+  drain(out);
+  classify_pending(out);
+  classify_group(out);
+  reset();
+  return out;
+}
+
+}  // namespace premamba

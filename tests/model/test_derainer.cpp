@@ -1,0 +1,198 @@
+// premamba::Derainer: the same labels whatever the chunking, every event handed back once and in
+// order, the context modes, a second stream after finish(), the CLI's probabilities equal to the
+// library's, and clear errors for bad options and models.
+#include <ATen/Parallel.h>
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+
+#include "golden_support.hpp"
+#include "premamba/derainer.hpp"
+#include "premamba/io.hpp"
+#include "premamba/toy_scene.hpp"
+#include "test_support.hpp"
+
+using namespace premamba;
+using namespace premamba::testing;
+
+namespace {
+
+PreMamba& model() {
+  static PreMamba m = official_model();
+  return m;
+}
+
+/// 0.65 s of the toy rain scene: 7 windows of 100 ms, the last one partial.
+const EventBuffer& recording() {
+  static const EventBuffer ev = [] {
+    ToySceneOptions o;
+    o.geometry = {96, 72};
+    o.duration_us = 650000;
+    o.seed = 4;
+    o.rain_drops_per_s = 400;
+    return toy_rain_scene(o);
+  }();
+  return ev;
+}
+
+/// The whole recording through a Derainer, `chunk` events per push.
+DerainedEvents run(Derainer& d, size_t chunk) {
+  const EventBuffer& ev = recording();
+  DerainedEvents all;
+  auto take = [&](const DerainedEvents& part) {
+    all.events.append(part.events);
+    all.rain_probability.insert(all.rain_probability.end(), part.rain_probability.begin(),
+                                part.rain_probability.end());
+    all.rain.insert(all.rain.end(), part.rain.begin(), part.rain.end());
+  };
+  for (size_t i = 0; i < ev.size(); i += chunk)
+    take(d.push(ev.slice(i, std::min(ev.size(), i + chunk))));
+  take(d.finish());
+  return all;
+}
+
+DerainerOptions options(ContextMode mode, int stride = 1) {
+  DerainerOptions o;
+  o.mode = mode;
+  o.stride = stride;
+  o.seed = 3;
+  return o;
+}
+
+}  // namespace
+
+TEST(Derainer, ChunkingDoesNotChangeTheLabelsAndEveryEventComesBackOnceInOrder) {
+  const EventBuffer& ev = recording();
+  ASSERT_GT(ev.size(), 2000u);
+  for (const auto& [mode, stride] : std::vector<std::pair<ContextMode, int>>{
+           {ContextMode::Sliding, 1}, {ContextMode::Sliding, 2}, {ContextMode::Chunked, 1}}) {
+    SCOPED_TRACE(to_string(mode) + " stride " + std::to_string(stride));
+    Derainer whole(model(), options(mode, stride));
+    const DerainedEvents ref = run(whole, ev.size());
+    // Windows come back in time order with the input order inside: the input, event for event
+    // (toy scenes are time-sorted).
+    expect_same_events(ref.events, ev, /*labels=*/true);
+    ASSERT_EQ(ref.rain_probability.size(), ev.size());
+    size_t rain = 0;
+    for (size_t i = 0; i < ref.size(); ++i) {
+      ASSERT_GE(ref.rain_probability[i], 0.f);
+      ASSERT_LE(ref.rain_probability[i], 1.f);
+      ASSERT_EQ(bool(ref.rain[i]), ref.rain_probability[i] > 0.5f);
+      rain += ref.rain[i];
+    }
+    EXPECT_GT(rain, 0u);
+    EXPECT_LT(rain, ref.size());
+    EXPECT_EQ(whole.events_in(), ev.size());
+    EXPECT_EQ(whole.events_out(), ev.size());
+    for (size_t chunk : {size_t(1) << 14, size_t(977), size_t(1)}) {
+      if (chunk == 1 && mode != ContextMode::Chunked) continue;  // one pass is enough for 1
+      Derainer d(model(), options(mode, stride));
+      const DerainedEvents got = run(d, chunk);
+      expect_same_events(got.events, ev);
+      EXPECT_EQ(got.rain_probability, ref.rain_probability) << "chunk " << chunk;
+    }
+    // finish() starts a new stream: the same recording again gives the same labels.
+    EXPECT_EQ(run(whole, ev.size()).rain_probability, ref.rain_probability);
+  }
+}
+
+TEST(Derainer, ModesDifferAndStrideNIsChunked) {
+  Derainer sliding(model(), options(ContextMode::Sliding, 1));
+  Derainer chunked(model(), options(ContextMode::Chunked));
+  DerainerOptions o = options(ContextMode::Sliding, 5);
+  Derainer stride_n(model(), o);
+  const auto a = run(sliding, 4096), b = run(chunked, 4096), c = run(stride_n, 4096);
+  EXPECT_NE(a.rain_probability, b.rain_probability);
+  // Stride n classifies windows 0..4 from the same sample as chunked mode's first group (the
+  // tails differ: chunked's last group is partial, sliding's last pass has full context).
+  const EventBuffer& ev = recording();
+  const size_t first_group =
+      size_t(std::lower_bound(ev.t.begin(), ev.t.end(), ev.t.front() + 500000) - ev.t.begin());
+  ASSERT_LT(first_group, ev.size());
+  EXPECT_TRUE(std::equal(b.rain_probability.begin(), b.rain_probability.begin() + long(first_group),
+                         c.rain_probability.begin()));
+  EXPECT_NE(b.rain_probability, c.rain_probability);
+  // A threshold moves only the decision.
+  o = options(ContextMode::Chunked);
+  o.threshold = 0.9;
+  Derainer strict(model(), o);
+  const auto d = run(strict, 4096);
+  EXPECT_EQ(d.rain_probability, b.rain_probability);
+  size_t rain_b = 0, rain_d = 0;
+  for (size_t i = 0; i < d.size(); ++i) rain_b += b.rain[i], rain_d += d.rain[i];
+  EXPECT_LT(rain_d, rain_b);
+  // background() is the derained stream: the events predicted background, labels dropped.
+  const EventBuffer bg = b.background();
+  EXPECT_EQ(bg.size(), b.size() - rain_b);
+  EXPECT_FALSE(bg.has_labels());
+  const EventBuffer lab = b.labelled();
+  ASSERT_EQ(lab.label.size(), b.size());
+  for (size_t i = 0; i < lab.size(); ++i) ASSERT_EQ(lab.label[i], b.rain[i] ? 1 : 0);
+}
+
+TEST(Derainer, TheCommandWritesTheLibrarysProbabilities) {
+  TempDir dir;
+  const std::string in = dir.file("rec.npz"), probs = dir.file("probs.npz");
+  write_events(in, recording());
+  const std::string weights = shared_dir() + "/weights/premamba_synthetic_official.pth";
+  // The same thread count as this process: sums are exact per thread count only.
+  const CmdResult r = run_cli("--threads " + std::to_string(at::get_num_threads()) + " derain " +
+                              in + " " + dir.file("out.npz") + " -q --seed 3 --model " + weights +
+                              " --probabilities " + probs);
+  ASSERT_EQ(r.code, 0) << r.out;
+  DerainerOptions o;  // the command's defaults: sliding, stride 2
+  o.seed = 3;
+  Derainer d(weights, o);
+  const DerainedEvents lib = run(d, 1 << 18);
+  const EventBuffer cli = read_events(probs);
+  expect_same_events(cli, lib.events);
+  ASSERT_EQ(cli.prob.size(), lib.size());
+  for (size_t i = 0; i < cli.size(); ++i) {
+    ASSERT_FLOAT_EQ(cli.prob[i], lib.rain_probability[i]) << i;
+    ASSERT_EQ(cli.label[i], lib.rain[i] ? 1 : 0) << i;
+  }
+  const EventBuffer out = read_events(dir.file("out.npz"));
+  EXPECT_EQ(out.size(), lib.background().size());
+}
+
+TEST(Derainer, BadOptionsAndModelsAreClearErrors) {
+  auto message = [](const DerainerOptions& o, const std::string& path = "") {
+    try {
+      Derainer d(path, o);
+    } catch (const std::exception& e) {
+      return std::string(e.what());
+    }
+    return std::string("no error");
+  };
+  DerainerOptions o;
+  o.window_us = 0;
+  EXPECT_NE(message(o).find("window"), std::string::npos);
+  o = {};
+  o.windows = 0;
+  EXPECT_NE(message(o).find("windows"), std::string::npos);
+  o = {};
+  o.stride = 6;
+  EXPECT_NE(message(o).find("stride 6"), std::string::npos);
+  o.mode = ContextMode::Chunked;  // chunked mode ignores the stride
+  EXPECT_EQ(message(o, shared_dir() + "/weights/premamba_synthetic_official.pth"), "no error");
+  o = {};
+  o.threshold = 1.5;
+  EXPECT_NE(message(o).find("threshold"), std::string::npos);
+  o.threshold = std::nan("");
+  EXPECT_NE(message(o).find("threshold"), std::string::npos);
+  EXPECT_NE(message({}, "/no/such/model.pth").find("/no/such/model.pth"), std::string::npos);
+  EXPECT_THROW(parse_context_mode("sideways"), std::invalid_argument);
+  // Going back in time across chunks is refused, naming the event.
+  Derainer d(model(), DerainerOptions{});
+  const EventBuffer& ev = recording();
+  d.push(ev.slice(1000, 2000));
+  EXPECT_THROW(d.push(ev.slice(0, 10)), std::invalid_argument);
+}
+
+TEST(Derainer, DefaultModelIsTheShippedOne) {
+  const std::string path = default_model_path();
+  EXPECT_TRUE(std::filesystem::exists(path)) << path;
+  EXPECT_NE(path.find("premamba_sim.pth"), std::string::npos);
+}
