@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Trains (or continues training) the general default model of issue 12 with
+# configs/general_model.json: simulates the data if data/general is missing
+# (scripts/general_model_data.sh), restores the run's last checkpoint from results/general_model/
+# when exp/general_model has none (a fresh machine), trains with --resume when a checkpoint
+# exists, and copies the log, curves, config and checkpoints back into results/general_model/
+# after every epoch, so that the next session can go on. The whole run is about 9 h on 2 cores;
+# stop it any time (an epoch is ~16 min; a stop loses the epoch in progress).
+set -euo pipefail
+S=${PREMAMBA:-build/premamba}
+THREADS=${PREMAMBA_THREADS:-2}
+EXP=exp/general_model
+KEEP=results/general_model
+[ -d data/general/val_drive ] || bash scripts/general_model_data.sh
+mkdir -p "$EXP/model" "$KEEP"
+if [ ! -f "$EXP/model/model_last.pth" ] && [ -f "$KEEP/model_last.pth" ]; then
+  cp "$KEEP/model_last.pth" "$EXP/model/model_last.pth"
+  cp "$KEEP/model_best.pth" "$EXP/model/model_best.pth"
+  cp "$KEEP/log.jsonl" "$EXP/log.jsonl"
+fi
+resume=()
+[ -f "$EXP/model/model_last.pth" ] && resume=(--resume)
+keep() {
+  for f in log.jsonl curves.png config.json; do [ -f "$EXP/$f" ] && cp "$EXP/$f" "$KEEP/$f"; done
+  for f in model_last.pth model_best.pth; do
+    [ -f "$EXP/model/$f" ] && cp "$EXP/model/$f" "$KEEP/$f"
+  done
+  return 0
+}
+$S --threads "$THREADS" train --config configs/general_model.json "${resume[@]}" &
+pid=$!
+trap 'kill $pid 2>/dev/null; keep' INT TERM
+last=""
+while kill -0 $pid 2>/dev/null; do
+  sleep 30
+  now=$(stat -c %Y "$EXP/model/model_last.pth" 2>/dev/null || true)
+  if [ "$now" != "$last" ]; then
+    keep
+    last=$now
+  fi
+done
+wait $pid
+keep
+echo "run in $EXP, kept in $KEEP"
