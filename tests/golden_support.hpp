@@ -138,6 +138,12 @@ inline PreMamba official_model() {
   return m;
 }
 
+/// official_model(), built once per test process (tests that only run it share one).
+inline PreMamba& shared_official_model() {
+  static PreMamba m = official_model();
+  return m;
+}
+
 /// |got - want| <= atol + rtol |want| everywhere (the 1e-4 + 1e-4 by default).
 inline ::testing::AssertionResult all_close(const torch::Tensor& got, const torch::Tensor& want,
                                             double rtol = 1e-4, double atol = 1e-4) {

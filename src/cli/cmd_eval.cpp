@@ -74,6 +74,17 @@ std::vector<double> parse_thresholds(const std::string& text) {
   return out;
 }
 
+/// The series with its points sorted along x, so that the curve is drawn left to right.
+PlotSeries sorted_by_x(const PlotSeries& s) {
+  std::vector<size_t> order(s.x.size());
+  for (size_t i = 0; i < order.size(); ++i) order[i] = i;
+  std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return s.x[a] < s.x[b]; });
+  PlotSeries sorted = s;
+  for (size_t i = 0; i < order.size(); ++i)
+    sorted.x[i] = s.x[order[i]], sorted.y[i] = s.y[order[i]];
+  return sorted;
+}
+
 struct MethodResult {
   std::string method, title;
   bool model = false;    // the network (one result per threshold), else a filter
@@ -409,26 +420,9 @@ void register_eval(CLI::App& app, Command& run) {
                                         {"removed_background", 1 - q.sr},
                                         {"removed_rain", q.nr}});
             }
-            // Sorted along x so that the curve is drawn left to right.
-            std::vector<size_t> order(s.x.size());
-            for (size_t i = 0; i < order.size(); ++i) order[i] = i;
-            std::sort(order.begin(), order.end(),
-                      [&](size_t a, size_t b) { return s.x[a] < s.x[b]; });
-            PlotSeries sorted = s;
-            for (size_t i = 0; i < order.size(); ++i)
-              sorted.x[i] = s.x[order[i]], sorted.y[i] = s.y[order[i]];
-            roc.push_back(sorted);
+            roc.push_back(sorted_by_x(s));
           }
-          if (!model_curve.x.empty()) {  // left to right, as the filters' curves
-            std::vector<size_t> order(model_curve.x.size());
-            for (size_t i = 0; i < order.size(); ++i) order[i] = i;
-            std::sort(order.begin(), order.end(),
-                      [&](size_t a, size_t b) { return model_curve.x[a] < model_curve.x[b]; });
-            PlotSeries sorted = model_curve;
-            for (size_t i = 0; i < order.size(); ++i)
-              sorted.x[i] = model_curve.x[order[i]], sorted.y[i] = model_curve.y[order[i]];
-            roc.insert(roc.begin(), sorted);
-          }
+          if (!model_curve.x.empty()) roc.insert(roc.begin(), sorted_by_x(model_curve));
           PlotOptions ro;
           ro.title = "ROC: rain removed vs background removed";
           ro.xlabel = "background removed (1 - SR)";

@@ -16,8 +16,7 @@ using namespace premamba::testing;
 
 namespace {
 PreMamba& model() {
-  static PreMamba m = official_model();
-  return m;
+  return shared_official_model();
 }
 SamplePrediction predict(const Sample& s, uint64_t seed = 0) {
   std::mt19937_64 rng(seed);

@@ -20,8 +20,7 @@ using namespace premamba::testing;
 namespace {
 
 PreMamba& model() {
-  static PreMamba m = official_model();
-  return m;
+  return shared_official_model();
 }
 
 /// 0.65 s of the toy rain scene: 7 windows of 100 ms, the last one partial.
