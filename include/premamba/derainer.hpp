@@ -70,9 +70,10 @@ struct DerainedEvents {
   std::vector<float> rain_probability;  // [events.size()] in [0, 1]
   std::vector<uint8_t> rain;            // [events.size()] rain_probability > threshold
   size_t size() const { return events.size(); }
-  /// The events predicted background (rain = false), i.e. the derained stream; input labels
-  /// dropped.
-  EventBuffer background() const;
+  /// The events predicted rain (as_rain) or background, input labels dropped.
+  EventBuffer predicted_as(bool as_rain) const;
+  /// The events predicted background: the derained stream.
+  EventBuffer background() const { return predicted_as(false); }
   /// The input events with `prob` set and `label` replaced by the prediction (0 / 1).
   EventBuffer labelled() const;
 };

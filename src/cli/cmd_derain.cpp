@@ -39,17 +39,11 @@ struct Sink {
     if (d.size() == 0) return;
     if (d.events.has_labels()) scores += confusion(d.events.label, d.rain);
     seen += d.size();
-    const EventBuffer labelled = d.labelled();
+    EventBuffer labelled;  // built only where it is written
+    if (probs || emit == "all") labelled = d.labelled();
     if (probs) probs->write(labelled);
-    EventBuffer sel;
-    if (emit == "all") {
-      sel = labelled;
-    } else {
-      std::vector<uint8_t> keep(d.size());
-      for (size_t i = 0; i < keep.size(); ++i) keep[i] = (emit == "rain") == bool(d.rain[i]);
-      sel = d.events.select(keep);
-      sel.label.clear();  // the input's labels stay out of the output stream
-    }
+    // The input's labels stay out of a derained (or rain) stream.
+    const EventBuffer sel = emit == "all" ? std::move(labelled) : d.predicted_as(emit == "rain");
     written += sel.size();
     out->write(sel);
   }

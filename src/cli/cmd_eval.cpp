@@ -11,7 +11,6 @@
 #include <random>
 
 #include "cli/common.hpp"
-#include "premamba/checkpoint.hpp"
 #include "premamba/derain.hpp"
 #include "premamba/derainer.hpp"
 #include "premamba/eval.hpp"
@@ -55,21 +54,12 @@ std::vector<uint8_t> pick(size_t n, int limit) {
 /// "0.3,0.5,0.7" -> thresholds in [0, 1), in the order given.
 std::vector<double> parse_thresholds(const std::string& text) {
   std::vector<double> out;
-  for (size_t i = 0; i <= text.size();) {
-    const size_t j = std::min(text.find(',', i), text.size());
-    const std::string item = text.substr(i, j - i);
-    size_t used = 0;
-    double v = -1;
-    try {
-      v = std::stod(item, &used);
-    } catch (const std::exception&) {
-      used = 0;
-    }
-    if (item.empty() || used != item.size() || !(v >= 0 && v < 1))
+  for (const std::string& item : split_commas(text)) {
+    const std::optional<double> v = parse_number(item);
+    if (!v || !(*v >= 0 && *v < 1))
       throw std::invalid_argument("--threshold '" + text + "': '" + item +
                                   "' is not a probability in [0, 1)");
-    out.push_back(v);
-    i = j + 1;
+    out.push_back(*v);
   }
   return out;
 }

@@ -33,23 +33,13 @@ struct SimulateFlags {
 
 std::vector<double> parse_rates(const std::string& s) {
   std::vector<double> out;
-  size_t i = 0;
-  while (i <= s.size()) {
-    const size_t j = std::min(s.find(',', i), s.size());
-    const std::string item = s.substr(i, j - i);
-    size_t used = 0;
-    double v = 0;
-    try {
-      v = std::stod(item, &used);
-    } catch (const std::exception&) {
-      used = 0;
-    }
-    if (used != item.size() || item.empty() || !(v > 0) || v != std::floor(v) || v > 10000)
+  for (const std::string& item : split_commas(s)) {
+    const std::optional<double> v = parse_number(item);
+    if (!v || !(*v > 0) || *v != std::floor(*v) || *v > 10000)
       throw std::invalid_argument(
           "--rain '" + s + "': '" + item +
           "' is not a whole rain rate in mm/h (the layout's folders are <R>mm, R an integer)");
-    out.push_back(v);
-    i = j + 1;
+    out.push_back(*v);
   }
   return out;
 }
@@ -142,22 +132,14 @@ void register_simulate(CLI::App& app, Command& run) {
       o.particles.wind_x_mps = f->wind;
       o.shake_px = f->shake;
       {
-        const size_t comma = f->drop_size.find(',');
-        double lo = 0, hi = 0;
-        size_t used_lo = 0, used_hi = 0;
-        try {
-          if (comma == std::string::npos) throw std::invalid_argument("no comma");
-          lo = std::stod(f->drop_size.substr(0, comma), &used_lo);
-          hi = std::stod(f->drop_size.substr(comma + 1), &used_hi);
-        } catch (const std::exception&) {
-          used_lo = used_hi = 0;
-        }
-        if (comma == std::string::npos || used_lo != comma ||
-            used_hi != f->drop_size.size() - comma - 1 || !(lo > 0) || !(hi > lo) || hi > 20)
+        const std::vector<std::string> items = split_commas(f->drop_size);
+        const std::optional<double> lo = items.size() == 2 ? parse_number(items[0]) : std::nullopt,
+                                    hi = items.size() == 2 ? parse_number(items[1]) : std::nullopt;
+        if (!lo || !hi || !(*lo > 0) || !(*hi > *lo) || *hi > 20)
           throw std::invalid_argument("--drop-size '" + f->drop_size +
                                       "': expected MIN,MAX in mm with 0 < MIN < MAX <= 20");
-        o.particles.d_min_mm = lo;
-        o.particles.d_max_mm = hi;
+        o.particles.d_min_mm = *lo;
+        o.particles.d_max_mm = *hi;
       }
       o.labels = sim::parse_label_rule(f->labels);
       o.alpha_threshold = f->alpha_threshold;

@@ -63,6 +63,28 @@ Geometry parse_geometry(const std::string& s) {
   return g;
 }
 
+std::vector<std::string> split_commas(const std::string& s) {
+  std::vector<std::string> out;
+  for (size_t i = 0; i <= s.size();) {
+    const size_t j = std::min(s.find(',', i), s.size());
+    out.push_back(s.substr(i, j - i));
+    i = j + 1;
+  }
+  return out;
+}
+
+std::optional<double> parse_number(const std::string& item) {
+  size_t used = 0;
+  double v = 0;
+  try {
+    v = std::stod(item, &used);
+  } catch (const std::exception&) {
+    return std::nullopt;
+  }
+  if (used != item.size()) return std::nullopt;
+  return v;
+}
+
 std::string human_count(double n) {
   if (n >= 1e9) return fmt::format("{:.2f} G", n / 1e9);
   if (n >= 1e6) return fmt::format("{:.2f} M", n / 1e6);

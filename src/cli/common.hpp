@@ -5,7 +5,9 @@
 
 #include <chrono>
 #include <cstdint>
+#include <optional>
 #include <string>
+#include <vector>
 
 #include "premamba/derainer.hpp"  // default_model_path, load_model
 #include "premamba/eval.hpp"
@@ -27,8 +29,12 @@ struct InputFlags {
 /// "100ms", "0.5s", "2500us", "3min"; a bare number is microseconds. Throws std::invalid_argument.
 int64_t parse_duration_us(const std::string& s);
 Geometry parse_geometry(const std::string& s);  // "1280x720"
-std::string human_count(double n);              // 1.23 M
-std::string human_duration(double seconds);     // 1 h 02 min, 3.2 s, 850 ms
+/// The items of a comma-separated list, in order ("" is one empty item).
+std::vector<std::string> split_commas(const std::string& s);
+/// All of `item` as a number (std::stod), or nothing: empty, not a number, characters after it.
+std::optional<double> parse_number(const std::string& item);
+std::string human_count(double n);           // 1.23 M
+std::string human_duration(double seconds);  // 1 h 02 min, 3.2 s, 850 ms
 
 /// Progress on stderr (only when stderr is a terminal, or forced): events, events/s, ETA.
 class Progress {

@@ -69,9 +69,9 @@ void DerainerOptions::validate() const {
     bad("geometry " + std::to_string(geometry.width) + "x" + std::to_string(geometry.height));
 }
 
-EventBuffer DerainedEvents::background() const {
+EventBuffer DerainedEvents::predicted_as(bool as_rain) const {
   std::vector<uint8_t> keep(rain.size());
-  for (size_t i = 0; i < keep.size(); ++i) keep[i] = !rain[i];
+  for (size_t i = 0; i < keep.size(); ++i) keep[i] = bool(rain[i]) == as_rain;
   EventBuffer out = events.select(keep);
   out.label.clear();
   return out;
@@ -177,9 +177,7 @@ void Derainer::drain(DerainedEvents& out) {
 
 DerainedEvents Derainer::push(const EventBuffer& chunk) {
   DerainedEvents out;
-  if (!geometry_.known()) {
-    geometry_ = chunk.geometry.known() ? chunk.geometry : chunk.geometry_or_extent();
-  }
+  if (!geometry_.known()) geometry_ = chunk.geometry_or_extent();
   out.events.geometry = geometry_;
   windower_->push(chunk);
   events_in_ += chunk.size();

@@ -217,8 +217,7 @@ std::vector<SimulatedRun> simulate_over_recordings(const SimulateOptions& opt,
                         1, frames - 1)
                   : -1;
       const int64_t preview_us = preview_k >= 0 ? frame_us(preview_k) : -1, half = 10000;
-      std::vector<float> preview_rain;  // the rain layer's composite and opacity at preview_k
-      std::vector<float> preview_alpha;
+      std::vector<float> preview_alpha;  // the rain layer's opacity at preview_k
       int64_t next_window = 0;
       auto flush = [&](int64_t upto_us) {  // every window ending at or before upto_us
         while (next_window < s.windows && (next_window + 1) * opt.window_us <= upto_us) {
