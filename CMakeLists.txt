@@ -13,6 +13,7 @@ set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
 option(PREMAMBA_BUILD_TESTS "Build the GoogleTest suite" ON)
 option(PREMAMBA_BUILD_BENCH "Build the Google Benchmark programs" ON)
 option(PREMAMBA_FUZZ "Build libFuzzer targets (needs clang)" OFF)
+option(PREMAMBA_BUILD_PYTHON "Build the Python package (needs python3-dev, pybind11, numpy)" ON)
 
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
 
@@ -83,6 +84,17 @@ set_target_properties(premamba_cli PROPERTIES OUTPUT_NAME premamba)
 target_include_directories(premamba_cli PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(premamba_cli PRIVATE premamba fmt::fmt CLI11::CLI11)
 
+if(PREMAMBA_BUILD_PYTHON)
+  # Debian's python3 (where python3-numpy and python3-pybind11 live), not a pyenv / venv python
+  # that may come first on PATH; -DPython3_EXECUTABLE=... picks another.
+  if(NOT Python3_EXECUTABLE AND EXISTS /usr/bin/python3)
+    set(Python3_EXECUTABLE /usr/bin/python3)
+  endif()
+  find_package(Python3 REQUIRED COMPONENTS Interpreter Development.Module)
+  set(PYBIND11_FINDPYTHON ON)
+  find_package(pybind11 CONFIG REQUIRED)
+  add_subdirectory(python)
+endif()
 if(PREMAMBA_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)

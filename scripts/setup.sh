@@ -16,6 +16,7 @@ PACKAGES=(
   libpng-dev                                 # pictures
   libgtest-dev libgmock-dev libbenchmark-dev # tests and benchmarks
   clang-14 libfuzzer-14-dev                  # fuzz targets (scripts/fuzz.sh)
+  python3-dev python3-numpy pybind11-dev python3-pybind11 python3-pytest # `import premamba`
 )
 
 missing=()
@@ -32,3 +33,10 @@ fi
 [ "${1:-}" = "--no-build" ] && exit 0
 cmake -S . -B build -G Ninja -DCMAKE_BUILD_TYPE=Release
 cmake --build build -j"$(nproc)"
+
+# `import premamba` for Debian's python3: a path file in its site-packages pointing at the
+# package the build assembled (build/python/premamba); rebuilding updates it in place.
+PY=/usr/bin/python3
+site=$("$PY" -c 'import sysconfig; print(sysconfig.get_path("purelib"))')
+mkdir -p "$site"
+echo "$PWD/build/python" > "$site/premamba.pth"

@@ -434,4 +434,23 @@ using SimProgress = std::function<void(double, uint64_t)>;
 std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationSink& sink,
                                    const SimProgress& progress = {});
 
+/// The simulation written in the EventRain-27K synthetic layout under `out_dir` (what
+/// `premamba simulate` and the Python bindings' `simulate` write):
+///  * `sythetic/raw_data/<index>.npz`: the clean events of each window (membership rule; the
+///    composite rule writes a `composite_<R>mm/` root per intensity, each with its own raw_data);
+///  * `sythetic/merge_data/<R>mm/<index>.npz`: the labelled events of each window (x, y, t,
+///    p as -1 / +1, no label column: the official loader labels by membership);
+///  * with `recordings_ext` ("npz", "raw", "aedat4", ...): one labelled recording per intensity,
+///    `recordings/<R>mm.<ext>` (the backgrounds must then share one sensor size);
+///  * `preview.png` (clean frame, rainy frame, labelled events per intensity) and
+///    `summary.json` (the options and the per-intensity figures).
+/// Rates must be whole numbers of mm/h (the folders are named by them). Returns the runs.
+std::vector<SimulatedRun> simulate_layout(const SimulateOptions& opt, const std::string& out_dir,
+                                          const std::string& recordings_ext = "",
+                                          const SimProgress& progress = {});
+
+std::string label_rule_name(LabelRule r);  // "membership" | "composite"
+/// The layout's folder of an intensity: "50mm".
+std::string rate_folder(double rate_mm_h);
+
 }  // namespace premamba::sim

@@ -4,18 +4,11 @@
 #include <fmt/ranges.h>
 
 #include <cmath>
-#include <filesystem>
-#include <fstream>
-#include <map>
-#include <nlohmann/json.hpp>
 
 #include "cli/common.hpp"
 #include "premamba/sim.hpp"
-#include "premamba/viz.hpp"
 
 namespace premamba::cli {
-
-namespace fs = std::filesystem;
 
 namespace {
 
@@ -42,23 +35,6 @@ std::vector<double> parse_rates(const std::string& s) {
     out.push_back(*v);
   }
   return out;
-}
-
-std::string group_name(double rate) {
-  return fmt::format("{}mm", int64_t(rate));
-}
-
-/// Linear intensity -> 8-bit sRGB grey.
-Image grey_image(const std::vector<float>& v, int w, int h) {
-  Image img(w, h, Rgb{0, 0, 0});
-  for (int y = 0; y < h; ++y)
-    for (int x = 0; x < w; ++x) {
-      const double l = std::clamp(double(v[size_t(y) * size_t(w) + size_t(x)]), 0.0, 1.0);
-      const double s = l <= 0.0031308 ? 12.92 * l : 1.055 * std::pow(l, 1 / 2.4) - 0.055;
-      const auto g = uint8_t(std::lround(255 * s));
-      img.set(x, y, Rgb{g, g, g});
-    }
-  return img;
 }
 
 }  // namespace
@@ -156,114 +132,24 @@ void register_simulate(CLI::App& app, Command& run) {
       o.background_start_s = f->background_start;
       o.background_level = f->background_level;
 
-      const fs::path out(f->out);
-      fs::create_directories(out);
-      WriteOptions layout_opt;  // the official files: x, y, t, p (-1 / +1), no label column
-      layout_opt.write_labels = false;
-      layout_opt.signed_polarity = true;
-      const bool membership = o.labels == sim::LabelRule::Membership;
-      // Membership: one raw_data for every intensity (the clean video is the same). Composite:
-      // raw_data differs per intensity, so each gets its own root.
-      auto root_of = [&](double rate) {
-        return membership ? out : out / ("composite_" + group_name(rate));
-      };
-      auto file_name = [](int64_t idx) { return fmt::format("{:010d}.npz", idx); };
-      std::unique_ptr<EventWriter> recording;
-      double recording_rate = -1;
-      Geometry recording_geometry;
-      std::vector<Image> tiles;
-      sim::SimulationSink sink;
-      sink.clean_window = [&](int64_t idx, const EventBuffer& clean) {
-        const fs::path dir = out / "sythetic" / "raw_data";
-        fs::create_directories(dir);
-        write_events((dir / file_name(idx)).string(), clean, layout_opt);
-      };
-      sink.window = [&](double rate, int64_t idx, const EventBuffer& labelled) {
-        const fs::path root = root_of(rate) / "sythetic";
-        const fs::path merge = root / "merge_data" / group_name(rate);
-        fs::create_directories(merge);
-        write_events((merge / file_name(idx)).string(), labelled, layout_opt);
-        if (!membership) {
-          std::vector<uint8_t> bg(labelled.size());
-          for (size_t i = 0; i < bg.size(); ++i) bg[i] = labelled.label[i] == kLabelBackground;
-          fs::create_directories(root / "raw_data");
-          write_events((root / "raw_data" / file_name(idx)).string(), labelled.select(bg),
-                       layout_opt);
-        }
-        if (!f->recordings.empty()) {
-          if (rate != recording_rate) {
-            if (recording) recording->close();
-            fs::create_directories(out / "recordings");
-            recording = open_writer(
-                (out / "recordings" / (group_name(rate) + "." + f->recordings)).string(),
-                labelled.geometry);
-            recording_rate = rate;
-            recording_geometry = labelled.geometry;
-          } else if (labelled.geometry != recording_geometry) {
-            throw std::invalid_argument(fmt::format(
-                "--recordings: the backgrounds have different sensor sizes ({}x{} and {}x{}); one "
-                "recording per intensity needs one size",
-                recording_geometry.width, recording_geometry.height, labelled.geometry.width,
-                labelled.geometry.height));
-          }
-          recording->write(labelled);
-        }
-      };
-      sink.preview = [&](const sim::SimPreview& pv) {
-        RenderOptions ro;
-        ro.palette = Palette::Label;
-        tiles.push_back(grey_image(pv.clean, pv.width, pv.height));
-        tiles.push_back(grey_image(pv.rainy, pv.width, pv.height));
-        tiles.push_back(render_frame(pv.events, 0, pv.events.size(), {pv.width, pv.height}, ro));
-      };
       Progress prog("simulating", stderr_is_terminal() && !f->quiet);
-      const auto runs = sim::simulate(
-          o, sink, [&](double fraction, uint64_t events) { prog.update(events, fraction); });
-      if (recording) recording->close();
+      const auto runs = sim::simulate_layout(
+          o, f->out, f->recordings,
+          [&](double fraction, uint64_t events) { prog.update(events, fraction); });
       uint64_t total = 0;
       for (const auto& r : runs) total += r.events;
       prog.done(total);
-      write_png((out / "preview.png").string(), tile_images(tiles, 3));
-
-      // Summary: printed (markdown) and summary.json.
-      nlohmann::json js;
+      const bool membership = o.labels == sim::LabelRule::Membership;
       const std::string source =
           !o.backgrounds.empty() ? "background:" + fmt::format("{}", fmt::join(o.backgrounds, ","))
           : o.images.empty()     ? sim::scene_name(o.scene)
                                  : "images:" + o.images;
-      js["scene"] = source;
-      js["particle"] = f->snow ? "snow" : "rain";
-      js["labels"] = f->labels;
-      if (o.backgrounds.empty())  // else each recording's own size
-        js["sensor"] = {{"width", o.camera.width}, {"height", o.camera.height}};
-      js["duration_s"] = o.duration_s;
-      js["seed"] = o.seed;
-      js["shake_px"] = o.shake_px;
-      js["drop_size_mm"] = {o.particles.d_min_mm, o.particles.d_max_mm};
-      js["wind_mps"] = o.particles.wind_x_mps;
-      js["window_us"] = o.window_us;
       std::string table = "| rain (mm/h) | events/s | rain events/s | rain share | particles | " +
                           std::string(membership ? "collisions" : "suspect bg / rain") +
                           " | time |\n" + "|---|---|---|---|---|---|---|\n";
       for (const auto& r : runs) {
         const double secs = std::max(r.simulated_s, 1e-9);
         const double share = r.events ? double(r.rain) / double(r.events) : 0;
-        nlohmann::json jr = {{"rate_mm_h", r.rate_mm_h},
-                             {"events", r.events},
-                             {"rain", r.rain},
-                             {"background", r.background},
-                             {"events_per_s", double(r.events) / secs},
-                             {"rain_events_per_s", double(r.rain) / secs},
-                             {"rain_share", share},
-                             {"particles", r.particles},
-                             {"late_background_events", r.late},
-                             {"seconds", r.seconds},
-                             {"simulated_s", r.simulated_s}};
-        if (membership)
-          jr["collisions"] = r.collisions;
-        else
-          jr["suspect_background"] = r.suspect_bg, jr["suspect_rain"] = r.suspect_rain;
-        js["runs"].push_back(jr);
         table += fmt::format(
             "| {} | {} | {} | {:.1f} % | {} | {} | {} |\n", r.rate_mm_h,
             human_count(double(r.events) / secs), human_count(double(r.rain) / secs), 100 * share,
@@ -274,11 +160,6 @@ void register_simulate(CLI::App& app, Command& run) {
                              r.background ? 100.0 * double(r.suspect_bg) / double(r.background) : 0,
                              r.rain ? 100.0 * double(r.suspect_rain) / double(r.rain) : 0),
             human_duration(r.seconds));
-      }
-      {
-        const std::string tmp = (out / "summary.json.tmp").string();
-        std::ofstream(tmp) << js.dump(2) << "\n";
-        fs::rename(tmp, out / "summary.json");
       }
       if (!f->quiet)
         fmt::print("{}\n{} -> {} (preview.png, summary.json)\n", table, source, f->out);

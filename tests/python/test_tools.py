@@ -1,0 +1,115 @@
+"""premamba.filters, metrics, render and simulate against the CLI on the same files."""
+
+import json
+import re
+
+import numpy as np
+import pytest
+
+import premamba
+
+
+@pytest.fixture(scope="module")
+def labelled(samples):
+    return premamba.read(samples / "rainy_street_labelled.npz")
+
+
+@pytest.mark.parametrize("method", ["baf", "stcf", "knoise", "ynoise", "ts", "dwf", "fwf"])
+def test_every_filter_equals_the_cli(labelled, cli, tmp_path, method):
+    ev, info = labelled
+    src = tmp_path / "in.npz"
+    premamba.write(src, ev, sensor_size=info["sensor_size"])
+    cli("filter", src, tmp_path / "kept.npz", "--method", method)
+    f = premamba.filters.make(method, info["sensor_size"])
+    keep = f.classify(ev)
+    assert keep.dtype == bool and keep.shape == (len(ev),)
+    cli_kept, _ = premamba.read(tmp_path / "kept.npz")
+    np.testing.assert_array_equal(ev["t"][keep], cli_kept["t"])
+    np.testing.assert_array_equal(ev["x"][keep], cli_kept["x"])
+    f.reset()
+    np.testing.assert_array_equal(f.filter(ev)["t"], cli_kept["t"])
+
+
+def test_filters_stream_and_take_tonics_parameter_names(labelled):
+    ev, info = labelled
+    size = info["sensor_size"] + (2,)  # tonic's (W, H, P)
+    a = premamba.filters.make("stcf", size, filter_time=5000, k=1)
+    b = premamba.filters.make("stcf", size, dt_us=5000, k=1)
+    assert a.options == b.options == {"dt_us": 5000, "k": 1, "radius": 1, "match_polarity": True}
+    whole = a.classify(ev)
+    parts = np.concatenate([b.classify(ev[i:i + 999]) for i in range(0, len(ev), 999)])
+    np.testing.assert_array_equal(whole, parts)
+    keep, score = premamba.filters.make("ts", size).classify(ev, score=True)
+    np.testing.assert_array_equal(keep, score >= 0.2)
+    assert [m["name"] for m in premamba.filters.methods()] == [
+        "baf", "stcf", "knoise", "ynoise", "ts", "dwf", "fwf"]
+    with pytest.raises(ValueError, match="methods|unknown"):
+        premamba.filters.make("median", size)
+    with pytest.raises(ValueError, match="window"):
+        premamba.filters.make("stcf", size, window=3)  # a parameter stcf does not take
+    with pytest.raises(ValueError, match="unknown filter parameter"):
+        premamba.filters.make("stcf", size, tau=3)
+
+
+def test_metrics_are_the_official_ones(labelled, cli, tmp_path):
+    labels = np.array([0, 0, 0, 1, 1, -1])
+    pred = np.array([0, 1, 0, 1, 0, 1], dtype=bool)
+    sr, nr, da = premamba.metrics.sr_nr_da(labels, pred)
+    assert (sr, nr, da) == pytest.approx((2 / 3, 1 / 2, (2 / 3 + 1 / 2) / 2))
+    s = premamba.metrics.score(labels, pred)
+    assert (s["bg_kept"], s["bg_removed"], s["rain_kept"], s["rain_removed"], s["ignored"]) == (
+        2, 1, 1, 1, 1)
+    assert premamba.metrics.sr_nr_da([1, 1], [1, 1]) == (0.0, 1.0, 0.5)  # no background: SR 0
+    with pytest.raises(ValueError, match="labels"):
+        premamba.metrics.sr_nr_da([0, 2], [0, 0])
+    with pytest.raises(ValueError, match="predictions"):
+        premamba.metrics.sr_nr_da([0, 1], [0])
+    # Against the CLI: `filter` prints the official score of a labelled input.
+    ev, info = labelled
+    src = tmp_path / "in.npz"
+    premamba.write(src, ev, sensor_size=info["sensor_size"])
+    out = cli("filter", src, tmp_path / "kept.npz", "--method", "baf").stdout
+    printed = re.search(r"SR ([0-9.]+) .*NR ([0-9.]+) .*DA ([0-9.]+)", out)
+    assert printed, out
+    removed = ~premamba.filters.make("baf", info["sensor_size"]).classify(ev)
+    ours = premamba.metrics.sr_nr_da(ev["label"], removed)
+    assert ours == pytest.approx(tuple(float(v) for v in printed.groups()), abs=6e-5)
+
+
+def test_render_equals_the_clis_frame(labelled, cli, tmp_path):
+    ev, info = labelled
+    src = tmp_path / "in.npz"
+    premamba.write(src, ev, sensor_size=info["sensor_size"])
+    for colour in ("polarity", "label"):
+        png = tmp_path / f"{colour}.png"
+        cli("render", src, png, "--duration", "33ms", "--colour", colour)
+        part = ev[ev["t"] < ev["t"][0] + 33000]
+        img = premamba.render(part, info["sensor_size"], palette=colour)
+        assert img.shape == (260, 346, 3) and img.dtype == np.uint8
+        np.testing.assert_array_equal(img, premamba.read_png(png))
+    premamba.write_png(tmp_path / "back.png", img)
+    np.testing.assert_array_equal(premamba.read_png(tmp_path / "back.png"), img)
+    with pytest.raises(ValueError, match="palette"):
+        premamba.render(ev[["x", "y", "t", "p"]], palette="label")
+
+
+def test_simulate_writes_what_the_cli_writes(cli, tmp_path):
+    runs = premamba.simulate(tmp_path / "py", rain=[100], scene="slide", duration=0.3,
+                             sensor_size=(128, 96), seed=7)
+    cli("simulate", "--out", tmp_path / "cli", "--rain", "100", "--scene", "slide",
+        "--duration", "0.3", "--size", "128x96", "--seed", "7", "-q")
+    assert len(runs) == 1 and runs[0]["rate_mm_h"] == 100 and runs[0]["rain"] > 100
+    py_files = sorted(p.relative_to(tmp_path / "py")
+                      for p in (tmp_path / "py").rglob("*.npz"))
+    cli_files = sorted(p.relative_to(tmp_path / "cli")
+                       for p in (tmp_path / "cli").rglob("*.npz"))
+    assert py_files == cli_files and len(py_files) == 6  # 3 windows of raw and merge data
+    for rel in py_files:
+        a, _ = premamba.read(tmp_path / "py" / rel)
+        b, _ = premamba.read(tmp_path / "cli" / rel)
+        for name in ("x", "y", "t", "p"):
+            np.testing.assert_array_equal(a[name], b[name])
+    summary = json.loads((tmp_path / "py" / "summary.json").read_text())
+    assert summary["runs"][0]["rain"] == runs[0]["rain"]
+    with pytest.raises(ValueError, match="whole number"):
+        premamba.simulate(tmp_path / "bad", rain=[2.5], duration=0.1, sensor_size=(32, 24))
