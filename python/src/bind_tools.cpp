@@ -1,11 +1,11 @@
-// The rest of the toolkit for Python: the official metrics (eval.hpp), event frames as arrays
+// The rest of the toolkit for Python: the official metrics (metrics.hpp), event frames as arrays
 // and PNG files (viz.hpp), and the simulator writing the EventRain-27K layout (sim.hpp).
 
 #include <cstring>
 
 #include "bindings.hpp"
 #include "numpy_events.hpp"
-#include "premamba/eval.hpp"
+#include "premamba/metrics.hpp"
 #include "premamba/sim.hpp"
 #include "premamba/viz.hpp"
 

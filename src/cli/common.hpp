@@ -10,7 +10,7 @@
 #include <vector>
 
 #include "premamba/derainer.hpp"  // default_model_path, load_model
-#include "premamba/eval.hpp"
+#include "premamba/metrics.hpp"
 #include "premamba/io.hpp"
 #include "premamba/profile.hpp"
 

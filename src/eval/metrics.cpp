@@ -1,7 +1,7 @@
 #include <stdexcept>
 #include <string>
 
-#include "premamba/eval.hpp"
+#include "premamba/metrics.hpp"
 
 namespace premamba {
 

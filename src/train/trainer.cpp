@@ -15,7 +15,7 @@
 #include "premamba/checkpoint.hpp"
 #include "premamba/cloud.hpp"
 #include "premamba/distributed.hpp"
-#include "premamba/eval.hpp"
+#include "premamba/metrics.hpp"
 #include "premamba/eventrain.hpp"
 #include "premamba/train.hpp"
 #include "premamba/viz.hpp"

@@ -1,7 +1,7 @@
 // The official SR / NR / DA (test.py) and the pooled figures.
 #include <gtest/gtest.h>
 
-#include "premamba/eval.hpp"
+#include "premamba/metrics.hpp"
 
 using namespace premamba;
 

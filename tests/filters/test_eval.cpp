@@ -7,7 +7,7 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 
-#include "premamba/eval.hpp"
+#include "premamba/metrics.hpp"
 #include "premamba/eventrain.hpp"
 #include "premamba/filters.hpp"
 #include "premamba/viz.hpp"
