@@ -15,10 +15,10 @@
 #include <random>
 
 #include "premamba/checkpoint.hpp"
-#include "premamba/derain.hpp"
 #include "premamba/derainer.hpp"
 #include "premamba/engine.hpp"
 #include "premamba/flops.hpp"
+#include "premamba/test_protocol.hpp"
 #include "premamba/toy_scene.hpp"
 #include "premamba/windows.hpp"
 

@@ -4,6 +4,8 @@
 # share of a rain-free recording's events kept). Writes results/general/<set>/<model>/ (table.md,
 # results.csv, results.json; the filters' ROC in the filters' run) and results/general/dry.md.
 # Usage: MODEL=exp/general_model/model/model_best.pth bash scripts/general_model_eval.sh
+# LIMIT=N scores at most N windows per intensity (evenly spaced) for a quick look at a run in
+# progress (write it to another OUT: its figures are a sample, not the held-out sets).
 set -euo pipefail
 S=${PREMAMBA:-build/premamba}
 D=${DATA:-data/general}
@@ -13,6 +15,7 @@ MODEL=${MODEL:-exp/general_model/model/model_best.pth}
 THREADS=${THREADS:-2}
 SETS=${SETS:-"test_drive test_slide test_street test_night test_fast test_snow test_real"}
 THRESHOLD=${THRESHOLD:-0.5}
+LIMIT=${LIMIT:-0}
 declare -A MODELS=([new]=$MODEL [shipped]=models/premamba_sim.pth
   [official]=../shared/weights/premamba_synthetic_official.pth)
 mkdir -p "$R"
@@ -24,7 +27,7 @@ for set in $SETS; do
     [ "$name" = new ] && methods=all  # the filters once, beside the new model
     echo "eval $set $name"
     $S --threads "$THREADS" eval "$D/$set" --split all --methods "$methods" \
-      --model "${MODELS[$name]}" --out "$out" -q
+      --model "${MODELS[$name]}" --limit "$LIMIT" --out "$out" -q
   done
 done
 # Dry recordings: nothing should be removed. SR = events kept / events.

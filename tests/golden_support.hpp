@@ -14,7 +14,7 @@
 #include "io/npy.hpp"
 #include "io/zip.hpp"
 #include "premamba/checkpoint.hpp"
-#include "premamba/model.hpp"
+#include "premamba/pre_mamba.hpp"
 #include "test_support.hpp"
 
 namespace premamba::testing {

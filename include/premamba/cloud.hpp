@@ -1,4 +1,4 @@
-// Point-cloud geometry of PRE-Mamba: voxelisation (the official GridSample), serialisation along
+// Point-cloud geometry of PRE-Mamba: voxelization (the official GridSample), serialization along
 // space-filling curves. Integer geometry only, no autograd (features live in model/).
 #pragma once
 
@@ -23,7 +23,7 @@ torch::Tensor grid_coordinates(const torch::Tensor& coord, double grid_size);
 uint64_t fnv_hash(int64_t gx, int64_t gy, int64_t gt);
 torch::Tensor fnv_hash(const torch::Tensor& grid_coord);  // [n, 3] -> [n] (int64 bit pattern)
 
-/// Cells of a voxelisation: points sorted by (hash, input row) — a stable order, where the
+/// Cells of a voxelization: points sorted by (hash, input row) — a stable order, where the
 /// official code uses numpy's unstable argsort (its tie order is not portable).
 struct VoxelCells {
   torch::Tensor grid_coord;  // [n, 3] int64, of every input point
@@ -42,7 +42,7 @@ torch::Tensor grid_sample_train(const VoxelCells& cells, std::mt19937_64& rng);
 /// point. Returns the input rows of each fragment, [m] each, in cell order.
 std::vector<torch::Tensor> grid_sample_test(const VoxelCells& cells);
 
-/// Serialisation orders of `pointcept/models/utils/serialization` (default.py, z_order.py,
+/// Serialization orders of `pointcept/models/utils/serialization` (default.py, z_order.py,
 /// hilbert.py). Row k of code/order/inverse belongs to orders[k].
 enum class CurveOrder { Z, ZTrans, Hilbert, HilbertTrans };
 CurveOrder parse_curve_order(
@@ -68,7 +68,7 @@ Serialization serialize(const torch::Tensor& grid_coord, const torch::Tensor& ba
 /// The default orders of the official config: z, z-trans, hilbert, hilbert-trans.
 const std::vector<CurveOrder>& default_curve_orders();
 /// order[r] = the stable argsort of code[r] and inverse[r] its inverse, for code [k, n] int64
-/// (rows in parallel). What serialize and the pooled serialisation sort with.
+/// (rows in parallel). What serialize and the pooled serialization sort with.
 void sort_code_rows(const torch::Tensor& code, torch::Tensor& order, torch::Tensor& inverse);
 
 /// Point.__init__ (structure.py:40-58): batch index per point from cumulative offsets [B].

@@ -14,9 +14,9 @@
 #include <string>
 #include <vector>
 
-#include "premamba/derain.hpp"
 #include "premamba/events.hpp"
-#include "premamba/model.hpp"
+#include "premamba/pre_mamba.hpp"
+#include "premamba/test_protocol.hpp"
 #include "premamba/windows.hpp"
 
 namespace premamba {

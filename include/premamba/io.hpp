@@ -89,11 +89,18 @@ class EventReader {
  public:
   virtual ~EventReader() = default;
   virtual const StreamInfo& info() const = 0;
-  /// Replaces `out`'s events by the next at most `max_events` events (geometry set from info()).
-  /// Returns false once the stream is exhausted (and `out` is then empty).
-  virtual bool read_chunk(EventBuffer& out, size_t max_events) = 0;
+  /// Replaces `out`'s events by the next at most `max_events` events (at least one is asked
+  /// for when max_events is 0; geometry set from info()). Returns false once the stream is
+  /// exhausted (and `out` is then empty). Non-virtual: the steps this promise needs are done
+  /// here once, around each format's decode().
+  bool read_chunk(EventBuffer& out, size_t max_events);
   /// Share of the input consumed so far in [0, 1] (for progress bars), or -1 when unknown.
   virtual double progress() const { return -1.0; }
+
+ protected:
+  /// Appends the next at most `max_events` (>= 1) events to `out`, which comes empty with
+  /// info()'s geometry; leaves it empty only at the end of the stream.
+  virtual void decode(EventBuffer& out, size_t max_events) = 0;
 };
 
 /// Opens `path` for streaming. Throws FormatError / IoError.

@@ -2,12 +2,12 @@
 // every Block, PRE_Mamba.py:86-215) and the MultiScaleStateSpaceModel inside it (`attn.mamba`,
 // mssm.py:85-327).
 //
-// The block sees the points of a stage twice, both in the serialisation order row
+// The block sees the points of a stage twice, both in the serialization order row
 // k = order_index of the block:
 //   * the multi sequence: all points of a batch element, i.e. all windows interleaved in the
-//     serialised order, padded with zero rows at the end to the longest batch element;
+//     serialized order, padded with zero rows at the end to the longest batch element;
 //   * the single sequences: one per (batch element, window), the points of that window in the
-//     serialised order, padded at the end to the largest window.
+//     serialized order, padded at the end to the largest window.
 // The multi sequence drives the selective scan; the single ones give a gate (conv1d_single) and
 // a local term (conv1d_single_adapt_up/down) that are brought back to multi order.
 //
@@ -34,7 +34,7 @@ namespace engine {
 struct PreparedMssm;
 }
 
-/// The index layout of one serialisation order row: how points go into the padded multi and
+/// The index layout of one serialization order row: how points go into the padded multi and
 /// single sequences and back. Integer geometry only; depends on the order row, bt and offset, not
 /// on the features, so a stage computes it once per order row and every block using that row
 /// reuses it (PRE_Mamba.py:101-143 recomputes it in every block).
@@ -46,14 +46,14 @@ struct MssmSequences {
   int64_t BT_L = 0;  // single sequence length: the largest window
 
   // As the official code names them (PRE_Mamba.py:101-143, mssm.py:235-252):
-  torch::Tensor order;        // [n] int64 sp_inds: serialised position -> point
-  torch::Tensor inverse;      // [n] int64 sp_inverse: point -> serialised position
+  torch::Tensor order;        // [n] int64 sp_inds: serialized position -> point
+  torch::Tensor inverse;      // [n] int64 sp_inverse: point -> serialized position
   torch::Tensor multi_mask;   // [B * L] bool: real rows of the padded multi sequences
   torch::Tensor single_mask;  // [BT * BT_L] bool: real rows of the padded single sequences
-  torch::Tensor sptn_inds;    // [n] int64 serialised positions grouped by window (bt), ascending
+  torch::Tensor sptn_inds;    // [n] int64 serialized positions grouped by window (bt), ascending
   torch::Tensor tn_inverse;   // [n] int64 argsort(sptn_inds)
 
-  // Bounds for the fast engine: batch element b owns serialised positions
+  // Bounds for the fast engine: batch element b owns serialized positions
   // [batch_begin[b], batch_begin[b + 1]); window w's single sequence is
   // sptn_inds[window_begin[w] .. window_begin[w + 1]).
   std::vector<int64_t> batch_begin;   // [B + 1]

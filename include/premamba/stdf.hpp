@@ -20,7 +20,7 @@ class StdfEmbeddingImpl : public torch::nn::Module {
   explicit StdfEmbeddingImpl(int64_t channels = 16);
   /// Dropout after stem_final in training mode (PRE_Mamba.py:513, 567: nn.Dropout(0.3)).
   double dropout = 0.3;
-  /// feat [n, 5] (x, y, t_norm, p, tn) in point order; order [n] the z-order serialisation
+  /// feat [n, 5] (x, y, t_norm, p, tn) in point order; order [n] the z-order serialization
   /// (row 0) of the points; offset [B] cumulative points per sample. Returns [n, C] in point order.
   torch::Tensor forward(const torch::Tensor& feat, const torch::Tensor& order,
                         const torch::Tensor& offset);

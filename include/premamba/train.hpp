@@ -12,7 +12,7 @@
 #include <string>
 #include <vector>
 
-#include "premamba/model.hpp"
+#include "premamba/pre_mamba.hpp"
 #include "premamba/windows.hpp"
 
 namespace premamba {
@@ -28,7 +28,7 @@ torch::Tensor cross_entropy_ignore(const torch::Tensor& logits, const torch::Ten
 /// How the frequency regularisation is computed (docs/architecture.md, "Objective").
 enum class FrequencyMode {
   /// Paper Eq. 6 on the rain probability P against the labels Y of each sample, the points in
-  /// serialisation order 0 (z-order) with ignored points left out:
+  /// serialization order 0 (z-order) with ignored points left out:
   ///   d_i = |F(P)_i - F(Y)_i| (full 1D FFT, i < L), loss = mean_i (d_i / max(max_j d_j, eps) +
   ///   eps')^2, eps = 1e-6, eps' = 1e-8; averaged over the samples. Differentiable.
   Paper,
@@ -43,7 +43,7 @@ enum class FrequencyMode {
 FrequencyMode parse_frequency_mode(const std::string& s);  // "paper", "amplitude", "official"
 
 /// The frequency term. logits [n, 2], target [n] int64 (-1 ignored), order [n] int64: the points
-/// in serialisation order (batch-major, as Serialization::order[0]); offset [B] cumulative point
+/// in serialization order (batch-major, as Serialization::order[0]); offset [B] cumulative point
 /// counts of the batch. For Paper/Amplitude the per-sample losses are summed (divide by the
 /// number of samples for the mean; the trainer divides by the global batch size).
 torch::Tensor frequency_loss_sum(const torch::Tensor& logits, const torch::Tensor& target,
@@ -104,7 +104,7 @@ struct TrainSample {
   torch::Tensor grid_coord;  // [n, 3] int64
   torch::Tensor tn;          // [n] int64
   torch::Tensor segment;     // [n] int64 label, -1 unknown
-  int64_t events = 0;        // input events before voxelisation
+  int64_t events = 0;        // input events before voxelization
 };
 
 /// Applies the transforms to a 4D sample with draws from `rng` (deterministic for a seed).

@@ -7,10 +7,10 @@
 #include <optional>
 
 #include "cli/common.hpp"
-#include "premamba/derain.hpp"
 #include "premamba/derainer.hpp"
 #include "premamba/engine.hpp"
 #include "premamba/profile.hpp"
+#include "premamba/test_protocol.hpp"
 
 namespace premamba::cli {
 
@@ -161,11 +161,11 @@ void register_derain(CLI::App& app, Command& run) {
       if (f->profile) {
         const StageProfile& sp = stage_profile();
         fmt::print(
-            "time {:.2f} s, {:.0f} events/s; per stage (s): voxelise {:.2f}, serialise {:.2f}, "
+            "time {:.2f} s, {:.0f} events/s; per stage (s): voxelize {:.2f}, serialize {:.2f}, "
             "kernel map {:.2f}, "
             "STDF {:.2f}, cpe (sparse conv) {:.2f}, MS3M {:.2f}, MLP {:.2f}, pool {:.2f}, unpool "
             "{:.2f}, head {:.2f}\n",
-            wall, double(sink.seen) / wall, sp.voxelise, sp.serialise, sp.kernel_map, sp.stdf,
+            wall, double(sink.seen) / wall, sp.voxelize, sp.serialize, sp.kernel_map, sp.stdf,
             sp.cpe, sp.mssm, sp.mlp, sp.pool, sp.unpool, sp.head);
         if (sp.block > 0) fmt::print("fused blocks (cpe + MS3M + MLP) {:.2f} s\n", sp.block);
         fmt::print(

@@ -7,9 +7,9 @@
 
 #include "cli/common.hpp"
 #include "premamba/checkpoint.hpp"
-#include "premamba/derain.hpp"
 #include "premamba/flops.hpp"
-#include "premamba/model.hpp"
+#include "premamba/pre_mamba.hpp"
+#include "premamba/test_protocol.hpp"
 #include "premamba/toy_scene.hpp"
 
 namespace premamba::cli {

@@ -10,8 +10,8 @@
 #include <vector>
 
 #include "premamba/derainer.hpp"  // default_model_path, load_model
-#include "premamba/metrics.hpp"
 #include "premamba/io.hpp"
+#include "premamba/metrics.hpp"
 #include "premamba/profile.hpp"
 
 namespace premamba::cli {

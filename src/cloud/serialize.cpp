@@ -1,4 +1,4 @@
-// Space-filling-curve serialisation (pointcept/models/utils/serialization: default.py,
+// Space-filling-curve serialization (pointcept/models/utils/serialization: default.py,
 // z_order.py, hilbert.py; structure.py:61-117).
 #include <ATen/Parallel.h>
 
@@ -15,7 +15,7 @@ CurveOrder parse_curve_order(const std::string& s) {
   if (s == "z-trans") return CurveOrder::ZTrans;
   if (s == "hilbert") return CurveOrder::Hilbert;
   if (s == "hilbert-trans") return CurveOrder::HilbertTrans;
-  throw std::invalid_argument("unknown serialisation order '" + s +
+  throw std::invalid_argument("unknown serialization order '" + s +
                               "' (expected z, z-trans, hilbert or hilbert-trans)");
 }
 
@@ -111,12 +111,12 @@ Serialization serialize(const torch::Tensor& grid_coord, const torch::Tensor& ba
   TORCH_CHECK(n == 0 || g.min().item<int64_t>() >= 0, "grid coordinates must be non-negative");
   while ((gmax >> s.depth) != 0) ++s.depth;  // int.bit_length()
   if (s.depth > 16)
-    throw std::invalid_argument("serialisation depth " + std::to_string(s.depth) + " > 16");
+    throw std::invalid_argument("serialization depth " + std::to_string(s.depth) + " > 16");
   const int64_t bmax = n ? b.max().item<int64_t>() : 0;
   int batch_bits = 0;
   while (((bmax + 1) >> batch_bits) != 0) ++batch_bits;  // bit_length(len(offset))
   if (3 * s.depth + batch_bits > 63)
-    throw std::invalid_argument("serialisation codes need " +
+    throw std::invalid_argument("serialization codes need " +
                                 std::to_string(3 * s.depth + batch_bits) + " bits (> 63)");
   const int64_t k = int64_t(orders.size());
   s.code = torch::empty({k, n}, torch::kInt64);

@@ -6,7 +6,7 @@
 
 #include "engine/fused.hpp"
 #include "premamba/flops.hpp"
-#include "premamba/model.hpp"
+#include "premamba/pre_mamba.hpp"
 #include "premamba/profile.hpp"
 
 namespace premamba::engine {

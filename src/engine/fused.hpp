@@ -59,7 +59,7 @@ torch::Tensor mssm_forward(const KernelTable& kt, const PreparedMssm& pm, const 
                            const torch::Tensor& x, bool residual);
 
 /// STDF (B = 1): packed weights and the fused forward over feat [n, 5] in point order with the
-/// z-order serialisation `order` [n]; returns [n, C] in point order.
+/// z-order serialization `order` [n]; returns [n, C] in point order.
 struct PreparedStdf {
   ParamKey key;
   PackedStore store;

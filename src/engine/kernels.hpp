@@ -45,7 +45,7 @@ struct MssmParams {
 };
 
 /// One block's MS3M sequences (see mssm.hpp MssmSequences) as the kernels read them.
-/// Positions are serialised positions 0..n-1; batch element b owns [batch_begin[b],
+/// Positions are serialized positions 0..n-1; batch element b owns [batch_begin[b],
 /// batch_begin[b+1]) and is padded to L rows; window w's single sequence is
 /// sptn[win_begin[w] .. win_begin[w+1]) (ascending positions), padded to BT_L rows.
 struct MssmLayout {
@@ -56,7 +56,7 @@ struct MssmLayout {
   const int64_t* win_begin = nullptr;    // [BT + 1]
 };
 
-/// Work buffers of one MS3M forward, by serialised position. Buffers may share storage with
+/// Work buffers of one MS3M forward, by serialized position. Buffers may share storage with
 /// one that is dead by then (mssm_fused.cpp: U over SF, DT over P's lx columns), hence the
 /// strides.
 struct MssmBuffers {
@@ -153,7 +153,7 @@ struct KernelTable {
                       const float* bias, int64_t cout, int64_t coutp, float* out, int64_t i0,
                       int64_t i1);
   /// STDF over positions [j0, j1) of the one sequence (feat [n, 5] point rows x, y, t, p, tn
-  /// read in serialised order `order`); writes out[order[j]] ([n, C]).
+  /// read in serialized order `order`); writes out[order[j]] ([n, C]).
   void (*stdf)(const StdfParams&, const int64_t* order, int64_t n, const float* feat, float* out,
                int64_t j0, int64_t j1);
   /// Plain dense rows (tests, heads): out[i, :N] = bias + in[i] W, stride ldo.

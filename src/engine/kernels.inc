@@ -271,7 +271,7 @@ static void mssm_single(const MssmParams& p, const MssmLayout& l, MssmBuffers& b
   // a = SiLU(adapt_up(lx)) at ranks [r0 - H, r1 + H): even / odd outputs of each group.
   const int64_t TA = T + 2 * H;
   float* a = scratch(1, size_t(2 * TA * Dp));  // [2, TA, Dp]
-  // The window's rows sit far apart in P (one every few serialised positions): fetch the rows a
+  // The window's rows sit far apart in P (one every few serialized positions): fetch the rows a
   // few ranks ahead, or the loads of each new rank stall on memory (most of this kernel's time
   // without it, by perf).
   constexpr int64_t kAhead = 8;
@@ -528,7 +528,7 @@ static void sparse_conv(const float* in, int64_t cin, const int32_t* nbr, const 
   }
 }
 
-/// STDF (stdf.cpp): per position j of the serialised sequence,
+/// STDF (stdf.cpp): per position j of the serialized sequence,
 ///   s = GELU(stem(xytp)), a = GELU(tn_stem1(tn + 1)), b = GELU(tn_stem2(tn + 1)),
 ///   c = GELU(t_stem(t)), f = s + b + s a + s c, out = GELU(BN(stem_final(f))),
 /// every conv k3 with zero padding at the sequence ends; f is recomputed on the 1-row halo of

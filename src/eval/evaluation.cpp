@@ -8,10 +8,10 @@
 #include <chrono>
 #include <filesystem>
 
-#include "premamba/derain.hpp"
 #include "premamba/derainer.hpp"
 #include "premamba/eventrain.hpp"
 #include "premamba/flops.hpp"
+#include "premamba/test_protocol.hpp"
 #include "premamba/windows.hpp"
 
 namespace premamba {

@@ -4,9 +4,9 @@
 
 #include <algorithm>
 #include <filesystem>
-#include <fstream>
 #include <nlohmann/json.hpp>
 
+#include "premamba/atomic_file.hpp"
 #include "premamba/evaluation.hpp"
 #include "premamba/viz.hpp"
 
@@ -33,9 +33,7 @@ PlotSeries sorted_by_x(const RocCurve& c, Rgb colour, bool line) {
 }
 
 void put(const fs::path& dir, const std::string& name, const std::string& text) {
-  const fs::path tmp = dir / (name + ".tmp");
-  std::ofstream(tmp) << text;
-  fs::rename(tmp, dir / name);
+  write_file_atomically((dir / name).string(), text);
 }
 
 }  // namespace

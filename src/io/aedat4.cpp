@@ -571,10 +571,7 @@ class Aedat4Reader final : public EventReader {
   const StreamInfo& info() const override { return info_; }
   double progress() const override { return end_ ? double(pos_) / double(end_) : 1.0; }
 
-  bool read_chunk(EventBuffer& out, size_t max_events) override {
-    out.clear();
-    out.geometry = info_.geometry;
-    max_events = std::max<size_t>(max_events, 1);
+  void decode(EventBuffer& out, size_t max_events) override {
     size_t n = 0;
     while (n < max_events) {
       if (next_ == count_ && !next_packet()) break;
@@ -599,7 +596,6 @@ class Aedat4Reader final : public EventReader {
       next_ += k;
       n += k;
     }
-    return n > 0;
   }
 
  private:

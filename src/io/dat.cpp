@@ -37,10 +37,7 @@ class DatReader final : public PercentHeaderReader {
     start_payload_at(start);
   }
 
-  bool read_chunk(EventBuffer& out, size_t max_events) override {
-    out.clear();
-    out.geometry = info_.geometry;
-    max_events = std::max<size_t>(max_events, 1);
+  void decode(EventBuffer& out, size_t max_events) override {
     size_t n = 0;
     while (n < max_events) {
       const size_t avail = cursor_->fill(8);
@@ -65,7 +62,6 @@ class DatReader final : public PercentHeaderReader {
       cursor_->advance(8 * k);
       n += k;
     }
-    return n > 0;
   }
 
  private:

@@ -29,10 +29,7 @@ class Evt2Reader final : public PercentHeaderReader {
   Evt2Reader(std::unique_ptr<ByteSource> src, const ReadOptions& o)
       : PercentHeaderReader(std::move(src), o, Format::Evt2, 2048) {}
 
-  bool read_chunk(EventBuffer& out, size_t max_events) override {
-    out.clear();
-    out.geometry = info_.geometry;
-    max_events = std::max<size_t>(max_events, 1);
+  void decode(EventBuffer& out, size_t max_events) override {
     out.resize_events(max_events);
     uint16_t* ox = out.x.data();
     uint16_t* oy = out.y.data();
@@ -93,7 +90,6 @@ class Evt2Reader final : public PercentHeaderReader {
       cursor_->advance(4 * i);
     }
     out.resize_events(n);
-    return n > 0;
   }
 
  private:

@@ -43,10 +43,7 @@ class Evt3Reader final : public PercentHeaderReader {
     have_time_high_ = expelliarmus_;  // expelliarmus decodes from the first word
   }
 
-  bool read_chunk(EventBuffer& out, size_t max_events) override {
-    out.clear();
-    out.geometry = info_.geometry;
-    max_events = std::max<size_t>(max_events, 1);
+  void decode(EventBuffer& out, size_t max_events) override {
     // Room for one vector word past the limit; trimmed at the end.
     const size_t cap = max_events + 12;
     out.resize_events(cap);
@@ -169,7 +166,6 @@ class Evt3Reader final : public PercentHeaderReader {
       n = max_events;
     }
     out.resize_events(n);
-    return n > 0;
   }
 
  private:

@@ -16,10 +16,10 @@
 #include <algorithm>
 #include <cerrno>
 #include <cstring>
-#include <random>
 #include <stdexcept>
 
 #include "io_internal.hpp"
+#include "premamba/atomic_file.hpp"
 
 namespace premamba::io {
 namespace {
@@ -200,11 +200,9 @@ class Hdf5Reader final : public EventReader {
 
   const StreamInfo& info() const override { return info_; }
 
-  bool read_chunk(EventBuffer& out, size_t max_events) override {
-    out.clear();
-    out.geometry = info_.geometry;
-    if (pos_ >= n_) return false;
-    const hsize_t k = std::min<hsize_t>(n_ - pos_, std::max<size_t>(max_events, 1));
+  void decode(EventBuffer& out, size_t max_events) override {
+    if (pos_ >= n_) return;
+    const hsize_t k = std::min<hsize_t>(n_ - pos_, max_events);
     const size_t n = size_t(k);
 
     read_unsigned16(x_, k, out.x);
@@ -273,7 +271,6 @@ class Hdf5Reader final : public EventReader {
                                 "--geometry WxH)");
     }
     pos_ += k;
-    return true;
   }
 
  private:
@@ -491,8 +488,7 @@ class Hdf5Writer final : public EventWriter {
     silence_hdf5_errors();
     if (g.known() && (g.width > 65536 || g.height > 65536))
       throw std::invalid_argument(path + ": geometry too large for 16-bit coordinates");
-    std::random_device rd;
-    temp_ = path + ".tmp-" + std::to_string(::getpid()) + "-" + std::to_string(rd() & 0xffffff);
+    temp_ = temporary_path_for(path);
     const H5Handle fapl = make_fapl();
     errno = 0;
     file_ = H5Handle(H5Fcreate(temp_.c_str(), H5F_ACC_EXCL, H5P_DEFAULT, fapl.get()), H5Fclose);
@@ -612,12 +608,8 @@ class Hdf5Writer final : public EventWriter {
     release_datasets();
     if (H5Fflush(file_.get(), H5F_SCOPE_GLOBAL) < 0) fail("cannot flush");
     if (file_.close() < 0) fail("cannot close");
-    if (std::rename(temp_.c_str(), path_.c_str()) != 0) {
-      const int e = errno;
-      std::remove(temp_.c_str());
-      created_ = false;
-      throw IoError(path_ + ": cannot move the finished output into place: " + std::strerror(e));
-    }
+    created_ = false;  // from here on the temporary is moved or removed by move_into_place
+    move_into_place(temp_, path_);
     committed_ = true;
   }
 

@@ -1,15 +1,18 @@
-// Format registry, byte sources, atomic output files and the shared reader/writer plumbing.
+// The shared plumbing of the formats (io_internal.hpp): byte sources, the chunk contract of
+// EventReader::read_chunk, atomic output files, cursors, the % header, buffered readers and
+// collecting writers. The format registry is in formats.cpp.
 #include <fcntl.h>
 #include <sys/stat.h>
 #include <unistd.h>
+#include <cassert>
 
 #include <algorithm>
 #include <cerrno>
 #include <cstring>
-#include <random>
 #include <stdexcept>
 
 #include "io_internal.hpp"
+#include "premamba/atomic_file.hpp"
 
 namespace premamba {
 
@@ -17,18 +20,6 @@ static_assert(__BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__,
               "the format code reads little-endian words with memcpy");
 
 namespace {
-
-std::string lower(std::string s) {
-  std::transform(s.begin(), s.end(), s.begin(), [](unsigned char c) { return std::tolower(c); });
-  return s;
-}
-
-std::string extension(const std::string& path) {
-  const auto slash = path.find_last_of('/');
-  const auto dot = path.find_last_of('.');
-  if (dot == std::string::npos || (slash != std::string::npos && dot < slash)) return "";
-  return lower(path.substr(dot + 1));
-}
 
 class FileSource final : public ByteSource {
  public:
@@ -111,173 +102,20 @@ std::unique_ptr<ByteSource> memory_view_source(std::string name, const uint8_t* 
   return std::make_unique<MemorySource>(std::move(name), data, size);
 }
 
-std::string format_name(Format f) {
-  switch (f) {
-    case Format::Auto: return "auto";
-    case Format::Npz: return "npz";
-    case Format::Npy: return "npy";
-    case Format::Text: return "text";
-    case Format::Evt2: return "evt2";
-    case Format::Evt3: return "evt3";
-    case Format::Dat: return "dat";
-    case Format::Aedat4: return "aedat4";
-    case Format::Hdf5: return "hdf5";
-  }
-  return "?";
-}
-
-Format parse_format(const std::string& name) {
-  const std::string n = lower(name);
-  if (n == "auto") return Format::Auto;
-  if (n == "npz") return Format::Npz;
-  if (n == "npy") return Format::Npy;
-  if (n == "text" || n == "txt" || n == "csv") return Format::Text;
-  if (n == "evt2" || n == "evt2.0" || n == "raw-evt2") return Format::Evt2;
-  if (n == "evt3" || n == "evt3.0" || n == "raw-evt3" || n == "raw") return Format::Evt3;
-  if (n == "dat") return Format::Dat;
-  if (n == "aedat4" || n == "aedat") return Format::Aedat4;
-  if (n == "hdf5" || n == "h5") return Format::Hdf5;
-  throw std::invalid_argument("unknown format '" + name +
-                              "' (expected npz, npy, text, evt2, evt3, dat, aedat4 or hdf5)");
-}
-
-Format format_from_extension(const std::string& path) {
-  const std::string e = extension(path);
-  if (e == "npz") return Format::Npz;
-  if (e == "npy") return Format::Npy;
-  if (e == "txt" || e == "csv" || e == "text") return Format::Text;
-  if (e == "raw") return Format::Evt3;  // Prophesee's current default; reading sniffs the header
-  if (e == "dat") return Format::Dat;
-  if (e == "aedat4" || e == "aedat") return Format::Aedat4;
-  if (e == "h5" || e == "hdf5") return Format::Hdf5;
-  return Format::Auto;
-}
-
-Format detect_format(const std::string& path) {
-  Format f = format_from_extension(path);
-  auto src = open_file_source(path);
-  uint8_t head[16] = {};
-  const size_t n = src->read_at(0, head, sizeof head);
-  auto starts = [&](const char* magic) {
-    const size_t m = std::strlen(magic);
-    return n >= m && std::memcmp(head, magic, m) == 0;
-  };
-  if (starts("\x93NUMPY")) return Format::Npy;
-  if (starts("PK\x03\x04") || starts("PK\x05\x06")) return Format::Npz;
-  if (starts("#!AER-DAT4")) return Format::Aedat4;
-  if (starts("\x89HDF\r\n\x1a\n")) return Format::Hdf5;
-  if (f == Format::Evt3 || (f == Format::Auto && starts("% "))) {
-    // RAW and DAT both start with "% " lines: the header says which.
-    const auto h = io::read_percent_header(*src);
-    if (const std::string* evt = h.find("evt")) return *evt == "2.0" ? Format::Evt2 : Format::Evt3;
-    if (const std::string* fmt = h.find("format")) {
-      if (fmt->rfind("EVT2", 0) == 0) return Format::Evt2;
-      if (fmt->rfind("EVT3", 0) == 0) return Format::Evt3;
-    }
-    if (f == Format::Auto && h.find("Version")) return Format::Dat;
-  }
-  if (f == Format::Auto)
-    throw FormatError(path, "",
-                      "cannot tell the event format from the extension or the first bytes"
-                      " (use --format)");
-  return f;
-}
-
-bool format_can_write(Format f) {
-  return f != Format::Auto;
-}
-
-TimeUnit parse_time_unit(const std::string& s) {
-  const std::string u = lower(s);
-  if (u == "auto") return TimeUnit::Auto;
-  if (u == "s") return TimeUnit::Seconds;
-  if (u == "ms") return TimeUnit::Milliseconds;
-  if (u == "us") return TimeUnit::Microseconds;
-  if (u == "ns") return TimeUnit::Nanoseconds;
-  throw std::invalid_argument("unknown time unit '" + s + "' (expected auto, s, ms, us or ns)");
-}
-
-Evt3TimeRule parse_evt3_time_rule(const std::string& s) {
-  const std::string r = lower(s);
-  if (r == "openeb" || r == "prophesee") return Evt3TimeRule::OpenEB;
-  if (r == "expelliarmus") return Evt3TimeRule::Expelliarmus;
-  throw std::invalid_argument("unknown EVT3 time rule '" + s +
-                              "' (expected openeb or expelliarmus)");
-}
-
-std::unique_ptr<EventReader> open_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o) {
-  switch (o.format) {
-    case Format::Npz: return io::make_npz_reader(std::move(src), o);
-    case Format::Npy: return io::make_npy_reader(std::move(src), o);
-    case Format::Text: return io::make_text_reader(std::move(src), o);
-    case Format::Evt2: return io::make_evt2_reader(std::move(src), o);
-    case Format::Evt3: return io::make_evt3_reader(std::move(src), o);
-    case Format::Dat: return io::make_dat_reader(std::move(src), o);
-    case Format::Aedat4: return io::make_aedat4_reader(std::move(src), o);
-    case Format::Hdf5:
-    case Format::Auto: break;
-  }
-  throw std::invalid_argument("open_reader(ByteSource): format " + format_name(o.format) +
-                              " needs a file path");
-}
-
-std::unique_ptr<EventReader> open_reader(const std::string& path, const ReadOptions& opt) {
-  ReadOptions o = opt;
-  if (o.format == Format::Auto) o.format = detect_format(path);
-  if (o.format == Format::Hdf5) return io::make_hdf5_reader(path, o);
-  return open_reader(open_file_source(path), o);
-}
-
-EventBuffer read_events(const std::string& path, const ReadOptions& opt) {
-  auto reader = open_reader(path, opt);
-  EventBuffer all, chunk;
-  reader->read_chunk(all, opt.chunk_events);
-  // Fresh memory is expensive here (page faults dominate a whole-file read), so size the result
-  // once from the share of the input the first chunk consumed, then decode into one reused chunk.
-  const double done = reader->progress();
-  if (done > 0 && done < 1) {
-    const size_t estimate = size_t(double(all.size()) / done * 1.02) + 16;
-    all.reserve(estimate);
-    if (all.has_labels()) all.label.reserve(estimate);
-    if (all.has_probability()) all.prob.reserve(estimate);
-  }
-  while (reader->read_chunk(chunk, opt.chunk_events)) all.append(chunk);
-  all.geometry = reader->info().geometry;
-  if (!all.geometry.known()) all.geometry = all.geometry_or_extent();  // formats without geometry
-  return all;
-}
-
-std::unique_ptr<EventWriter> open_writer(const std::string& path, const Geometry& g,
-                                         const WriteOptions& opt) {
-  Format f = opt.format == Format::Auto ? format_from_extension(path) : opt.format;
-  switch (f) {
-    case Format::Npz: return io::make_npz_writer(path, g, opt);
-    case Format::Npy: return io::make_npy_writer(path, g, opt);
-    case Format::Text: return io::make_text_writer(path, g, opt);
-    case Format::Evt2: return io::make_evt2_writer(path, g, opt);
-    case Format::Evt3: return io::make_evt3_writer(path, g, opt);
-    case Format::Dat: return io::make_dat_writer(path, g, opt);
-    case Format::Aedat4: return io::make_aedat4_writer(path, g, opt);
-    case Format::Hdf5: return io::make_hdf5_writer(path, g, opt);
-    case Format::Auto: break;
-  }
-  throw std::invalid_argument(path +
-                              ": cannot tell the output format from the extension "
-                              "(use .npz .npy .txt .csv .raw .dat .aedat4 .h5 or --format)");
-}
-
-void write_events(const std::string& path, const EventBuffer& events, const WriteOptions& opt) {
-  auto w = open_writer(path, events.geometry_or_extent(), opt);
-  w->write(events);
-  w->close();
+bool EventReader::read_chunk(EventBuffer& out, size_t max_events) {
+  out.clear();
+  out.geometry = info().geometry;
+  max_events = std::max<size_t>(max_events, 1);
+  decode(out, max_events);
+  assert(out.size() <= max_events);
+  out.geometry = info().geometry;  // a decoder may have replaced `out` whole
+  return !out.empty();
 }
 
 namespace io {
 
 AtomicFile::AtomicFile(std::string path) : path_(std::move(path)) {
-  // Unique name in the target directory so that rename() is atomic (same file system).
-  std::random_device rd;
-  temp_ = path_ + ".tmp-" + std::to_string(::getpid()) + "-" + std::to_string(rd() & 0xffffff);
+  temp_ = temporary_path_for(path_);
   f_ = std::fopen(temp_.c_str(), "wb");
   if (!f_) throw IoError(path_ + ": cannot create output file: " + std::strerror(errno));
 }
@@ -307,11 +145,7 @@ void AtomicFile::commit() {
     std::remove(temp_.c_str());
     throw IoError(path_ + ": write failed: " + std::strerror(errno));
   }
-  if (std::rename(temp_.c_str(), path_.c_str()) != 0) {
-    const int e = errno;
-    std::remove(temp_.c_str());
-    throw IoError(path_ + ": cannot move the finished output into place: " + std::strerror(e));
-  }
+  move_into_place(temp_, path_);
 }
 
 Cursor::Cursor(const ByteSource& src, uint64_t start, size_t block)
@@ -391,14 +225,11 @@ BufferedReader::BufferedReader(StreamInfo info, EventBuffer events)
   info_.has_labels = events_.has_labels();
 }
 
-bool BufferedReader::read_chunk(EventBuffer& out, size_t max_events) {
-  out.clear();
-  out.geometry = info_.geometry;
-  if (next_ >= events_.size()) return false;
-  const size_t end = std::min(events_.size(), next_ + std::max<size_t>(1, max_events));
+void BufferedReader::decode(EventBuffer& out, size_t max_events) {
+  if (next_ >= events_.size()) return;
+  const size_t end = std::min(events_.size(), next_ + max_events);
   out.append(events_, next_, end);
   next_ = end;
-  return true;
 }
 
 void CollectingWriter::close() {

@@ -120,7 +120,6 @@ class BufferedReader : public EventReader {
  public:
   BufferedReader(StreamInfo info, EventBuffer events);
   const StreamInfo& info() const override { return info_; }
-  bool read_chunk(EventBuffer& out, size_t max_events) override;
   double progress() const override {
     return events_.empty() ? 1.0 : double(next_) / double(events_.size());
   }
@@ -129,6 +128,8 @@ class BufferedReader : public EventReader {
   StreamInfo info_;
   EventBuffer events_;
   size_t next_ = 0;
+
+  void decode(EventBuffer& out, size_t max_events) override;
 };
 
 /// A writer that collects every chunk and writes the file once in close() (formats whose layout

@@ -44,7 +44,7 @@ NpyArray parse_npy(const uint8_t* bytes, size_t n, const std::string& file);
 NpyArray parse_npy_header(const uint8_t* bytes, size_t n, uint64_t total_size,
                           const std::string& file);
 
-/// Serialises a .npy (version 1.0, or 2.0 when the header needs it). descr is the numpy dtype
+/// Serializes a .npy (version 1.0, or 2.0 when the header needs it). descr is the numpy dtype
 /// literal ("'<i8'" or "[('t', '<i8'), ...]"); data holds count * itemsize bytes.
 std::vector<uint8_t> make_npy(const std::string& descr, const std::vector<uint64_t>& shape,
                               const void* data, size_t data_bytes);

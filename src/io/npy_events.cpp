@@ -111,11 +111,9 @@ class NpyEventReader final : public EventReader {
   double progress() const override {
     return layout_.count() ? double(next_) / double(layout_.count()) : 1.0;
   }
-  bool read_chunk(EventBuffer& out, size_t max_events) override {
-    out.clear();
-    out.geometry = info_.geometry;
-    const uint64_t k = std::min<uint64_t>(std::max<size_t>(max_events, 1), layout_.count() - next_);
-    if (k == 0) return false;
+  void decode(EventBuffer& out, size_t max_events) override {
+    const uint64_t k = std::min<uint64_t>(max_events, layout_.count() - next_);
+    if (k == 0) return;
     NpyArray part = layout_;
     part.shape = {k};
     part.data.resize(size_t(k * layout_.record_size));
@@ -134,7 +132,6 @@ class NpyEventReader final : public EventReader {
                                 std::to_string(g.width) + "x" + std::to_string(g.height) +
                                 " geometry (override with --geometry WxH)");
     next_ += k;
-    return true;
   }
 
  private:

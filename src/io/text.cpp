@@ -36,14 +36,10 @@ class TextReader final : public EventReader {
   const StreamInfo& info() const override { return info_; }
   double progress() const override { return cursor_.progress(); }
 
-  bool read_chunk(EventBuffer& out, size_t max_events) override {
-    out.clear();
-    out.geometry = info_.geometry;
-    max_events = std::max<size_t>(max_events, 1);
+  void decode(EventBuffer& out, size_t max_events) override {
     std::string_view line;
     while (out.size() < max_events && next_line(line)) parse_line(line, out);
     if (!out.empty() && out.has_labels()) info_.has_labels = true;
-    return !out.empty();
   }
 
  private:

@@ -57,14 +57,14 @@ MssmSequences mssm_sequences(const torch::Tensor& order_in, const torch::Tensor&
                 ")");
   }
   // Batch element b owns points [off[b-1], off[b]) and, the codes carrying batch bits, the same
-  // serialised positions (the official multi_feat_pad[multi_mask] = ... relies on it).
+  // serialized positions (the official multi_feat_pad[multi_mask] = ... relies on it).
   std::vector<int64_t> count_b(static_cast<size_t>(B));
   for (int64_t b = 0; b < B; ++b) {
     const int64_t lo = b ? off[b - 1] : 0, hi = off[b];
     TORCH_CHECK(hi >= lo, "mssm_sequences: offset must be non-decreasing, got ", offset_in);
     count_b[size_t(b)] = hi - lo;
     for (int64_t j = lo; j < hi; ++j)
-      TORCH_CHECK(order[j] >= lo && order[j] < hi, "mssm_sequences: serialised position ", j,
+      TORCH_CHECK(order[j] >= lo && order[j] < hi, "mssm_sequences: serialized position ", j,
                   " holds point ", order[j], " of another batch element than ", b);
   }
   TORCH_CHECK(off[B - 1] == n, "mssm_sequences: offset ends at ", off[B - 1], " for ", n,
@@ -92,7 +92,7 @@ MssmSequences mssm_sequences(const torch::Tensor& order_in, const torch::Tensor&
   s.tn_inverse = torch::empty({n}, torch::kInt64);
   int64_t* sptn = s.sptn_inds.data_ptr<int64_t>();
   int64_t* tn_inv = s.tn_inverse.data_ptr<int64_t>();
-  std::vector<int64_t> rank_in_window(static_cast<size_t>(n));  // by serialised position
+  std::vector<int64_t> rank_in_window(static_cast<size_t>(n));  // by serialized position
   {
     std::vector<int64_t> next(start_w.begin(), start_w.end() - 1);
     for (int64_t j = 0; j < n; ++j) {
@@ -113,7 +113,7 @@ MssmSequences mssm_sequences(const torch::Tensor& order_in, const torch::Tensor&
   for (int64_t w = 0; w < s.BT; ++w)
     std::fill(sm + w * s.BT_L, sm + w * s.BT_L + count_w[size_t(w)], true);
 
-  // Point i sits at serialised position j = inverse[i]: multi row b * L + (j - off[b-1]) and
+  // Point i sits at serialized position j = inverse[i]: multi row b * L + (j - off[b-1]) and
   // single row w * BT_L + (its rank among the positions of window w = bt[i]).
   s.multi_row_of_point = torch::empty({n}, torch::kInt64);
   s.single_row_of_point = torch::empty({n}, torch::kInt64);
@@ -231,7 +231,7 @@ torch::Tensor MultiScaleStateSpaceModelImpl::forward(const torch::Tensor& multi_
   }
 
   // mssm.py:235-252 single_transform: single rows -> [single_mask] -> [tn_inverse] (multi,
-  // serialised order) -> zero-padded multi rows. Composed into one gather/scatter per point.
+  // serialized order) -> zero-padded multi rows. Composed into one gather/scatter per point.
   auto to_multi = [&](const torch::Tensor& single) {  // [BT, Di, BT_L] -> [B, Di, L]
     const torch::Tensor rows = single.transpose(1, 2).reshape({BT * BT_L, Di});  // [BT*BT_L, Di]
     return ops::scatter_rows(ops::gather_rows(rows, seq.single_row_of_point),

@@ -6,9 +6,9 @@
 
 #include "engine/fused.hpp"
 #include "model/counted.hpp"
-#include "premamba/model.hpp"
 #include "premamba/ops/segment_reduce.hpp"
 #include "premamba/ops/submanifold_conv.hpp"
+#include "premamba/pre_mamba.hpp"
 #include "premamba/profile.hpp"
 
 namespace premamba {
@@ -280,8 +280,8 @@ torch::Tensor PreMambaImpl::forward(const torch::Tensor& feat, const torch::Tens
   p.bt = window_major_index(p.tn, p.batch);
   p.coord = feat.slice(1, 0, 3);
   {
-    StageTimer timer(&StageProfile::serialise);
-    OpTimer t("model.serialise", 8.0 * 8 * double(p.grid_coord.size(0)));
+    StageTimer timer(&StageProfile::serialize);
+    OpTimer t("model.serialize", 8.0 * 8 * double(p.grid_coord.size(0)));
     p.serial = serialize(p.grid_coord, p.batch, default_curve_orders());
   }
   {

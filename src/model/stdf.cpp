@@ -33,7 +33,7 @@ std::pair<torch::Tensor, torch::Tensor> pad_sequences(const torch::Tensor& rows,
   int64_t L = 0;
   for (int64_t b = 0; b < B; ++b) L = std::max(L, po[b] - (b ? po[b - 1] : 0));
   // Flat position of the j-th point of sample b in the [B, L] grid.
-  torch::Tensor flat_of_pos = torch::empty({n}, torch::kInt64);  // [n] by serialised position
+  torch::Tensor flat_of_pos = torch::empty({n}, torch::kInt64);  // [n] by serialized position
   int64_t* pf = flat_of_pos.data_ptr<int64_t>();
   for (int64_t b = 0; b < B; ++b)
     for (int64_t j = b ? po[b - 1] : 0; j < po[b]; ++j) pf[j] = b * L + (j - (b ? po[b - 1] : 0));

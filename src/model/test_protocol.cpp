@@ -1,4 +1,4 @@
-#include "premamba/derain.hpp"
+#include "premamba/test_protocol.hpp"
 
 #include <chrono>
 
@@ -67,7 +67,7 @@ SamplePrediction predict_sample(PreMamba& model, const Sample& s, const TestProt
     for (const torch::Tensor& f : fragments) *network_points += f.size(0);
   }
   if (stage_profile().enabled)
-    stage_profile().voxelise +=
+    stage_profile().voxelize +=
         std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const torch::Tensor prob_sum = run_fragments(model, coord, p, tn, kept, fragments, opt, perm);
   // Every event takes the result of its pre-sample cell (the kept point of cell c is point c).

@@ -6,9 +6,9 @@
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
-#include <fstream>
 #include <nlohmann/json.hpp>
 
+#include "premamba/atomic_file.hpp"
 #include "premamba/io.hpp"
 #include "premamba/sim.hpp"
 #include "premamba/viz.hpp"
@@ -70,9 +70,7 @@ void write_summary(const SimulateOptions& o, const std::vector<SimulatedRun>& ru
       jr["suspect_background"] = r.suspect_bg, jr["suspect_rain"] = r.suspect_rain;
     js["runs"].push_back(jr);
   }
-  const fs::path tmp = out / "summary.json.tmp";
-  std::ofstream(tmp) << js.dump(2) << "\n";
-  fs::rename(tmp, out / "summary.json");
+  write_file_atomically((out / "summary.json").string(), js.dump(2) + "\n");
 }
 
 }  // namespace

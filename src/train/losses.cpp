@@ -57,7 +57,7 @@ torch::Tensor frequency_loss_sum(const torch::Tensor& logits, const torch::Tenso
   const int64_t* po = off.data_ptr<int64_t>();
   torch::Tensor total = logits.sum() * 0.0;
   for (int64_t b = 0, begin = 0; b < off.size(0); begin = po[b], ++b) {
-    // The sample's points in serialised order (order is batch-major), unlabelled ones dropped.
+    // The sample's points in serialized order (order is batch-major), unlabelled ones dropped.
     torch::Tensor idx = order.slice(0, begin, po[b]);
     idx = idx.index({target.index_select(0, idx) != -1});
     if (idx.size(0) == 0) continue;

@@ -15,8 +15,8 @@
 #include "premamba/checkpoint.hpp"
 #include "premamba/cloud.hpp"
 #include "premamba/distributed.hpp"
-#include "premamba/metrics.hpp"
 #include "premamba/eventrain.hpp"
+#include "premamba/metrics.hpp"
 #include "premamba/train.hpp"
 #include "premamba/viz.hpp"
 

@@ -1,11 +1,10 @@
 #include <png.h>
 
-#include <unistd.h>
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
-#include <random>
 
+#include "premamba/atomic_file.hpp"
 #include "premamba/error.hpp"
 #include "premamba/viz.hpp"
 
@@ -13,9 +12,7 @@ namespace premamba {
 
 void write_png(const std::string& path, const Image& img) {
   if (img.width <= 0 || img.height <= 0) throw std::invalid_argument(path + ": empty image");
-  std::random_device rd;
-  const std::string tmp =
-      path + ".tmp-" + std::to_string(::getpid()) + "-" + std::to_string(rd() & 0xffffff);
+  const std::string tmp = temporary_path_for(path);
   std::FILE* f = std::fopen(tmp.c_str(), "wb");
   if (!f) throw IoError(path + ": cannot create: " + std::strerror(errno));
   png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, nullptr, nullptr, nullptr);
@@ -34,10 +31,11 @@ void write_png(const std::string& path, const Image& img) {
   }
   png_destroy_write_struct(&png, &info);
   ok = (std::fclose(f) == 0) && ok;
-  if (!ok || std::rename(tmp.c_str(), path.c_str()) != 0) {
+  if (!ok) {
     std::remove(tmp.c_str());
     throw IoError(path + ": writing the PNG failed");
   }
+  move_into_place(tmp, path);
 }
 
 Image read_png(const std::string& path) {

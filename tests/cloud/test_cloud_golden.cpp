@@ -1,5 +1,5 @@
-// Voxelisation and serialisation against the official model's golden files: grid coordinates,
-// hash order, serialisation codes and orders, bt, exactly (for every case found).
+// Voxelization and serialization against the official model's golden files: grid coordinates,
+// hash order, serialization codes and orders, bt, exactly (for every case found).
 #include <array>
 #include <set>
 
@@ -9,7 +9,7 @@
 using namespace premamba;
 using namespace premamba::testing;
 
-TEST(CloudGolden, GridCoordinatesHashOrderAndSerialisation) {
+TEST(CloudGolden, GridCoordinatesHashOrderAndSerialization) {
   const auto cases = golden_cases();
   ASSERT_FALSE(cases.empty()) << "no golden cases in " << golden_dir();
   for (const auto& c : cases) {

@@ -13,10 +13,10 @@
 #include "engine/fused.hpp"
 #include "golden_support.hpp"
 #include "premamba/cloud.hpp"
-#include "premamba/derain.hpp"
 #include "premamba/engine.hpp"
-#include "premamba/model.hpp"
 #include "premamba/ops/submanifold_conv.hpp"
+#include "premamba/pre_mamba.hpp"
+#include "premamba/test_protocol.hpp"
 
 namespace {
 
@@ -187,7 +187,7 @@ TEST(Engine, SparseConvKernelMatchesReference) {
 }
 
 /// A random layout: B batch elements of the given sizes, points of element b contiguous, a
-/// random serialisation order inside each, windows drawn from `windows` (others left empty).
+/// random serialization order inside each, windows drawn from `windows` (others left empty).
 struct RandomLayout {
   torch::Tensor order, inverse, bt, offset;
 };

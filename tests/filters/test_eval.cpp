@@ -7,9 +7,9 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 
-#include "premamba/metrics.hpp"
 #include "premamba/eventrain.hpp"
 #include "premamba/filters.hpp"
+#include "premamba/metrics.hpp"
 #include "premamba/viz.hpp"
 #include "test_support.hpp"
 

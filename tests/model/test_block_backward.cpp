@@ -11,7 +11,7 @@
 #include <tuple>
 
 #include "premamba/cloud.hpp"
-#include "premamba/model.hpp"
+#include "premamba/pre_mamba.hpp"
 
 using namespace premamba;
 

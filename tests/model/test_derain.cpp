@@ -7,8 +7,8 @@
 #include <fstream>
 
 #include "golden_support.hpp"
-#include "premamba/derain.hpp"
 #include "premamba/io.hpp"
+#include "premamba/test_protocol.hpp"
 #include "premamba/toy_scene.hpp"
 
 using namespace premamba;

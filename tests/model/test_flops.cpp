@@ -5,9 +5,9 @@
 #include "golden_support.hpp"
 #include "premamba/engine.hpp"
 #include "premamba/flops.hpp"
-#include "premamba/model.hpp"
 #include "premamba/ops/selective_scan.hpp"
 #include "premamba/ops/submanifold_conv.hpp"
+#include "premamba/pre_mamba.hpp"
 
 using namespace premamba;
 using namespace premamba::testing;

@@ -1,7 +1,7 @@
 // The whole network against the official model's golden single pass, end to end: every block's
 // output, pooling and unpooling state, and the logits, for every case in the golden folder.
 #include "golden_support.hpp"
-#include "premamba/model.hpp"
+#include "premamba/pre_mamba.hpp"
 
 using namespace premamba;
 using namespace premamba::testing;

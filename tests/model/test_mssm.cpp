@@ -123,7 +123,7 @@ LiteralLayout literal_layout(const torch::Tensor& order, const torch::Tensor& bt
 }
 
 /// A random batch: B elements of random sizes, G windows each (all present), a random
-/// serialised order that keeps batch elements contiguous.
+/// serialized order that keeps batch elements contiguous.
 struct RandomBatch {
   torch::Tensor order, bt, offset;
 };
@@ -238,7 +238,7 @@ TEST(MssmBlock, PaddingRowsReachTheLastRealRowsOnly) {
   const torch::Tensor alone = block->forward(feat.narrow(0, 0, m), sub_order, inverse_of(sub_order),
                                              bt.narrow(0, 0, m), torch::tensor({m}, torch::kInt64));
   const torch::Tensor diff = (both.narrow(0, 0, m) - alone).abs().amax(1);  // [m] per point
-  const torch::Tensor diff_by_pos = diff.index_select(0, sub_order);  // [m] by serialised position
+  const torch::Tensor diff_by_pos = diff.index_select(0, sub_order);  // [m] by serialized position
   EXPECT_GT(diff_by_pos[m - 1].item<float>(), 1e-4);
   EXPECT_GT(diff_by_pos[m - 2].item<float>(), 1e-4);
   EXPECT_LT(diff_by_pos.narrow(0, 0, m - 2).max().item<float>(), 1e-5);  // summation order only

@@ -9,7 +9,7 @@
 #include <nlohmann/json.hpp>
 
 #include "golden_support.hpp"
-#include "premamba/derain.hpp"
+#include "premamba/test_protocol.hpp"
 
 using namespace premamba;
 using namespace premamba::testing;

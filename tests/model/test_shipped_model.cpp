@@ -3,7 +3,7 @@
 #include <gtest/gtest.h>
 
 #include "premamba/checkpoint.hpp"
-#include "premamba/model.hpp"
+#include "premamba/pre_mamba.hpp"
 #include "test_support.hpp"
 
 namespace premamba {

@@ -83,7 +83,7 @@ TEST(Losses, FrequencyPaperMatchesEquationSixByHand) {
 }
 
 TEST(Losses, FrequencyGradientsMatchFiniteDifferences) {
-  // Two samples (offsets 5, 9), one ignored point, serialisation order shuffled within samples.
+  // Two samples (offsets 5, 9), one ignored point, serialization order shuffled within samples.
   const torch::Tensor target = torch::tensor({1, 0, 0, -1, 1, 0, 1, 1, 0}, torch::kInt64);
   const torch::Tensor order = torch::tensor({3, 1, 4, 0, 2, 8, 6, 5, 7}, torch::kInt64);
   const torch::Tensor offset = torch::tensor({5, 9}, torch::kInt64);

@@ -1,13 +1,13 @@
 // The official test-time protocol (pointcept/engines/test.py SemSegTester, datasets/defaults.py
-// prepare_test_data) around the network: pre-voxelise at half the grid keeping one random event
-// per cell, voxelise in test mode into fragments that together cover every kept point, run
+// prepare_test_data) around the network: pre-voxelize at half the grid keeping one random event
+// per cell, voxelize in test mode into fragments that together cover every kept point, run
 // every fragment, sum the softmax, and map back so that every event gets a rain probability.
 #pragma once
 
 #include <random>
 #include <vector>
 
-#include "premamba/model.hpp"
+#include "premamba/pre_mamba.hpp"
 #include "premamba/windows.hpp"
 
 namespace premamba {

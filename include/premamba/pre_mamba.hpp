@@ -31,7 +31,7 @@ struct PreparedBlock;
 }
 
 /// The points of one stage (the official `Point`): per-point tensors plus the stage caches that
-/// every block of the stage reuses (serialisation, kernel map).
+/// every block of the stage reuses (serialization, kernel map).
 struct PointState {
   torch::Tensor feat;         // [n, C] float32
   torch::Tensor sparse_feat;  // [n, C] what the next block's sparse conv reads (sparse_conv_feat)
@@ -54,11 +54,11 @@ struct PointState {
 /// benchmarks report it). Not thread-safe: one model forward at a time.
 struct StageProfile {
   bool enabled = false;
-  double voxelise = 0, serialise = 0, kernel_map = 0, stdf = 0, cpe = 0, mssm = 0, mlp = 0,
+  double voxelize = 0, serialize = 0, kernel_map = 0, stdf = 0, cpe = 0, mssm = 0, mlp = 0,
          pool = 0, unpool = 0, head = 0;
   double block = 0;  // whole blocks run by the fast engine (cpe + MS3M + MLP fused)
   double total() const {
-    return voxelise + serialise + kernel_map + stdf + cpe + mssm + mlp + pool + unpool + head +
+    return voxelize + serialize + kernel_map + stdf + cpe + mssm + mlp + pool + unpool + head +
            block;
   }
 };
@@ -103,7 +103,7 @@ class BlockImpl : public torch::nn::Module {
 };
 TORCH_MODULE(Block);
 
-/// How stage 1 permutes its four serialisation orders in every forward pass (the official
+/// How stage 1 permutes its four serialization orders in every forward pass (the official
 /// SerializedPooling draws torch.randperm(4) even in eval mode).
 struct OrderPermutation {
   /// Fixed permutation (golden tests give the official one).
