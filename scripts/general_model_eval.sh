@@ -16,6 +16,8 @@ THREADS=${THREADS:-2}
 SETS=${SETS:-"test_drive test_slide test_street test_night test_fast test_snow test_real"}
 THRESHOLD=${THRESHOLD:-0.5}
 LIMIT=${LIMIT:-0}
+ROC=${ROC:-1}  # 0: skip the filters' parameter sweeps (roc.png), the slow part of a quick look
+roc=(); [ "$ROC" = 0 ] && roc=(--no-roc)
 declare -A MODELS=([new]=$MODEL [shipped]=models/premamba_sim.pth
   [official]=../shared/weights/premamba_synthetic_official.pth)
 mkdir -p "$R"
@@ -27,7 +29,7 @@ for set in $SETS; do
     [ "$name" = new ] && methods=all  # the filters once, beside the new model
     echo "eval $set $name"
     $S --threads "$THREADS" eval "$D/$set" --split all --methods "$methods" \
-      --model "${MODELS[$name]}" --limit "$LIMIT" --out "$out" -q
+      --model "${MODELS[$name]}" --limit "$LIMIT" "${roc[@]}" --out "$out" -q
   done
 done
 # Dry recordings: nothing should be removed. SR = events kept / events.
