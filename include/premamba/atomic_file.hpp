@@ -7,12 +7,23 @@
 
 namespace premamba {
 
-/// A fresh temporary name next to `path`: "<path>.tmp-<pid>-<random>".
+/// A fresh temporary name next to `path`: "<path>.tmp-<pid>-<random>". The name is registered
+/// as an output in progress until move_into_place or discard_temporary.
 std::string temporary_path_for(const std::string& path);
 
 /// Renames the finished `temp` onto `path`. On failure removes `temp` and throws IoError naming
 /// `path` and the reason.
 void move_into_place(const std::string& temp, const std::string& path);
+
+/// Removes an unfinished `temp` (no error if it is not there).
+void discard_temporary(const std::string& temp);
+
+/// Makes SIGINT, SIGTERM, SIGHUP and SIGPIPE remove every registered temporary before the
+/// process dies of the signal (the handler then restores the default action and re-raises
+/// it, so the exit status says which signal). Idempotent. The CLI installs it; a program with
+/// its own handlers (Python turns SIGINT into KeyboardInterrupt, whose unwinding removes the
+/// temporaries) need not. At most 256 temporaries at once are covered.
+void install_signal_cleanup();
 
 /// Writes `content` to `path` through a temporary file. Throws IoError (nothing left behind).
 void write_file_atomically(const std::string& path, const std::string& content);

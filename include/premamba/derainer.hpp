@@ -56,9 +56,9 @@ struct DerainerOptions {
   uint64_t seed = 0;            // the test protocol's voxel picks and order permutations
   /// Sensor size; unknown: each chunk's geometry, else the first chunk's events' extent.
   Geometry geometry;
-  /// Throws std::invalid_argument naming the field and its value: window_us <= 0, windows
-  /// outside 1..64, a sliding stride outside 1..windows (chunked mode ignores it), threshold
-  /// outside [0, 1) or NaN, a negative geometry.
+  /// Throws OptionError (a std::invalid_argument) naming the option and its value: window_us <= 0,
+  /// windows outside 1..64, a sliding stride outside 1..windows (chunked mode ignores it),
+  /// threshold outside [0, 1) or NaN, a negative geometry.
   void validate() const;
 };
 

@@ -30,4 +30,19 @@ class IoError : public std::runtime_error {
   explicit IoError(const std::string& what) : std::runtime_error(what) {}
 };
 
+/// A bad option value, thrown by the library's validators (DerainerOptions, SimulateOptions,
+/// EvalOptions). `option()` is the option's user-facing name in snake_case (`drop_size`,
+/// `stride`, `threshold`): the Python keyword, and the CLI flag with '-' for '_' (the CLI
+/// reports `--drop-size 3,1 mm: ...`). what() is "<option> <message>": the message goes on
+/// from the option's name and gives the value.
+class OptionError : public std::invalid_argument {
+ public:
+  OptionError(std::string option, const std::string& message);
+  const std::string& option() const { return option_; }
+  const std::string& message() const { return message_; }
+
+ private:
+  std::string option_, message_;
+};
+
 }  // namespace premamba

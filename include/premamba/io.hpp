@@ -32,6 +32,8 @@ Format format_from_extension(const std::string& path);
 /// Format of an existing file: extension, refined by the file's first bytes (RAW: `% evt` header).
 Format detect_format(const std::string& path);
 bool format_can_write(Format f);
+/// Whether files of format f keep a label column (npz, npy, text, HDF5; not RAW, DAT, AEDAT 4).
+bool format_stores_labels(Format f);
 
 /// Unit of the time column of text files.
 enum class TimeUnit { Auto, Seconds, Milliseconds, Microseconds, Nanoseconds };

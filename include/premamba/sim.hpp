@@ -15,6 +15,8 @@
 // do not depend on the thread count either).
 #pragma once
 
+#include <algorithm>
+
 #include <cstdint>
 #include <functional>
 #include <memory>
@@ -205,6 +207,12 @@ class ParticleField {
   /// brighter than most of its background and depends weakly on it.
   /// composite = (1 - alpha) clean + alpha * radiance.
   void render(const float* clean, float* composite, float* alpha) const;
+  /// The radiance rule of render over a given clean frame: drop(B) = min(1, env + share * B).
+  struct Radiance {
+    float env, share;  // brightness * 0.94 E, brightness * 0.06
+    float over(float background) const { return std::min(1.0f, env + share * background); }
+  };
+  Radiance radiance(const float* clean) const;
   const PinholeCamera& camera() const { return cam_; }
   const ParticleOptions& options() const { return opt_; }
   /// The opacity threshold in use (options().min_alpha, raised when max_particles bound).
@@ -389,6 +397,13 @@ struct SimulateOptions {
   std::vector<std::string> backgrounds;
   double background_start_s = 0;
   double background_level = 0.25;
+
+  /// Throws OptionError (std::invalid_argument) naming the option and its value: a rain rate
+  /// (`rain`) that is not a
+  /// whole number in 1..10000 mm/h (the layout's folders are <R>mm), drop sizes (`drop_size`)
+  /// outside 0 < d_min_mm < d_max_mm <= 20. simulate_layout calls it first; the CLI and the
+  /// bindings leave the ranges to it.
+  void validate() const;
 };
 
 /// Per-intensity figures (what the summary prints).

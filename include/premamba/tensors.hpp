@@ -35,7 +35,10 @@ SampleTensors to_tensors(const Sample& s);
 /// The glibc part is a no-op where glibc is absent.
 void configure_allocator();
 /// Sets LibTorch's intra-op thread count: `requested` > 0, else $PREMAMBA_THREADS, else the
-/// number of cores. LibTorch here starts with one thread, so every entry point calls this.
+/// number of cores, at most available_cores(); returns the count set. LibTorch here starts with
+/// one thread, so every entry point calls this.
 int configure_threads(int requested = 0);
+/// The cores this process may run on (its CPU affinity mask, else the hardware's count).
+int available_cores();
 
 }  // namespace premamba

@@ -33,10 +33,19 @@ struct Window {
 
 /// Cuts a stream of chunks into windows. Events must come in time order (a chunk that goes back
 /// in time throws std::invalid_argument naming the event). Empty windows inside gaps are
-/// produced too, so that window indices stay contiguous.
+/// produced too, but not all of them: of a run of empty windows between two events, the first
+/// and the last kGapContext (more than any sample looks back) are produced and the ones between
+/// are skipped in whole multiples of `gap_period` (window indices then jump; SampleBuilder
+/// reads a skipped window as the empty window it was). A consumer that looks
+/// back at most kGapContext windows and counts windows in a divisor of gap_period (the
+/// Derainer: n windows per group, passes every stride) sees what it would see without the
+/// skip, and a one-day gap costs nothing. Time arithmetic is overflow-free: windows near
+/// INT64_MAX end there (t_end saturates).
 class Windower {
  public:
-  explicit Windower(int64_t window_us = 100000, std::optional<int64_t> origin_us = std::nullopt);
+  static constexpr int64_t kGapContext = 64;
+  explicit Windower(int64_t window_us = 100000, std::optional<int64_t> origin_us = std::nullopt,
+                    int64_t gap_period = 1);
   void push(const EventBuffer& chunk);
   /// Marks the end of the stream: the last, partial window becomes available.
   void finish();
@@ -45,10 +54,13 @@ class Windower {
   int64_t window_us() const { return window_us_; }
 
  private:
-  void close_current();
-  int64_t window_us_;
+  int64_t index_of(int64_t t) const;  // window of t >= origin
+  void open(int64_t k);               // current_ = window k (empty)
+  void advance_to(int64_t k);         // closes current_, the empty windows before k, opens k
+  int64_t window_us_, gap_period_;
   std::optional<int64_t> origin_;
   Window current_;
+  int64_t last_in_current_ = 0;  // the latest time in current_'s range (inclusive)
   bool started_ = false, finished_ = false;
   int64_t last_t_ = 0;
   std::deque<Window> ready_;

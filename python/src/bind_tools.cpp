@@ -161,9 +161,6 @@ void bind_tools(py::module_& m) {
         o.esim.c_pos = o.esim.c_neg = contrast;
         o.particles.wind_x_mps = wind;
         o.shake_px = shake;
-        if (!(drop_size.first > 0) || !(drop_size.second > drop_size.first) ||
-            drop_size.second > 20)
-          throw py::value_error("drop_size: expected (min, max) in mm with 0 < min < max <= 20");
         o.particles.d_min_mm = drop_size.first;
         o.particles.d_max_mm = drop_size.second;
         const std::string dir = path_from_python(out, "out");

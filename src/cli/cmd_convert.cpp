@@ -5,6 +5,18 @@
 
 namespace premamba::cli {
 
+namespace {
+/// Labels that the output format cannot hold are dropped: said on stderr, not silently.
+void warn_if_labels_dropped(uint64_t labelled, const std::string& dst, const WriteOptions& wo) {
+  const Format f = wo.format == Format::Auto ? format_from_extension(dst) : wo.format;
+  if (labelled && wo.write_labels && !format_stores_labels(f))
+    fmt::print(stderr,
+               "premamba: warning: {} has no label column: the labels of {} events were not "
+               "written (npz, npy, csv/txt and HDF5 keep them; --no-labels silences this)\n",
+               dst, labelled);
+}
+}  // namespace
+
 void register_convert(CLI::App& app, Command& run) {
   auto* cmd =
       app.add_subcommand("convert", "convert between event formats (chosen by extension or --to)");
@@ -37,6 +49,7 @@ void register_convert(CLI::App& app, Command& run) {
   cmd->callback([=, &run] {
     run = [=] {
       const ReadOptions ro = in->options();
+      refuse_output_over_input(*src, *dst);
       auto reader = open_reader(*src, ro);
       WriteOptions wo;
       wo.format = parse_format(*to);
@@ -60,6 +73,7 @@ void register_convert(CLI::App& app, Command& run) {
         writer->write(all);
         writer->close();
         if (!*quiet) fmt::print("{} events (sorted by time) -> {}\n", all.size(), *dst);
+        warn_if_labels_dropped(all.has_labels() ? all.size() : 0, *dst, wo);
         return 0;
       }
       Progress prog("converting", stderr_is_terminal() && !*quiet);
@@ -73,16 +87,19 @@ void register_convert(CLI::App& app, Command& run) {
         if (st.count) g = {st.x_max + 1, st.y_max + 1};
       }
       std::unique_ptr<EventWriter> writer;
+      uint64_t labelled = 0;  // events that carried labels
       while (reader->read_chunk(chunk, size_t(1) << 20)) {
         if (!writer) writer = open_writer(*dst, g, wo);
         writer->write(chunk);
         n += chunk.size();
+        if (chunk.has_labels()) labelled += chunk.size();
         prog.update(n, reader->progress());
       }
       if (!writer) writer = open_writer(*dst, g.known() ? g : Geometry{1, 1}, wo);
       writer->close();
       prog.done(n);
       if (!*quiet) fmt::print("{} events -> {}\n", n, *dst);
+      warn_if_labels_dropped(labelled, *dst, wo);
       return 0;
     };
   });

@@ -105,20 +105,16 @@ void register_derain(CLI::App& app, Command& run) {
       } catch (const std::invalid_argument&) {
         throw std::invalid_argument("--mode '" + f->mode + "' (expected sliding or chunked)");
       }
-      if (f->windows < 1 || f->windows > 64)
-        throw std::invalid_argument("--windows must be in 1..64");
       if (stride_given && dopt.mode != ContextMode::Sliding)
         throw std::invalid_argument("--stride applies to --mode sliding only");
-      if (!stride_given) f->stride = std::min(kDefaultStride, f->windows);
-      if (f->stride < 1 || f->stride > f->windows)
-        throw std::invalid_argument("--stride " + std::to_string(f->stride) + " (expected 1..n = " +
-                                    std::to_string(f->windows) + ", the windows per sample)");
+      if (!stride_given) f->stride = std::min(kDefaultStride, std::max(f->windows, 1));
       dopt.windows = f->windows;
       dopt.stride = f->stride;
       dopt.window_us = parse_duration_us(f->window);
       if (f->origin != "first") dopt.origin_us = parse_duration_us(f->origin);
       dopt.threshold = f->threshold;
       dopt.seed = f->seed;
+      dopt.validate();  // the ranges, before the input is opened
       stage_profile() = StageProfile{};
       stage_profile().enabled = f->profile;
       OpProfile ops;
@@ -130,6 +126,7 @@ void register_derain(CLI::App& app, Command& run) {
         flop_scope.emplace(flop_count);
       }
       const auto t_start = std::chrono::steady_clock::now();
+      refuse_output_over_input(f->src, f->dst);
       auto reader = open_reader(f->src, f->in.options());
       dopt.geometry = reader->info().geometry;
       Derainer derainer(f->model, dopt);

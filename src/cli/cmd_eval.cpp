@@ -21,14 +21,13 @@ struct EvalFlags {
   bool quiet = false, no_roc = false;
 };
 
-/// "0.3,0.5,0.7" -> thresholds in [0, 1), in the order given.
+/// "0.3,0.5,0.7" -> thresholds, in the order given (Evaluation checks that they are in [0, 1)).
 std::vector<double> parse_thresholds(const std::string& text) {
   std::vector<double> out;
   for (const std::string& item : split_commas(text)) {
     const std::optional<double> v = parse_number(item);
-    if (!v || !(*v >= 0 && *v < 1))
-      throw std::invalid_argument("--threshold '" + text + "': '" + item +
-                                  "' is not a probability in [0, 1)");
+    if (!v)
+      throw std::invalid_argument("--threshold '" + text + "': '" + item + "' is not a number");
     out.push_back(*v);
   }
   return out;

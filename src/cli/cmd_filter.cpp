@@ -82,6 +82,7 @@ void register_filter(CLI::App& app, Command& run) {
       filters::make_filter(f->method, Geometry{1, 1}, fo);
 
       const ReadOptions ro = f->in.options();
+      refuse_output_over_input(f->src, f->dst);
       auto reader = open_reader(f->src, ro);
       EventBuffer chunk;
       Geometry g = reader->info().geometry;

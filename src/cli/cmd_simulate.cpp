@@ -24,14 +24,12 @@ struct SimulateFlags {
   double background_start = 0, background_level = 0.25;
 };
 
+/// "5,20,50" -> rain rates in mm/h (SimulateOptions::validate checks their range).
 std::vector<double> parse_rates(const std::string& s) {
   std::vector<double> out;
   for (const std::string& item : split_commas(s)) {
     const std::optional<double> v = parse_number(item);
-    if (!v || !(*v > 0) || *v != std::floor(*v) || *v > 10000)
-      throw std::invalid_argument(
-          "--rain '" + s + "': '" + item +
-          "' is not a whole rain rate in mm/h (the layout's folders are <R>mm, R an integer)");
+    if (!v) throw std::invalid_argument("--rain '" + s + "': '" + item + "' is not a number");
     out.push_back(*v);
   }
   return out;
@@ -111,9 +109,9 @@ void register_simulate(CLI::App& app, Command& run) {
         const std::vector<std::string> items = split_commas(f->drop_size);
         const std::optional<double> lo = items.size() == 2 ? parse_number(items[0]) : std::nullopt,
                                     hi = items.size() == 2 ? parse_number(items[1]) : std::nullopt;
-        if (!lo || !hi || !(*lo > 0) || !(*hi > *lo) || *hi > 20)
+        if (!lo || !hi)
           throw std::invalid_argument("--drop-size '" + f->drop_size +
-                                      "': expected MIN,MAX in mm with 0 < MIN < MAX <= 20");
+                                      "': expected MIN,MAX in mm (two numbers)");
         o.particles.d_min_mm = *lo;
         o.particles.d_max_mm = *hi;
       }

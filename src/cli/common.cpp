@@ -85,6 +85,13 @@ std::optional<double> parse_number(const std::string& item) {
   return v;
 }
 
+void refuse_output_over_input(const std::string& in, const std::string& out) {
+  std::error_code ec;
+  if (std::filesystem::equivalent(in, out, ec) && !ec)
+    throw std::invalid_argument("OUT '" + out + "' is the input file '" + in +
+                                "': refusing to replace the recording (write to another file)");
+}
+
 std::string human_count(double n) {
   if (n >= 1e9) return fmt::format("{:.2f} G", n / 1e9);
   if (n >= 1e6) return fmt::format("{:.2f} M", n / 1e6);

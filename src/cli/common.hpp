@@ -33,6 +33,9 @@ Geometry parse_geometry(const std::string& s);  // "1280x720"
 std::vector<std::string> split_commas(const std::string& s);
 /// All of `item` as a number (std::stod), or nothing: empty, not a number, characters after it.
 std::optional<double> parse_number(const std::string& item);
+/// Throws std::invalid_argument when OUT names the same file as IN (also through links or
+/// another spelling of the path): the output would replace the user's recording.
+void refuse_output_over_input(const std::string& in, const std::string& out);
 std::string human_count(double n);           // 1.23 M
 std::string human_duration(double seconds);  // 1 h 02 min, 3.2 s, 850 ms
 

@@ -1,7 +1,9 @@
 // premamba: command-line entry point. One file per subcommand registers its flags.
 #include <fmt/format.h>
+#include <algorithm>
 
 #include "cli/common.hpp"
+#include "premamba/atomic_file.hpp"
 #include "premamba/engine.hpp"
 #include "premamba/error.hpp"
 #include "premamba/tensors.hpp"
@@ -9,6 +11,7 @@
 int main(int argc, char** argv) {
   using namespace premamba::cli;
   premamba::configure_allocator();
+  premamba::install_signal_cleanup();  // no OUT.tmp-* left by Ctrl-C or kill
   CLI::App app{"premamba: rain and snow removal for event-camera streams (PRE-Mamba in C++)"};
   app.require_subcommand(1);
   int threads = 0;
@@ -39,6 +42,11 @@ int main(int argc, char** argv) {
     premamba::configure_threads(threads);
     premamba::set_inference_engine(premamba::parse_inference_engine(engine));
     return run();
+  } catch (const premamba::OptionError& e) {  // named by its flag
+    std::string flag = e.option();
+    std::replace(flag.begin(), flag.end(), '_', '-');
+    fmt::print(stderr, "premamba: error: --{} {}\n", flag, e.message());
+    return 1;
   } catch (const std::exception& e) {
     fmt::print(stderr, "premamba: error: {}\n", e.what());
     return 1;

@@ -7,9 +7,13 @@
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
+#include <numeric>
 #include <stdexcept>
 
+#include <fmt/format.h>
+
 #include "premamba/checkpoint.hpp"
+#include "premamba/error.hpp"
 
 #ifndef PREMAMBA_SOURCE_DIR
 #define PREMAMBA_SOURCE_DIR ""
@@ -56,17 +60,21 @@ std::string to_string(ContextMode m) {
 }
 
 void DerainerOptions::validate() const {
-  auto bad = [](const std::string& what) { throw std::invalid_argument(what); };
-  if (window_us <= 0) bad("window must be > 0 us, got " + std::to_string(window_us));
+  if (window_us <= 0)
+    throw OptionError("window", "must be > 0 us, got " + std::to_string(window_us));
   if (windows < 1 || windows > 64)
-    bad("windows per sample must be in 1..64, got " + std::to_string(windows));
+    throw OptionError("windows",
+                      "must be in 1..64 (windows per sample), got " + std::to_string(windows));
   if (mode == ContextMode::Sliding && (stride < 1 || stride > windows))
-    bad("stride " + std::to_string(stride) + " (expected 1..n = " + std::to_string(windows) +
-        ", the windows per sample)");
+    throw OptionError("stride", std::to_string(stride) + " (expected 1..n = " +
+                                    std::to_string(windows) + ", the windows per sample)");
   if (!(threshold >= 0 && threshold < 1))
-    bad("threshold must be a probability in [0, 1), got " + std::to_string(threshold));
+    throw OptionError("threshold",
+                      fmt::format("must be a probability in [0, 1), got {}", threshold));
   if (geometry.width < 0 || geometry.height < 0)
-    bad("geometry " + std::to_string(geometry.width) + "x" + std::to_string(geometry.height));
+    throw OptionError("sensor_size", std::to_string(geometry.width) + "x" +
+                                         std::to_string(geometry.height) +
+                                         " (expected non-negative sides)");
 }
 
 EventBuffer DerainedEvents::predicted_as(bool as_rain) const {
@@ -109,7 +117,10 @@ void Derainer::reset() {
   geometry_ = opt_.geometry;
   rng_.seed(opt_.seed);
   perm_.next = 0;
-  windower_.emplace(opt_.window_us, opt_.origin_us);
+  // Gaps are skipped in whole passes and groups, so that the results are as without the skip.
+  const int64_t period = opt_.mode == ContextMode::Sliding ? std::lcm(opt_.windows, opt_.stride)
+                                                           : int64_t(opt_.windows);
+  windower_.emplace(opt_.window_us, opt_.origin_us, period);
   builder_.emplace(opt_.windows);
   pending_.clear();
   newest_.reset();

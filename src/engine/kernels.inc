@@ -1,9 +1,10 @@
 // The engine's kernels, written once over a GCC/Clang vector of W floats. Included by
 // kernels_<isa>.cpp inside its own namespace with PM_W (floats per vector) and PM_NAME (the
 // table's name) defined; every function is static, so each instruction set's copy is its own.
-// Element-wise math follows the scan's float32 helpers (selective_scan_cpu.cpp): exp to about
-// 1 ulp by Cody-Waite reduction and a degree-7 polynomial, softplus with the kernel's threshold
-// 20, erf by a rational approximation (|error| < 2e-7), sigmoid / SiLU through exp.
+// Element-wise math is the tree's one fast float32 exp (common/fast_math.hpp, shared with the
+// scan and the filters: about 1 ulp by Cody-Waite reduction and a degree-7 polynomial), softplus
+// with the kernel's threshold 20, erf by a rational approximation (|error| < 2e-7), sigmoid / SiLU
+// through exp.
 
 constexpr int W = PM_W;
 typedef float V __attribute__((vector_size(W * 4)));
@@ -34,6 +35,8 @@ static inline void zero_fill(float* p, int64_t n) {
 }
 
 static inline V vexp(V x) {
+  // common/fast_math.hpp's exp_approx, the AVX-512 build with its rounding and scaling
+  // instructions.
 #if PM_W == 16 && defined(__AVX512F__)
   // AVX-512: round with vrndscaleps and scale with vscalefps: 14 operations instead of 17, the
   // same value. The clamps stay: above 88, inf would turn into NaN in vrecip's Newton step;
@@ -53,25 +56,7 @@ static inline V vexp(V x) {
   p = p * r + vset(1.f);
   return (V)_mm512_scalef_ps((__m512)p, (__m512)kf);
 #else
-  const V lo = vset(-87.f), hi = vset(88.f);
-  x = vmax(x, lo);
-  x = vmin(x, hi);
-  const V round = vset(12582912.f);  // 1.5 * 2^23
-  const V kf = (x * vset(1.44269504088896341f) + round) - round;
-  const V r = (x - kf * vset(0.693145751953125f)) - kf * vset(1.428606765330187e-06f);
-  V p = vset(1.f / 5040.f);
-  p = p * r + vset(1.f / 720.f);
-  p = p * r + vset(1.f / 120.f);
-  p = p * r + vset(1.f / 24.f);
-  p = p * r + vset(1.f / 6.f);
-  p = p * r + vset(0.5f);
-  p = p * r + vset(1.f);
-  p = p * r + vset(1.f);
-  const VI k = __builtin_convertvector(kf, VI);
-  const VI bits = (k + 127) << 23;
-  V scale;
-  std::memcpy(&scale, &bits, sizeof scale);
-  return p * scale;
+  return fastmath::exp_approx<V, VI>(x);
 #endif
 }
 /// 1 / x to about 1 ulp: the hardware estimate (14 bits on AVX-512, 12 on AVX) refined by one
@@ -94,19 +79,9 @@ static inline V vsigmoid(V x) {
 static inline V vsilu(V x) {
   return x * vrecip(vset(1.f) + vexp(-x));
 }
-/// log1p(v), v in [0, 1] (see selective_scan_cpu.cpp log1p_unit).
+/// log1p(v), v in [0, 1] (common/fast_math.hpp).
 static inline V vlog1p_unit(V v) {
-  const V s = v / (vset(2.f) + v), s2 = s * s;
-  V q = vset(1.f / 17.f);
-  q = q * s2 + vset(1.f / 15.f);
-  q = q * s2 + vset(1.f / 13.f);
-  q = q * s2 + vset(1.f / 11.f);
-  q = q * s2 + vset(1.f / 9.f);
-  q = q * s2 + vset(1.f / 7.f);
-  q = q * s2 + vset(1.f / 5.f);
-  q = q * s2 + vset(1.f / 3.f);
-  q = q * s2 + vset(1.f);
-  return vset(2.f) * s * q;
+  return fastmath::log1p_unit(v);
 }
 static inline V vsoftplus(V x) {
   const V ax = vmax(x, -x);

@@ -7,6 +7,7 @@
 #include <cstdlib>
 #include <cstring>
 
+#include "common/fast_math.hpp"
 #include "engine/kernels.hpp"
 
 namespace premamba::engine {

@@ -9,6 +9,7 @@
 #include <filesystem>
 
 #include "premamba/derainer.hpp"
+#include "premamba/error.hpp"
 #include "premamba/eventrain.hpp"
 #include "premamba/flops.hpp"
 #include "premamba/test_protocol.hpp"
@@ -81,7 +82,7 @@ Evaluation::Evaluation(EvalOptions opt) : opt_(std::move(opt)), data_(std::make_
   if (opt_.thresholds.empty()) throw std::invalid_argument("eval: no thresholds");
   for (double t : opt_.thresholds)
     if (!(t >= 0 && t < 1))
-      throw std::invalid_argument(fmt::format("eval: threshold {} is not in [0, 1)", t));
+      throw OptionError("threshold", fmt::format("{} is not a probability in [0, 1)", t));
   Data& d = *data_;
   if (fs::is_directory(opt_.data)) {
     d.ds = std::make_unique<EventRainDataset>(opt_.data, opt_.split);

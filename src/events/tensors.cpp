@@ -6,6 +6,10 @@
 #endif
 #include <thread>
 
+#if defined(__linux__)
+#include <sched.h>
+#endif
+
 namespace premamba {
 
 SampleTensors to_tensors(const Sample& s) {
@@ -42,11 +46,23 @@ void configure_allocator() {
 #endif
 }
 
+int available_cores() {
+#if defined(__linux__)
+  cpu_set_t set;
+  CPU_ZERO(&set);
+  if (sched_getaffinity(0, sizeof set, &set) == 0 && CPU_COUNT(&set) > 0) return CPU_COUNT(&set);
+#endif
+  return int(std::max(1u, std::thread::hardware_concurrency()));
+}
+
 int configure_threads(int requested) {
   int n = requested;
   if (n <= 0)
     if (const char* e = std::getenv("PREMAMBA_THREADS")) n = std::atoi(e);
-  if (n <= 0) n = int(std::max(1u, std::thread::hardware_concurrency()));
+  const int cores = available_cores();
+  // More threads than cores only slow compute-bound work down (and thousands of them exhaust
+  // the address space under a limit): the count is clamped to the cores this process may use.
+  if (n <= 0 || n > cores) n = cores;
   at::set_num_threads(n);
   return n;
 }

@@ -1,26 +1,70 @@
 #include "premamba/windows.hpp"
 
 #include <algorithm>
+#include <cassert>
+#include <limits>
 #include <stdexcept>
 #include <string>
 
 namespace premamba {
 
-Windower::Windower(int64_t window_us, std::optional<int64_t> origin_us)
-    : window_us_(window_us), origin_(origin_us) {
+Windower::Windower(int64_t window_us, std::optional<int64_t> origin_us, int64_t gap_period)
+    : window_us_(window_us), gap_period_(gap_period), origin_(origin_us) {
   if (window_us <= 0)
     throw std::invalid_argument("window length must be positive, got " + std::to_string(window_us) +
                                 " us");
+  if (gap_period < 1)
+    throw std::invalid_argument("gap period must be at least 1 window, got " +
+                                std::to_string(gap_period));
 }
 
-void Windower::close_current() {
-  ready_.push_back(std::move(current_));
-  const int64_t k = ready_.back().index + 1;
+namespace {
+int64_t saturate(__int128 v) {
+  constexpr int64_t lo = std::numeric_limits<int64_t>::min(),
+                    hi = std::numeric_limits<int64_t>::max();
+  return v < lo ? lo : v > hi ? hi : int64_t(v);
+}
+}  // namespace
+
+int64_t Windower::index_of(int64_t t) const {
+  const __int128 d = __int128(t) - *origin_;  // >= 0, < 2^64
+  if (d / window_us_ > std::numeric_limits<int64_t>::max())
+    throw std::invalid_argument("event at t = " + std::to_string(t) + " us is more than 2^63 " +
+                                "windows after the window origin " + std::to_string(*origin_));
+  return int64_t(d / window_us_);
+}
+
+void Windower::open(int64_t k) {
+  const Geometry g = current_.events.geometry;
   current_ = Window{};
+  current_.events.geometry = g;
   current_.index = k;
-  current_.t_begin = *origin_ + k * window_us_;
-  current_.t_end = current_.t_begin + window_us_;
-  current_.events.geometry = ready_.back().events.geometry;
+  const __int128 begin = __int128(*origin_) + __int128(k) * window_us_;
+  current_.t_begin = saturate(begin);
+  current_.t_end = saturate(begin + window_us_);
+  last_in_current_ = saturate(begin + window_us_ - 1);
+}
+
+void Windower::advance_to(int64_t k) {
+  assert(k > current_.index);
+  const int64_t empties = k - current_.index - 1;
+  int64_t next = current_.index + 1;
+  // The first and the last kGapContext empty windows are produced (the samples that still
+  // see the events before the gap, and the context of the ones after it); whole periods of
+  // the windows between them are skipped.
+  const int64_t skip = empties > 2 * kGapContext + gap_period_
+                           ? (empties - 2 * kGapContext) / gap_period_ * gap_period_
+                           : 0;
+  const int64_t skip_from = next + kGapContext;
+  const Geometry g = current_.events.geometry;
+  ready_.push_back(std::move(current_));
+  current_.events.geometry = g;
+  for (; next < k; ++next) {
+    if (skip && next == skip_from) next += skip;
+    open(next);
+    ready_.push_back(current_);
+  }
+  open(k);
 }
 
 void Windower::push(const EventBuffer& c) {
@@ -31,10 +75,8 @@ void Windower::push(const EventBuffer& c) {
     if (c.t[0] < *origin_)
       throw std::invalid_argument("event at t = " + std::to_string(c.t[0]) +
                                   " us before the window origin " + std::to_string(*origin_));
-    const int64_t k = (c.t[0] - *origin_) / window_us_;
-    current_.index = k;
-    current_.t_begin = *origin_ + k * window_us_;
-    current_.t_end = current_.t_begin + window_us_;
+    current_.events.geometry = c.geometry;
+    open(index_of(c.t[0]));
     started_ = true;
     last_t_ = c.t[0];
   }
@@ -45,10 +87,10 @@ void Windower::push(const EventBuffer& c) {
       throw std::invalid_argument(
           "events must be time-ordered to cut windows: t = " + std::to_string(c.t[i]) +
           " us after " + std::to_string(last_t_) + " us");
-    while (c.t[i] >= current_.t_end) close_current();
+    if (c.t[i] > last_in_current_) advance_to(index_of(c.t[i]));
     // The run of events inside the current window.
     size_t j = i;
-    while (j < c.size() && c.t[j] < current_.t_end && c.t[j] >= last_t_) last_t_ = c.t[j++];
+    while (j < c.size() && c.t[j] <= last_in_current_ && c.t[j] >= last_t_) last_t_ = c.t[j++];
     current_.events.append(c, i, j);
     i = j;
   }
@@ -130,12 +172,20 @@ Sample SampleBuilder::push(Window w) {
   history_.push_front(std::move(w));
   if (int(history_.size()) > n_) history_.pop_back();
   std::vector<const Window*> ws;
+  std::vector<Window> skipped;  // windows of a gap the Windower skipped: empty
+  skipped.reserve(size_t(n_));
   const int64_t k = history_.front().index, k0 = first_->index;
   for (int i = 0; i < n_; ++i) {
     const int64_t want = std::max(k0, k - i);
-    const Window* found = &*first_;
+    const Window* found = want == k0 ? &*first_ : nullptr;
     for (const Window& h : history_)
       if (h.index == want) found = &h;
+    if (!found) {
+      skipped.emplace_back();
+      skipped.back().index = want;
+      skipped.back().events.geometry = history_.front().events.geometry;
+      found = &skipped.back();
+    }
     ws.push_back(found);
   }
   return make_sample(ws);

@@ -1,5 +1,9 @@
 // DWF / FWF: FIFOs of recent event addresses; support = stored events within L1 distance.
 // See filters.hpp.
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+
 #include "filters/filter_common.hpp"
 
 namespace premamba::filters::detail {

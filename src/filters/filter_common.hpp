@@ -1,5 +1,6 @@
 // Pieces the filter implementations share: the relative int32 clock of the timestamp maps,
-// neighbourhood clipping, a fast exp, and the factories the registry calls.
+// neighbourhood clipping, the per-event loop of the neighbourhood filters, and the factories the
+// registry calls.
 #pragma once
 
 #include <algorithm>
@@ -8,11 +9,9 @@
 #include <cstring>
 #include <limits>
 #include <memory>
+#include <string>
+#include <utility>
 #include <vector>
-
-#if defined(__SSE2__)
-#include <emmintrin.h>
-#endif
 
 #include "premamba/filters.hpp"
 
@@ -106,47 +105,6 @@ struct Box {
         y1(std::min(y + r, h - 1)) {}
 };
 
-/// exp(x) for x <= 0 (relative error < 3e-7; x below -87 is taken as -87, exp = 1.6e-38).
-/// Branch-free float arithmetic (vectorises; the same binary gives the same bits everywhere).
-inline float exp_nonpositive(float x) {
-  constexpr float kRound = 12582912.0f;  // 1.5 * 2^23: adding it rounds to an integer
-  constexpr int32_t kRoundBits = 0x4B400000;
-  x = std::max(x, -87.0f);
-  const float k = x * 1.44269504f + kRound;
-  int32_t kb;
-  std::memcpy(&kb, &k, sizeof kb);
-  const float n = k - kRound;  // round(x / ln 2), in [-126, 0]
-  const float r = (x - n * 0.693145751953125f) - n * 1.428606765330187e-06f;  // |r| <= ln2 / 2
-  const float p =
-      1.0f +
-      r * (1.0f + r * (0.5f + r * (0.166666672f + r * (0.0416666716f + r * (0.00833333377f +
-                                                                            r * 0.00138888892f)))));
-  const int32_t e = (kb - kRoundBits + 127) << 23;
-  float scale;
-  std::memcpy(&scale, &e, sizeof scale);
-  return p * scale;
-}
-
-#if defined(__SSE2__)
-/// exp_nonpositive on 4 lanes: the same operations in the same order, so the same bits.
-inline __m128 exp_nonpositive4(__m128 x) {
-  const __m128 round = _mm_set1_ps(12582912.0f);
-  x = _mm_max_ps(x, _mm_set1_ps(-87.0f));
-  const __m128 k = _mm_add_ps(_mm_mul_ps(x, _mm_set1_ps(1.44269504f)), round);
-  const __m128 n = _mm_sub_ps(k, round);
-  const __m128 r = _mm_sub_ps(_mm_sub_ps(x, _mm_mul_ps(n, _mm_set1_ps(0.693145751953125f))),
-                              _mm_mul_ps(n, _mm_set1_ps(1.428606765330187e-06f)));
-  __m128 p = _mm_set1_ps(0.00138888892f);
-  for (const float c : {0.00833333377f, 0.0416666716f, 0.166666672f, 0.5f, 1.0f, 1.0f})
-    p = _mm_add_ps(_mm_set1_ps(c), _mm_mul_ps(r, p));
-  const __m128i e =
-      _mm_slli_epi32(_mm_add_epi32(_mm_sub_epi32(_mm_castps_si128(k), _mm_set1_epi32(0x4B400000)),
-                                   _mm_set1_epi32(127)),
-                     23);
-  return _mm_mul_ps(p, _mm_castsi128_ps(e));
-}
-#endif
-
 constexpr float kNoSupport = -std::numeric_limits<float>::infinity();
 
 /// x, y, t, p of the chunk and whether (x, y) is on the sensor.
@@ -157,6 +115,86 @@ struct Columns {
   const uint8_t* p;
   explicit Columns(const EventBuffer& ev)
       : x(ev.x.data()), y(ev.y.data()), t(ev.t.data()), p(ev.p.data()) {}
+};
+
+/// Calls visit(time) for every cell of the box, in row-major order: the cell's relative time, or
+/// cell_time(kNever) when it never fired or (kMatch) its polarity differs from p.
+template <bool kMatch, class Visit>
+inline void for_each_time(const int32_t* cells, int w, const Box& b, uint32_t p, Visit&& visit) {
+  const int64_t never = cell_time(kNever);
+  for (int yy = b.y0; yy <= b.y1; ++yy) {
+    const int32_t* row = cells + size_t(yy) * size_t(w);
+    for (int xx = b.x0; xx <= b.x1; ++xx) {
+      const int32_t v = row[xx];
+      visit((!kMatch || cell_pol(v) == p) ? cell_time(v) : never);
+    }
+  }
+}
+
+/// The filters that judge an event by the timestamp map of its neighbourhood (BAF, STCF, Ynoise,
+/// TS): this owns the per-event loop (events off the sensor dropped, the map's clock, the
+/// event's own cell, the neighbourhood box) and the compile-time dispatch on score / polarity
+/// matching; the Rule supplies the judgement:
+///   const char* kName;                the registry name
+///   bool kExcludesSelf;               the pixel's own previous event is no support (its cell is
+///                                     cleared before the read)
+///   float kOffSensorScore;            the score of an event off the sensor (never kept)
+///   double score_cut() const;         see EventFilter::score_cut
+///   size_t plane(uint32_t p) const;   the map plane (offset in cells) that polarity p reads and
+///                                     writes (0 but for TS's per-polarity surfaces)
+///   template <bool kScore, bool kMatch>
+///   bool judge(const int32_t* plane, int w, const Box& box, int32_t now, uint32_t p, float& s);
+///                                     keep or not; with kScore also the score s
+template <class Rule>
+class NeighbourhoodFilter final : public EventFilter {
+ public:
+  NeighbourhoodFilter(const Geometry& g, const FilterOptions& o, Rule rule, int planes = 1,
+                      size_t pad = 0)
+      : EventFilter(g, o),
+        rule_(std::move(rule)),
+        r_(*o.radius),
+        match_(*o.match_polarity),
+        map_(g.width, g.height, planes, pad) {}
+  std::string name() const override { return Rule::kName; }
+  double score_cut() const override { return rule_.score_cut(); }
+  void reset() override { map_.reset(); }
+
+ protected:
+  void run(const EventBuffer& ev, uint8_t* keep, float* score) override {
+    if (score)
+      match_ ? loop<true, true>(ev, keep, score) : loop<true, false>(ev, keep, score);
+    else
+      match_ ? loop<false, true>(ev, keep, score) : loop<false, false>(ev, keep, score);
+  }
+
+ private:
+  template <bool kScore, bool kMatch>
+  void loop(const EventBuffer& ev, uint8_t* keep, float* score) {
+    const Columns c(ev);
+    const int w = map_.w, h = map_.h;
+    for (size_t i = 0, n = ev.size(); i < n; ++i) {
+      const int x = c.x[i], y = c.y[i];
+      if (x >= w || y >= h) {
+        keep[i] = 0;
+        if (kScore) score[i] = Rule::kOffSensorScore;
+        continue;
+      }
+      const int32_t now = map_.now(c.t[i]);
+      const uint32_t p = c.p[i] & 1u;
+      int32_t* plane = map_.cells.data() + rule_.plane(p);
+      int32_t& self = plane[size_t(y) * size_t(w) + size_t(x)];
+      if (Rule::kExcludesSelf) self = kNever;
+      float s = 0;
+      keep[i] = rule_.template judge<kScore, kMatch>(plane, w, Box(x, y, r_, w, h), now, p, s);
+      if (kScore) score[i] = s;
+      self = cell(now, p);
+    }
+  }
+
+  Rule rule_;
+  int r_;
+  bool match_;
+  TimeMap map_;
 };
 
 std::unique_ptr<EventFilter> make_baf(const Geometry& g, const FilterOptions& o);

@@ -6,84 +6,42 @@ namespace premamba::filters::detail {
 
 namespace {
 
-class Stcf final : public EventFilter {
- public:
-  Stcf(const Geometry& g, const FilterOptions& o)
-      : EventFilter(g, o),
-        dt_(*o.dt_us),
-        k_(*o.k),
-        r_(*o.radius),
-        match_(*o.match_polarity),
-        map_(g.width, g.height),
-        top_(size_t(k_)) {}
-  std::string name() const override { return "stcf"; }
-  double score_cut() const override { return -double(dt_); }
-  void reset() override { map_.reset(); }
-
- protected:
-  void run(const EventBuffer& ev, uint8_t* keep, float* score) override {
-    if (score)
-      match_ ? loop<true, true>(ev, keep, score) : loop<true, false>(ev, keep, score);
-    else
-      match_ ? loop<false, true>(ev, keep, score) : loop<false, false>(ev, keep, score);
-  }
-
- private:
+struct StcfRule {
+  static constexpr const char* kName = "stcf";
+  static constexpr bool kExcludesSelf = true;
+  static constexpr float kOffSensorScore = kNoSupport;
+  int64_t dt;
+  int k;
+  std::vector<int64_t> top;  // score: the k newest neighbour times, newest first
+  double score_cut() const { return -double(dt); }
+  size_t plane(uint32_t) const { return 0; }
   template <bool kScore, bool kMatch>
-  void loop(const EventBuffer& ev, uint8_t* keep, float* score) {
-    const Columns c(ev);
-    const int w = map_.w, h = map_.h;
+  bool judge(const int32_t* cells, int w, const Box& b, int32_t now, uint32_t p, float& s) {
     const int64_t never = cell_time(kNever);
-    for (size_t i = 0, n = ev.size(); i < n; ++i) {
-      const int x = c.x[i], y = c.y[i];
-      if (x >= w || y >= h) {
-        keep[i] = 0;
-        if (kScore) score[i] = kNoSupport;
-        continue;
+    // A cell supports when now - time <= dt, i.e. time >= now - dt.
+    const int64_t oldest = int64_t(now) - dt;
+    const size_t last = size_t(k - 1);
+    int count = 0;
+    if (kScore) std::fill(top.begin(), top.end(), never);
+    for_each_time<kMatch>(cells, w, b, p, [&](int64_t tv) {
+      count += tv >= oldest;
+      if (kScore && tv > top[last]) {  // insert, keeping the k newest
+        size_t j = last;
+        for (; j > 0 && top[j - 1] < tv; --j) top[j] = top[j - 1];
+        top[j] = tv;
       }
-      const int32_t now = map_.now(c.t[i]);
-      const uint32_t p = c.p[i] & 1u;
-      int32_t* cells = map_.cells.data();
-      int32_t& self = cells[size_t(y) * size_t(w) + size_t(x)];
-      self = kNever;  // the pixel's own previous event is no support
-      const Box b(x, y, r_, w, h);
-      // A cell supports when now - time <= dt, i.e. time >= now - dt.
-      const int64_t oldest = int64_t(now) - dt_;
-      int count = 0;
-      if (kScore) std::fill(top_.begin(), top_.end(), never);
-      for (int yy = b.y0; yy <= b.y1; ++yy) {
-        const int32_t* row = cells + size_t(yy) * size_t(w);
-        for (int xx = b.x0; xx <= b.x1; ++xx) {
-          const int32_t v = row[xx];
-          const int64_t tv = (!kMatch || cell_pol(v) == p) ? cell_time(v) : never;
-          count += tv >= oldest;
-          if (kScore && tv > top_[size_t(k_ - 1)]) {  // keep the k newest times, newest first
-            size_t j = size_t(k_ - 1);
-            for (; j > 0 && top_[j - 1] < tv; --j) top_[j] = top_[j - 1];
-            top_[j] = tv;
-          }
-        }
-      }
-      keep[i] = count >= k_;
-      if (kScore) {
-        const int64_t tk = top_[size_t(k_ - 1)];  // the k-th newest (self is `never`)
-        score[i] = tk == never ? kNoSupport : -float(int64_t(now) - tk);
-      }
-      self = cell(now, p);
-    }
+    });
+    if (kScore) s = top[last] == never ? kNoSupport : -float(int64_t(now) - top[last]);
+    return count >= k;
   }
-
-  int64_t dt_;
-  int k_, r_;
-  bool match_;
-  TimeMap map_;
-  std::vector<int64_t> top_;  // score: the k newest neighbour times
 };
 
 }  // namespace
 
 std::unique_ptr<EventFilter> make_stcf(const Geometry& g, const FilterOptions& o) {
-  return std::make_unique<Stcf>(g, o);
+  const int k = *o.k;
+  return std::make_unique<NeighbourhoodFilter<StcfRule>>(
+      g, o, StcfRule{*o.dt_us, k, std::vector<int64_t>(size_t(k))});
 }
 
 }  // namespace premamba::filters::detail

@@ -23,6 +23,7 @@
 #include <cctype>
 #include <cstring>
 #include <limits>
+#include <set>
 
 #include "aedat4_generated.h"
 #include "io_internal.hpp"
@@ -36,7 +37,12 @@ constexpr char kMagic[] = "#!AER-DAT4.0\r\n";
 constexpr size_t kMagicLen = 14;
 constexpr uint64_t kHeaderStart = kMagicLen;           // the IOHeader's size prefix
 constexpr size_t kMaxBuffer = size_t(0x7FFFFFFF) - 8;  // below flatbuffers' 2 GiB limit
-constexpr size_t kPacketEvents = 16384;                // events per written packet
+// The most a compressed packet (or header) may decode to: 256 MiB is 16 M events of 16 bytes,
+// more than a second of the fastest sensors in one packet (DV writes packets of a few thousand
+// events). Checked while inflating, so that a small "decompression bomb" packet costs at most
+// this much memory before its error (docs/formats.md).
+constexpr size_t kMaxDecodedPacket = size_t(256) << 20;
+constexpr size_t kPacketEvents = 16384;  // events per written packet
 
 const char* compression_name(int c) {
   switch (c) {
@@ -369,11 +375,12 @@ class Decompressor {
  private:
   static void grow(std::vector<uint8_t>& out, size_t need, const std::string& file,
                    uint64_t offset) {
-    if (need > kMaxBuffer)
-      throw FormatError(
-          file, at_byte(offset),
-          "packet decompresses to more than 2 GiB (expected a flatbuffer below 2 GiB)");
-    if (out.size() < need) out.resize(std::max(need, std::min(kMaxBuffer, out.size() * 2)));
+    if (need > kMaxDecodedPacket)
+      throw FormatError(file, at_byte(offset),
+                        "packet decompresses to more than " +
+                            std::to_string(kMaxDecodedPacket >> 20) +
+                            " MiB (expected a packet of at most 16 M events)");
+    if (out.size() < need) out.resize(std::max(need, std::min(kMaxDecodedPacket, out.size() * 2)));
   }
 
   size_t lz4(const uint8_t* src, size_t n, std::vector<uint8_t>& out, const std::string& file,
@@ -420,6 +427,8 @@ class Decompressor {
     if (cs == ZSTD_CONTENTSIZE_ERROR)
       throw FormatError(file, at_byte(offset),
                         "ZSTD decompression failed (not a zstd frame: bad magic or frame header)");
+    if (cs != ZSTD_CONTENTSIZE_UNKNOWN && cs > kMaxDecodedPacket)  // sized by its own header
+      grow(out, size_t(std::min<unsigned long long>(cs, kMaxBuffer)), file, offset);
     // One frame of known, moderate size: in one call. Several frames, unknown or large sizes:
     // streaming below.
     if (cs != ZSTD_CONTENTSIZE_UNKNOWN && cs <= (64u << 20) &&
@@ -544,6 +553,8 @@ class Aedat4Reader final : public EventReader {
                         " (streams: " +
                             (list.empty() ? std::string("none") : list) + ")");
     stream_id_ = ev->id;
+    for (const auto& st : streams) declared_.insert(st.id);
+    declared_list_ = list;
 
     info_.path = file;
     info_.format = Format::Aedat4;
@@ -639,7 +650,16 @@ class Aedat4Reader final : public EventReader {
                               std::to_string(size) + " bytes runs into the data table at byte " +
                               std::to_string(end_));
       pos_ = next;
-      if (sid != stream_id_) continue;  // IMUS, TRIG, FRME, other event streams ...
+      if (sid != stream_id_) {
+        // IMUS, TRIG, FRME, other event streams: skipped. A stream the infoNode does not
+        // declare means a damaged file or a misread header: an error, not silently 0 events.
+        if (!declared_.count(sid))
+          throw FormatError(
+              file, at_byte(body - 8),
+              "packet of stream " + std::to_string(sid) +
+                  ", which the infoNode does not declare (streams: " + declared_list_ + ")");
+        continue;
+      }
       size_t len = size_t(size);
       if (compression_ == fb::CompressionType_NONE) {
         if (raw_.size() < len) raw_.resize(len);
@@ -672,6 +692,8 @@ class Aedat4Reader final : public EventReader {
   int compression_ = 0;
   bool has_table_ = false;
   int32_t stream_id_ = 0;
+  std::set<int32_t> declared_;  // every stream id of the infoNode
+  std::string declared_list_;
   unsigned w_ = 0, h_ = 0;
   Decompressor dec_;
   std::vector<uint8_t> comp_, raw_;

@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cstring>
 #include <ctime>
+#include <vector>
 
 #include "prophesee_header.hpp"
 
@@ -34,7 +35,29 @@ class DatReader final : public PercentHeaderReader {
       throw FormatError(src_->name(), at_byte(src_->size() - (src_->size() - start) % 8),
                         "truncated .dat: " + std::to_string((src_->size() - start) % 8) +
                             " trailing bytes (expected 8-byte events)");
+    if (h.fields.empty()) check_headerless_records(start);
     start_payload_at(start);
+  }
+
+  /// A file without the `% ` header could be anything: its first records must look like CD
+  /// events (bits 31..29 of the address word unused, times not going back), else it is not
+  /// read as garbage events.
+  void check_headerless_records(uint64_t start) {
+    constexpr size_t kProbe = 1024;
+    const uint64_t n = std::min<uint64_t>((src_->size() - start) / 8, kProbe);
+    std::vector<uint32_t> rec(size_t(2 * n));
+    if (n) src_->read_exact(start, rec.data(), size_t(8 * n), "the first records");
+    for (uint64_t i = 0; i < n; ++i) {
+      const uint32_t t = rec[size_t(2 * i)], d = rec[size_t(2 * i + 1)];
+      const bool back = i > 0 && t < rec[size_t(2 * i - 2)] &&
+                        rec[size_t(2 * i - 2)] - t <= (1u << 31);  // a drop that is no wrap
+      if ((d >> 29) != 0 || back)
+        throw FormatError(src_->name(), at_byte(start + 8 * i),
+                          std::string("no '% ' header and record ") + std::to_string(i) +
+                              (back ? " goes back in time" : " has bits 31..29 set") +
+                              ": not a Prophesee .dat file (one starts with '% ' header lines; "
+                              "use --format for another format)");
+    }
   }
 
   void decode(EventBuffer& out, size_t max_events) override {
@@ -95,6 +118,23 @@ class DatWriter final : public EventWriter {
         throw std::invalid_argument(out_.path() + ": event outside the geometry");
       if (ev.x[i] >= 16384 || ev.y[i] >= 16384)
         throw std::invalid_argument(out_.path() + ": coordinate above 16383 does not fit .dat");
+      // 32-bit times; a reader unwraps a wrap between consecutive events (a drop by more than
+      // 2^31), starting from 0: the first time must be below 2^32 us and no step reach 2^31 us.
+      const int64_t step = ev.t[i] - last_t_;
+      if (!started_ && ev.t[i] >= (int64_t(1) << 32))
+        throw std::invalid_argument(
+            out_.path() + ": .dat stores 32-bit microsecond times: the first event's t = " +
+            std::to_string(ev.t[i]) +
+            " us is beyond 2^32 us (71.6 min) and would be cut; write another format (EVT3, "
+            "HDF5, npz keep 64-bit times) or shift the times to start near 0");
+      if (started_ && (step < 0 || step >= (int64_t(1) << 31)))
+        throw std::invalid_argument(
+            out_.path() +
+            ": .dat needs time-ordered events less than 2^31 us apart (its 32-bit "
+            "times are unwrapped from one event to the next): t = " +
+            std::to_string(ev.t[i]) + " us after " + std::to_string(last_t_) + " us");
+      started_ = true;
+      last_t_ = ev.t[i];
       buf_[2 * i] = uint32_t(ev.t[i]);  // wraps after 2^32 us, unwrapped on reading
       buf_[2 * i + 1] =
           uint32_t(ev.x[i]) | (uint32_t(ev.y[i]) << 14) | (uint32_t(ev.p[i] & 1) << 28);
@@ -107,6 +147,8 @@ class DatWriter final : public EventWriter {
   AtomicFile out_;
   Geometry g_;
   std::vector<uint32_t> buf_;
+  int64_t last_t_ = 0;
+  bool started_ = false;
 };
 
 }  // namespace

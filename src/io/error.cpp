@@ -15,4 +15,9 @@ std::string at_line(uint64_t line) {
   return "line " + std::to_string(line);
 }
 
+OptionError::OptionError(std::string option, const std::string& message)
+    : std::invalid_argument(option + " " + message),
+      option_(std::move(option)),
+      message_(message) {}
+
 }  // namespace premamba

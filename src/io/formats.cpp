@@ -83,10 +83,22 @@ Format detect_format(const std::string& path) {
   if (f == Format::Evt3 || (f == Format::Auto && starts("% "))) {
     // RAW and DAT both start with "% " lines: the header says which.
     const auto h = io::read_percent_header(*src);
-    if (const std::string* evt = h.find("evt")) return *evt == "2.0" ? Format::Evt2 : Format::Evt3;
+    // `% evt 2.0` / `% evt 3.0` (OpenEB writes both "% evt" and "% format EVTn;..."); other
+    // versions (EVT 2.1, EVT 4.0) are not decoded as one of these.
+    const auto unsupported = [&](const std::string& what) {
+      return FormatError(path, "header",
+                         what + " is not supported (supported: EVT 2.0 and EVT 3.0 RAW files)");
+    };
+    if (const std::string* evt = h.find("evt")) {
+      if (*evt == "2.0" || *evt == "2") return Format::Evt2;
+      if (*evt == "3.0" || *evt == "3") return Format::Evt3;
+      throw unsupported("% evt " + *evt);
+    }
     if (const std::string* fmt = h.find("format")) {
-      if (fmt->rfind("EVT2", 0) == 0) return Format::Evt2;
-      if (fmt->rfind("EVT3", 0) == 0) return Format::Evt3;
+      const std::string token = fmt->substr(0, fmt->find(';'));
+      if (token == "EVT2") return Format::Evt2;
+      if (token == "EVT3") return Format::Evt3;
+      if (token.rfind("EVT", 0) == 0) throw unsupported("% format " + token);
     }
     if (f == Format::Auto && h.find("Version")) return Format::Dat;
   }
@@ -99,6 +111,11 @@ Format detect_format(const std::string& path) {
 
 bool format_can_write(Format f) {
   return f != Format::Auto;
+}
+
+bool format_stores_labels(Format f) {
+  // The camera formats have no label field; npz, npy, text and HDF5 have a label column.
+  return f == Format::Npz || f == Format::Npy || f == Format::Text || f == Format::Hdf5;
 }
 
 TimeUnit parse_time_unit(const std::string& s) {

@@ -629,7 +629,7 @@ class Hdf5Writer final : public EventWriter {
     release_datasets();
     file_.reset();
     hdf5_error_text();
-    if (created_) std::remove(temp_.c_str());
+    if (created_) discard_temporary(temp_);
     created_ = false;
   }
 

@@ -72,7 +72,7 @@ class MemorySource final : public ByteSource {
   size_t read_at(uint64_t offset, void* dst, size_t n) const override {
     if (offset >= size_) return 0;
     const size_t k = size_t(std::min<uint64_t>(n, size_ - offset));
-    std::memcpy(dst, data_ + offset, k);
+    if (k) std::memcpy(dst, data_ + offset, k);  // dst may be null when k is 0 (an empty vector)
     return k;
   }
 
@@ -117,13 +117,17 @@ namespace io {
 AtomicFile::AtomicFile(std::string path) : path_(std::move(path)) {
   temp_ = temporary_path_for(path_);
   f_ = std::fopen(temp_.c_str(), "wb");
-  if (!f_) throw IoError(path_ + ": cannot create output file: " + std::strerror(errno));
+  if (!f_) {
+    const int e = errno;
+    discard_temporary(temp_);
+    throw IoError(path_ + ": cannot create output file: " + std::strerror(e));
+  }
 }
 
 AtomicFile::~AtomicFile() {
   if (f_) {
     std::fclose(f_);
-    std::remove(temp_.c_str());
+    discard_temporary(temp_);
   }
 }
 
@@ -142,7 +146,7 @@ void AtomicFile::commit() {
   std::FILE* f = f_;
   f_ = nullptr;
   if (std::fflush(f) != 0 || std::fclose(f) != 0) {
-    std::remove(temp_.c_str());
+    discard_temporary(temp_);
     throw IoError(path_ + ": write failed: " + std::strerror(errno));
   }
   move_into_place(temp_, path_);
@@ -180,20 +184,24 @@ const std::string* PercentHeader::find(const std::string& key) const {
 }
 
 PercentHeader read_percent_header(const ByteSource& src) {
-  PercentHeader h;
-  uint64_t off = 0;
-  std::string line;
-  char c;
+  // A header is short "% key value" lines; 1 MiB bounds the whole of it (the longest real ones
+  // are a few KiB), so that a stray '%' file cannot make the reader scan gigabytes.
   constexpr uint64_t kMaxHeader = 1 << 20;
-  while (off < src.size() && off < kMaxHeader) {
-    if (src.read_at(off, &c, 1) != 1 || c != '%') break;
-    line.clear();
-    uint64_t p = off;
-    while (p < src.size() && src.read_at(p, &c, 1) == 1 && c != '\n') {
-      line.push_back(c);
-      ++p;
-    }
-    off = p + 1;  // past '\n'
+  PercentHeader h;
+  const uint64_t avail = std::min<uint64_t>(src.size(), kMaxHeader);
+  std::string head(size_t(avail), '\0');
+  head.resize(src.read_at(0, head.data(), head.size()));
+  size_t off = 0;
+  while (off < head.size() && head[off] == '%') {
+    const size_t eol = head.find('\n', off);
+    // (A line that the end of the file cuts is the file's last: read it.)
+    if (eol == std::string::npos && head.size() < src.size())
+      throw FormatError(src.name(), at_byte(off),
+                        "header line without an end of line within the first " +
+                            std::to_string(kMaxHeader) +
+                            " bytes (expected '% key value' lines ending in '\\n')");
+    std::string line = head.substr(off, (eol == std::string::npos ? head.size() : eol) - off);
+    off = eol == std::string::npos ? head.size() : eol + 1;  // past '\n'
     if (!line.empty() && line.back() == '\r') line.pop_back();
     std::string body = line.substr(1);
     if (!body.empty() && body[0] == ' ') body.erase(0, 1);
@@ -204,7 +212,11 @@ PercentHeader read_percent_header(const ByteSource& src) {
     else
       h.fields.emplace_back(body.substr(0, sp), body.substr(sp + 1));
   }
-  h.end_offset = std::min<uint64_t>(off, src.size());
+  if (off == head.size() && head.size() < src.size() && head.size() == kMaxHeader)
+    throw FormatError(src.name(), at_byte(off),
+                      "header longer than " + std::to_string(kMaxHeader) +
+                          " bytes (expected a few '% key value' lines)");
+  h.end_offset = off;
   return h;
 }
 

@@ -1,4 +1,5 @@
 // Geometry and metadata from the "% key value" header of Prophesee RAW and DAT files.
+#include <algorithm>
 #include <regex>
 
 #include "prophesee_header.hpp"
@@ -21,9 +22,22 @@ Geometry geometry_from_plugin(const std::string& plugin) {
 }
 }  // namespace
 
-RawHeaderInfo parse_prophesee_header(const PercentHeader& h, const std::string& file) {
+RawHeaderInfo parse_prophesee_header(const PercentHeader& h, const std::string& file,
+                                     int max_side) {
   RawHeaderInfo r;
   for (const auto& kv : h.fields) r.metadata[kv.first] = kv.second;
+  // One side of the sensor from its header text: digits only, 1 .. max_side.
+  const auto side = [&](const std::string& text, const std::string& field) {
+    const bool digits =
+        !text.empty() && text.size() <= 9 &&
+        std::all_of(text.begin(), text.end(), [](char c) { return c >= '0' && c <= '9'; });
+    const long v = digits ? std::stol(text) : 0;
+    if (!digits || v < 1 || v > max_side)
+      throw FormatError(file, "header % " + field,
+                        "sensor size '" + text + "' (expected a whole number in 1.." +
+                            std::to_string(max_side) + ", the format's address range)");
+    return int(v);
+  };
   static const std::regex kGeom(R"((\d+)x(\d+))");
   static const std::regex kW(R"(width=(\d+))"), kH(R"(height=(\d+))");
   std::smatch m;
@@ -32,26 +46,21 @@ RawHeaderInfo parse_prophesee_header(const PercentHeader& h, const std::string& 
     r.format_token = f->substr(0, f->find(';'));
     std::smatch mw, mh;
     if (std::regex_search(*f, mw, kW) && std::regex_search(*f, mh, kH)) {
-      r.geometry = {std::stoi(mw[1]), std::stoi(mh[1])};
+      r.geometry = {side(mw[1], "format width"), side(mh[1], "format height")};
       r.geometry_source = "header % format";
     }
   }
   if (!r.geometry.known())
     if (const std::string* g = h.find("geometry"); g && std::regex_search(*g, m, kGeom)) {
-      r.geometry = {std::stoi(m[1]), std::stoi(m[2])};
+      r.geometry = {side(m[1], "geometry"), side(m[2], "geometry")};
       r.geometry_source = "header % geometry";
     }
   if (!r.geometry.known()) {
     const std::string* w = h.find("Width");
     const std::string* hh = h.find("Height");
     if (w && hh) {
-      try {
-        r.geometry = {std::stoi(*w), std::stoi(*hh)};
-        r.geometry_source = "header % Width/% Height";
-      } catch (...) {
-        throw FormatError(file, "header",
-                          "unreadable % Width / % Height: '" + *w + "', '" + *hh + "'");
-      }
+      r.geometry = {side(*w, "Width"), side(*hh, "Height")};
+      r.geometry_source = "header % Width/% Height";
     }
   }
   if (!r.geometry.known())
@@ -59,10 +68,6 @@ RawHeaderInfo parse_prophesee_header(const PercentHeader& h, const std::string& 
       r.geometry = geometry_from_plugin(*p);
       if (r.geometry.known()) r.geometry_source = "sensor of plugin " + *p;
     }
-  if (r.geometry.known() && (r.geometry.width > 65535 || r.geometry.height > 65535))
-    throw FormatError(file, "header",
-                      "geometry " + std::to_string(r.geometry.width) + "x" +
-                          std::to_string(r.geometry.height) + " exceeds 65535");
   return r;
 }
 
@@ -82,7 +87,7 @@ PercentHeaderReader::PercentHeaderReader(std::unique_ptr<ByteSource> src, const 
     : src_(std::move(src)), header_(read_percent_header(*src_)) {
   info_.path = src_->name();
   info_.format = f;
-  apply_geometry(info_, parse_prophesee_header(header_, src_->name()), o);
+  apply_geometry(info_, parse_prophesee_header(header_, src_->name(), int(field_limit)), o);
   w_ = info_.geometry.known() ? unsigned(info_.geometry.width) : field_limit;
   h_ = info_.geometry.known() ? unsigned(info_.geometry.height) : field_limit;
   start_payload_at(header_.end_offset);

@@ -15,8 +15,10 @@ struct RawHeaderInfo {
 };
 
 /// Geometry from `% format ...;height=H;width=W`, else `% geometry WxH`, else `% Width`/`% Height`
-/// (DAT), else the sensor named by `% plugin_name` (old RAW files).
-RawHeaderInfo parse_prophesee_header(const PercentHeader& h, const std::string& file);
+/// (DAT), else the sensor named by `% plugin_name` (old RAW files). A size that is not a number,
+/// zero, or larger than the format's address range (`max_side`: 2048 for the 11-bit EVT
+/// fields, 16384 for DAT's 14-bit ones) is a FormatError naming the header field.
+RawHeaderInfo parse_prophesee_header(const PercentHeader& h, const std::string& file, int max_side);
 /// Fills info.geometry / metadata: the --geometry override wins over the header.
 void apply_geometry(StreamInfo& info, const RawHeaderInfo& h, const ReadOptions& o);
 /// Header text of the RAW files we write (sorted keys like OpenEB, terminated by `% end`).

@@ -134,21 +134,42 @@ std::vector<uint8_t> zip_read(const ByteSource& src, const ZipEntry& z) {
       throw FormatError(where, at_byte(data_off), "stored member with differing sizes");
     out = std::move(comp);
   } else if (z.method == 8) {
-    out.resize(z.size);
+    // Deflate expands at most 1032:1 (a 258-byte match per 2 bits, RFC 1951): a header claiming
+    // more is refused before any allocation. The output grows as it is produced, so a header
+    // that claims more than the data gives costs only what the data gives.
+    constexpr uint64_t kMaxDeflateRatio = 1032;
+    if (z.size > (z.compressed_size + 1) * kMaxDeflateRatio)
+      throw FormatError(where, at_byte(z.local_header_offset),
+                        "member claims " + std::to_string(z.size) + " bytes from " +
+                            std::to_string(z.compressed_size) +
+                            " deflated bytes, more than deflate's 1032:1 maximum");
     z_stream s{};
     if (inflateInit2(&s, -MAX_WBITS) != Z_OK) throw FormatError(where, "", "zlib init failed");
     s.next_in = comp.data();
     s.avail_in = uInt(comp.size());
-    s.next_out = out.data();
-    s.avail_out = uInt(out.size());
-    const int r = inflate(&s, Z_FINISH);
+    int r = Z_OK;
+    while (r == Z_OK) {
+      const uint64_t have = s.total_out;
+      if (have == out.size()) {
+        // One byte beyond the claimed size, so that the end of the stream can be seen.
+        if (have > z.size) break;  // more data than the header says: reported below
+        out.resize(size_t(std::min<uint64_t>(z.size + 1, std::max<uint64_t>(have * 2, 1 << 20))));
+      }
+      s.next_out = out.data() + have;
+      s.avail_out = uInt(std::min<uint64_t>(out.size() - have, 1u << 30));
+      r = inflate(&s, Z_NO_FLUSH);
+      if (r == Z_BUF_ERROR && s.avail_in == 0) break;  // the input ended inside the stream
+      if (r == Z_BUF_ERROR) r = Z_OK;                  // the output was full: grow and go on
+    }
     const uint64_t produced = s.total_out;
     inflateEnd(&s);
     if (r != Z_STREAM_END || produced != z.size)
       throw FormatError(
           where, at_byte(data_off + s.total_in),
           "unreadable deflate data (zlib: " + std::string(s.msg ? s.msg : std::to_string(r)) +
-              "; expected " + std::to_string(z.size) + " bytes)");
+              "; expected " + std::to_string(z.size) + " bytes, got " + std::to_string(produced) +
+              ")");
+    out.resize(size_t(produced));
   } else {
     throw FormatError(
         where, at_byte(z.local_header_offset + 8),

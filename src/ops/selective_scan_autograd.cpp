@@ -12,36 +12,17 @@ namespace {
 using torch::autograd::AutogradContext;
 using torch::autograd::variable_list;
 
-// The float64 path's argument checks (the float32 ones live in `selective_scan`).
-void check_arg64(const torch::Tensor& t, const char* name, c10::IntArrayRef sizes) {
-  TORCH_CHECK(t.defined(), "selective_scan_autograd: ", name, " is undefined");
-  TORCH_CHECK(t.scalar_type() == torch::kFloat64, "selective_scan_autograd: ", name,
-              " must be float64 like u, got ", t.scalar_type());
-  TORCH_CHECK(t.device().is_cpu(), "selective_scan_autograd: ", name, " must be on the CPU, got ",
-              t.device());
-  TORCH_CHECK(t.sizes() == sizes, "selective_scan_autograd: ", name, " must have shape ", sizes,
-              ", got ", t.sizes());
-}
-
+// float32: the validated `selective_scan`; float64 (the gradient checks): the definition, on
+// arguments validated by the same selective_scan_params.
 torch::Tensor forward_any(const torch::Tensor& u, const torch::Tensor& delta,
                           const torch::Tensor& A, const torch::Tensor& B, const torch::Tensor& C,
                           const torch::Tensor& D_skip, const torch::Tensor& z,
                           const torch::Tensor& delta_bias, bool delta_softplus) {
   if (!(u.defined() && u.scalar_type() == torch::kFloat64))
     return selective_scan(u, delta, A, B, C, D_skip, z, delta_bias, delta_softplus);
-  TORCH_CHECK(u.dim() == 3, "selective_scan_autograd: u must be [Bt, D, L], got ", u.sizes());
-  TORCH_CHECK(A.defined() && A.dim() == 2, "selective_scan_autograd: A must be [D, N], got ",
-              A.defined() ? A.sizes() : c10::IntArrayRef{});
-  const int64_t Bt = u.size(0), D = u.size(1), L = u.size(2), N = A.size(1);
-  check_arg64(u, "u", {Bt, D, L});
-  check_arg64(delta, "delta", {Bt, D, L});
-  check_arg64(A, "A", {D, N});
-  check_arg64(B, "B", {Bt, N, L});
-  check_arg64(C, "C", {Bt, N, L});
-  if (D_skip.defined()) check_arg64(D_skip, "D", {D});
-  if (z.defined()) check_arg64(z, "z", {Bt, D, L});
-  if (delta_bias.defined()) check_arg64(delta_bias, "delta_bias", {D});
-  return selective_scan_ref(u, delta, A, B, C, D_skip, z, delta_bias, delta_softplus);
+  return selective_scan_ref(selective_scan_params(u, delta, A, B, C, D_skip, z, delta_bias,
+                                                  delta_softplus, torch::kFloat64,
+                                                  "selective_scan_autograd"));
 }
 
 // LibTorch 1.13's Function::apply cannot take undefined tensors, so selective_scan_autograd
@@ -74,10 +55,13 @@ class SelectiveScanFunction : public torch::autograd::Function<SelectiveScanFunc
     torch::Tensor dout = grad_outputs[0];
     if (!dout.defined()) dout = torch::zeros_like(s[0]);
     const auto opt = [](const torch::Tensor& t) { return absent(t) ? torch::Tensor() : t; };
-    const auto bwd =
-        s[0].scalar_type() == torch::kFloat32 ? selective_scan_bwd_cpu : selective_scan_bwd_ref;
-    const SelectiveScanGrads g =
-        bwd(s[0], s[1], s[2], s[3], s[4], opt(s[5]), opt(s[6]), opt(s[7]), delta_softplus, dout);
+    // The saved inputs passed the forward's validation: rebuild the params without repeating it.
+    const SelectiveScanParams p{
+        s[0],      s[1],           s[2],         s[3],         s[4],         opt(s[5]),   opt(s[6]),
+        opt(s[7]), delta_softplus, s[0].size(0), s[0].size(1), s[0].size(2), s[2].size(1)};
+    const SelectiveScanGrads g = s[0].scalar_type() == torch::kFloat32
+                                     ? selective_scan_bwd_cpu(p, dout)
+                                     : selective_scan_bwd_ref(p, dout);
     return {g.du, g.ddelta, g.dA, g.dB, g.dC, g.dD, g.dz, g.ddelta_bias, torch::Tensor()};
   }
 };

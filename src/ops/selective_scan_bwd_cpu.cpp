@@ -86,28 +86,23 @@ void run_task(const engine::KernelTable& kt, const ScanPtrs& s, int64_t task, Ta
 
 }  // namespace
 
-SelectiveScanGrads selective_scan_bwd_cpu(const torch::Tensor& u, const torch::Tensor& delta,
-                                          const torch::Tensor& A, const torch::Tensor& B,
-                                          const torch::Tensor& C, const torch::Tensor& D_skip,
-                                          const torch::Tensor& z, const torch::Tensor& delta_bias,
-                                          bool delta_softplus, const torch::Tensor& dout) {
-  return selective_scan_bwd_cpu_with(engine::kernels(), u, delta, A, B, C, D_skip, z, delta_bias,
-                                     delta_softplus, dout);
+SelectiveScanGrads selective_scan_bwd_cpu(const SelectiveScanParams& s, const torch::Tensor& dout) {
+  return selective_scan_bwd_cpu_with(engine::kernels(), s, dout);
 }
 
 SelectiveScanGrads selective_scan_bwd_cpu_with(const engine::KernelTable& kt,
-                                               const torch::Tensor& u, const torch::Tensor& delta,
-                                               const torch::Tensor& A, const torch::Tensor& B,
-                                               const torch::Tensor& C, const torch::Tensor& D_skip,
-                                               const torch::Tensor& z,
-                                               const torch::Tensor& delta_bias, bool delta_softplus,
+                                               const SelectiveScanParams& params,
                                                const torch::Tensor& dout) {
+  const torch::Tensor &u = params.u, &delta = params.delta, &A = params.A, &B = params.B,
+                      &C = params.C;
+  const torch::Tensor &D_skip = params.D_skip, &z = params.z, &delta_bias = params.delta_bias;
+  const bool delta_softplus = params.delta_softplus;
   TORCH_CHECK(u.scalar_type() == torch::kFloat32 && dout.scalar_type() == torch::kFloat32,
               "selective_scan_bwd_cpu: float32 only, got u ", u.scalar_type(), " and dout ",
               dout.scalar_type());
   TORCH_CHECK(dout.sizes() == u.sizes(), "selective_scan_bwd_cpu: dout must have u's shape ",
               u.sizes(), ", got ", dout.sizes());
-  const int64_t Bt = u.size(0), D = u.size(1), L = u.size(2), N = A.size(1);
+  const int64_t Bt = params.batch, D = params.dim, L = params.length, N = params.dstate;
   const int64_t Np = engine::round_up(std::max<int64_t>(N, 1), kt.width);
   const int64_t blocks = (D + kChannelBlock - 1) / kChannelBlock, tasks = Bt * blocks;
   // The states padded to the kernel's vector width with zeros (ScanBwdRow).

@@ -26,12 +26,11 @@ torch::Tensor as_double(const torch::Tensor& t) {
 
 }  // namespace
 
-SelectiveScanGrads selective_scan_bwd_ref(const torch::Tensor& u, const torch::Tensor& delta,
-                                          const torch::Tensor& A, const torch::Tensor& B,
-                                          const torch::Tensor& C, const torch::Tensor& D_skip,
-                                          const torch::Tensor& z, const torch::Tensor& delta_bias,
-                                          bool delta_softplus, const torch::Tensor& dout) {
-  const int64_t Bt = u.size(0), D = u.size(1), L = u.size(2), N = A.size(1);
+SelectiveScanGrads selective_scan_bwd_ref(const SelectiveScanParams& s, const torch::Tensor& dout) {
+  const torch::Tensor &u = s.u, &delta = s.delta, &A = s.A, &B = s.B, &C = s.C;
+  const torch::Tensor &D_skip = s.D_skip, &z = s.z, &delta_bias = s.delta_bias;
+  const bool delta_softplus = s.delta_softplus;
+  const int64_t Bt = s.batch, D = s.dim, L = s.length, N = s.dstate;
   const auto dtype = u.scalar_type();
   const torch::Tensor u64 = as_double(u), dl64 = as_double(delta), A64 = as_double(A),
                       B64 = as_double(B), C64 = as_double(C), g64 = as_double(dout);

@@ -10,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include "common/fast_math.hpp"
 #include "premamba/flops.hpp"
 #include "premamba/ops/selective_scan.hpp"
 
@@ -30,51 +31,9 @@ namespace {
 #define PREMAMBA_VECTORISE_SELECTS
 #endif
 
-/// exp(x) to about 1 ulp. exp(x) = 2^k exp(r) with k = round(x / ln 2) and
-/// r = x - k ln 2 in [-ln2/2, ln2/2] (ln 2 split into a high part, exact when multiplied by k,
-/// and a low part: Cody-Waite); exp(r) by its Taylor series to r^7 (truncation error
-/// |r|^8 / 8! < 5e-9); 2^k written into the exponent bits. x is clamped to [-87, 88] so that 2^k
-/// stays a normal float: exp(-87) = 1.6e-38 stands in for anything smaller (in the scan
-/// x = dt * A <= 0 multiplies a state that is forgotten anyway) and exp(88) = 1.7e38 for larger.
-PREMAMBA_VECTORISE_SELECTS inline float exp_approx(float x) {
-  constexpr float kLog2e = 1.44269504088896341f;
-  constexpr float kLn2Hi = 0.693145751953125f;      // 12 significant bits
-  constexpr float kLn2Lo = 1.428606765330187e-06f;  // ln 2 - kLn2Hi
-  constexpr float kRound = 12582912.f;              // 1.5 * 2^23: (y + kRound) - kRound = round(y)
-  x = x < -87.f ? -87.f : x;
-  x = x > 88.f ? 88.f : x;
-  const float kf = (x * kLog2e + kRound) - kRound;
-  const float r = (x - kf * kLn2Hi) - kf * kLn2Lo;
-  float p = 1.f / 5040.f;
-  p = p * r + 1.f / 720.f;
-  p = p * r + 1.f / 120.f;
-  p = p * r + 1.f / 24.f;
-  p = p * r + 1.f / 6.f;
-  p = p * r + 0.5f;
-  p = p * r + 1.f;
-  p = p * r + 1.f;
-  const int32_t bits = (static_cast<int32_t>(kf) + 127) << 23;  // 2^k, k in [-126, 127]
-  float scale;
-  std::memcpy(&scale, &bits, sizeof scale);
-  return p * scale;
-}
-
-/// log1p(v) for v in [0, 1]: 2 atanh(s) with s = v / (2 + v) in [0, 1/3], by its odd series
-/// 2 (s + s^3/3 + ... + s^17/17) (next term < 2 (1/3)^19 / 19 = 9e-11; relative error < 1e-8,
-/// and no cancellation for small v, where s ~ v / 2).
-PREMAMBA_VECTORISE_SELECTS inline float log1p_unit(float v) {
-  const float s = v / (2.f + v), s2 = s * s;
-  float q = 1.f / 17.f;
-  q = q * s2 + 1.f / 15.f;
-  q = q * s2 + 1.f / 13.f;
-  q = q * s2 + 1.f / 11.f;
-  q = q * s2 + 1.f / 9.f;
-  q = q * s2 + 1.f / 7.f;
-  q = q * s2 + 1.f / 5.f;
-  q = q * s2 + 1.f / 3.f;
-  q = q * s2 + 1.f;
-  return 2.f * s * q;
-}
+// exp and log1p: the tree's one fast float32 version (common/fast_math.hpp, about 1 ulp).
+using fastmath::exp_approx;
+using fastmath::log1p_unit;
 
 /// dt[t] = softplus(delta[t] + bias) with the kernel's threshold (x > 20 -> x), for t < L.
 /// softplus(x) = max(x, 0) + log1p(exp(-|x|)), the same function as log1p(exp(x)).
@@ -99,48 +58,65 @@ PREMAMBA_VECTORISE_SELECTS void silu_gate_row(float* __restrict y, const float* 
   for (int64_t t = 0; t < L; ++t) y[t] *= z[t] / (1.f + exp_approx(-z[t]));
 }
 
-/// TORCH_CHECKs that `t` is a contiguous float32 CPU tensor of exactly `sizes`.
-void check_arg(const torch::Tensor& t, const char* name, c10::IntArrayRef sizes) {
-  TORCH_CHECK(t.defined(), "selective_scan: ", name, " is undefined");
-  TORCH_CHECK(t.scalar_type() == torch::kFloat32, "selective_scan: ", name,
-              " must be float32, got ", t.scalar_type());
-  TORCH_CHECK(t.device().is_cpu(), "selective_scan: ", name, " must be on the CPU, got ",
-              t.device());
-  TORCH_CHECK(t.sizes() == sizes, "selective_scan: ", name, " must have shape ", sizes, ", got ",
-              t.sizes());
-  TORCH_CHECK(t.is_contiguous(), "selective_scan: ", name, " must be contiguous");
+/// "float32", "float64", else c10's name.
+std::string dtype_name(c10::ScalarType t) {
+  return t == torch::kFloat32 ? "float32" : t == torch::kFloat64 ? "float64" : c10::toString(t);
+}
+
+/// TORCH_CHECKs that `t` is a contiguous `dtype` CPU tensor of exactly `sizes`.
+void check_arg(const char* who, const torch::Tensor& t, const char* name, c10::IntArrayRef sizes,
+               c10::ScalarType dtype) {
+  TORCH_CHECK(t.defined(), who, ": ", name, " is undefined");
+  TORCH_CHECK(t.scalar_type() == dtype, who, ": ", name, " must be ", dtype_name(dtype),
+              " like u, got ", dtype_name(t.scalar_type()));
+  TORCH_CHECK(t.device().is_cpu(), who, ": ", name, " must be on the CPU, got ", t.device());
+  TORCH_CHECK(t.sizes() == sizes, who, ": ", name, " must have shape ", sizes, ", got ", t.sizes());
+  TORCH_CHECK(t.is_contiguous(), who, ": ", name, " must be contiguous");
 }
 
 }  // namespace
+
+SelectiveScanParams selective_scan_params(const torch::Tensor& u, const torch::Tensor& delta,
+                                          const torch::Tensor& A, const torch::Tensor& B,
+                                          const torch::Tensor& C, const torch::Tensor& D_skip,
+                                          const torch::Tensor& z, const torch::Tensor& delta_bias,
+                                          bool delta_softplus, c10::ScalarType dtype,
+                                          const char* who) {
+  TORCH_CHECK(u.defined() && u.dim() == 3, who, ": u must be [Bt, D, L], got ",
+              u.defined() ? u.sizes() : c10::IntArrayRef{});
+  TORCH_CHECK(A.defined() && A.dim() == 2, who, ": A must be [D, N], got ",
+              A.defined() ? A.sizes() : c10::IntArrayRef{});
+  SelectiveScanParams s{u,          delta,          A,         B,         C,         D_skip,   z,
+                        delta_bias, delta_softplus, u.size(0), u.size(1), u.size(2), A.size(1)};
+  const int64_t Bt = s.batch, D = s.dim, L = s.length, N = s.dstate;
+  check_arg(who, u, "u", {Bt, D, L}, dtype);
+  check_arg(who, delta, "delta", {Bt, D, L}, dtype);
+  check_arg(who, A, "A", {D, N}, dtype);
+  check_arg(who, B, "B", {Bt, N, L}, dtype);
+  check_arg(who, C, "C", {Bt, N, L}, dtype);
+  if (D_skip.defined()) check_arg(who, D_skip, "D", {D}, dtype);
+  if (z.defined()) check_arg(who, z, "z", {Bt, D, L}, dtype);
+  if (delta_bias.defined()) check_arg(who, delta_bias, "delta_bias", {D}, dtype);
+  return s;
+}
 
 torch::Tensor selective_scan(const torch::Tensor& u, const torch::Tensor& delta,
                              const torch::Tensor& A, const torch::Tensor& B, const torch::Tensor& C,
                              const torch::Tensor& D_skip, const torch::Tensor& z,
                              const torch::Tensor& delta_bias, bool delta_softplus) {
-  TORCH_CHECK(u.defined() && u.dim() == 3, "selective_scan: u must be [Bt, D, L], got ",
-              u.defined() ? u.sizes() : c10::IntArrayRef{});
-  TORCH_CHECK(A.defined() && A.dim() == 2, "selective_scan: A must be [D, N], got ",
-              A.defined() ? A.sizes() : c10::IntArrayRef{});
-  const int64_t Bt = u.size(0), D = u.size(1), L = u.size(2), N = A.size(1);
-  check_arg(u, "u", {Bt, D, L});
-  check_arg(delta, "delta", {Bt, D, L});
-  check_arg(A, "A", {D, N});
-  check_arg(B, "B", {Bt, N, L});
-  check_arg(C, "C", {Bt, N, L});
-  if (D_skip.defined()) check_arg(D_skip, "D", {D});
-  if (z.defined()) check_arg(z, "z", {Bt, D, L});
-  if (delta_bias.defined()) check_arg(delta_bias, "delta_bias", {D});
-  flops::selective_scan(double(Bt), double(D), double(L), double(N), z.defined(), D_skip.defined());
+  const SelectiveScanParams s = selective_scan_params(u, delta, A, B, C, D_skip, z, delta_bias,
+                                                      delta_softplus, torch::kFloat32);
+  flops::selective_scan(double(s.batch), double(s.dim), double(s.length), double(s.dstate),
+                        z.defined(), D_skip.defined());
   // Only a CPU kernel exists; a CUDA one would be chosen here from u.device().
-  return selective_scan_cpu(u, delta, A, B, C, D_skip, z, delta_bias, delta_softplus);
+  return selective_scan_cpu(s);
 }
 
-torch::Tensor selective_scan_cpu(const torch::Tensor& u, const torch::Tensor& delta,
-                                 const torch::Tensor& A, const torch::Tensor& B,
-                                 const torch::Tensor& C, const torch::Tensor& D_skip,
-                                 const torch::Tensor& z, const torch::Tensor& delta_bias,
-                                 bool delta_softplus) {
-  const int64_t Bt = u.size(0), D = u.size(1), L = u.size(2), N = A.size(1);
+torch::Tensor selective_scan_cpu(const SelectiveScanParams& s) {
+  const torch::Tensor &u = s.u, &delta = s.delta, &A = s.A, &B = s.B, &C = s.C;
+  const torch::Tensor &D_skip = s.D_skip, &z = s.z, &delta_bias = s.delta_bias;
+  const bool delta_softplus = s.delta_softplus;
+  const int64_t Bt = s.batch, D = s.dim, L = s.length, N = s.dstate;
   torch::Tensor out = torch::empty({Bt, D, L}, torch::kFloat32);  // [Bt, D, L]
   if (out.numel() == 0) return out;
 

@@ -66,14 +66,12 @@ torch::Tensor scan_ref(const torch::Tensor& u, const torch::Tensor& delta, const
 
 }  // namespace
 
-torch::Tensor selective_scan_ref(const torch::Tensor& u, const torch::Tensor& delta,
-                                 const torch::Tensor& A, const torch::Tensor& B,
-                                 const torch::Tensor& C, const torch::Tensor& D_skip,
-                                 const torch::Tensor& z, const torch::Tensor& delta_bias,
-                                 bool delta_softplus) {
-  if (u.scalar_type() == torch::kFloat64)
-    return scan_ref<double>(u, delta, A, B, C, D_skip, z, delta_bias, delta_softplus);
-  return scan_ref<float>(u, delta, A, B, C, D_skip, z, delta_bias, delta_softplus);
+torch::Tensor selective_scan_ref(const SelectiveScanParams& s) {
+  if (s.u.scalar_type() == torch::kFloat64)
+    return scan_ref<double>(s.u, s.delta, s.A, s.B, s.C, s.D_skip, s.z, s.delta_bias,
+                            s.delta_softplus);
+  return scan_ref<float>(s.u, s.delta, s.A, s.B, s.C, s.D_skip, s.z, s.delta_bias,
+                         s.delta_softplus);
 }
 
 }  // namespace premamba::ops

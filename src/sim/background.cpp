@@ -259,8 +259,7 @@ std::vector<SimulatedRun> simulate_over_recordings(const SimulateOptions& opt,
         pv.t_us = preview_us + s.first_window * opt.window_us;
         pv.clean = event_picture(pv.events.select(is_bg), s.geometry);
         pv.rainy = pv.clean;
-        const float radiance = float(
-            std::min(1.0, po.brightness * (0.94 * po.environment + 0.06 * opt.background_level)));
+        const float radiance = field.radiance(grey.data()).over(float(opt.background_level));
         for (size_t i = 0; i < pv.rainy.size(); ++i)
           pv.rainy[i] = (1 - preview_alpha[i]) * pv.clean[i] + preview_alpha[i] * radiance;
         shift_times(pv.events, s.first_window * opt.window_us);

@@ -9,6 +9,7 @@
 #include <nlohmann/json.hpp>
 
 #include "premamba/atomic_file.hpp"
+#include "premamba/error.hpp"
 #include "premamba/io.hpp"
 #include "premamba/sim.hpp"
 #include "premamba/viz.hpp"
@@ -83,14 +84,22 @@ std::string rate_folder(double rate_mm_h) {
   return fmt::format("{}mm", int64_t(rate_mm_h));
 }
 
+void SimulateOptions::validate() const {
+  for (double r : rates_mm_h)
+    if (!(r > 0) || r != std::floor(r) || r > 10000)
+      throw OptionError("rain", fmt::format("{} mm/h: expected a whole number in 1..10000 (the "
+                                            "layout's folders are <R>mm)",
+                                            r));
+  const double lo = particles.d_min_mm, hi = particles.d_max_mm;
+  if (!(lo > 0) || !(hi > lo) || !(hi <= 20))
+    throw OptionError("drop_size",
+                      fmt::format("{},{} mm: expected MIN,MAX with 0 < MIN < MAX <= 20", lo, hi));
+}
+
 std::vector<SimulatedRun> simulate_layout(const SimulateOptions& o, const std::string& out_dir,
                                           const std::string& recordings_ext,
                                           const SimProgress& progress) {
-  for (double r : o.rates_mm_h)
-    if (!(r > 0) || r != std::floor(r) || r > 10000)
-      throw std::invalid_argument(fmt::format(
-          "rain rate {} mm/h: expected a whole number in 1..10000 (the layout's folders are <R>mm)",
-          r));
+  o.validate();
   if (!recordings_ext.empty()) (void)parse_format(recordings_ext);  // a clear error up front
   const fs::path out(out_dir);
   fs::create_directories(out);

@@ -525,16 +525,21 @@ void ParticleField::render(const float* clean, float* composite, float* alpha) c
     }
   }
 
-  // Radiance of the particles: 0.94 of the environment plus 0.06 of the background.
-  const double env = std::max(opt_.environment, frame_quantile(clean, npx, 0.9));
-  const float e = float(opt_.brightness * 0.94 * env), g = float(opt_.brightness * 0.06);
+  const Radiance rad = radiance(clean);
   for (size_t i = 0; i < npx; ++i) {
     const float a = std::min(1.0f, std::max(0.0f, 1.0f - trans[i]));
     alpha[i] = a;
     const float b = clean[i];
-    const float drop = std::min(1.0f, e + g * b);
+    const float drop = rad.over(b);
     composite[i] = std::max(1e-4f, b + a * (drop - b));
   }
+}
+
+ParticleField::Radiance ParticleField::radiance(const float* clean) const {
+  // 0.94 of the environment plus 0.06 of the background (see render).
+  const size_t npx = size_t(cam_.width) * size_t(cam_.height);
+  const double env = std::max(opt_.environment, frame_quantile(clean, npx, 0.9));
+  return {float(opt_.brightness * 0.94 * env), float(opt_.brightness * 0.06)};
 }
 
 }  // namespace premamba::sim

@@ -14,7 +14,11 @@ void write_png(const std::string& path, const Image& img) {
   if (img.width <= 0 || img.height <= 0) throw std::invalid_argument(path + ": empty image");
   const std::string tmp = temporary_path_for(path);
   std::FILE* f = std::fopen(tmp.c_str(), "wb");
-  if (!f) throw IoError(path + ": cannot create: " + std::strerror(errno));
+  if (!f) {
+    const int e = errno;
+    discard_temporary(tmp);
+    throw IoError(path + ": cannot create: " + std::strerror(e));
+  }
   png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, nullptr, nullptr, nullptr);
   png_infop info = png ? png_create_info_struct(png) : nullptr;
   volatile bool ok = png && info;
@@ -32,7 +36,7 @@ void write_png(const std::string& path, const Image& img) {
   png_destroy_write_struct(&png, &info);
   ok = (std::fclose(f) == 0) && ok;
   if (!ok) {
-    std::remove(tmp.c_str());
+    discard_temporary(tmp);
     throw IoError(path + ": writing the PNG failed");
   }
   move_into_place(tmp, path);

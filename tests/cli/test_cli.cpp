@@ -150,3 +150,74 @@ TEST(Cli, ModelInfoCountsFlops) {
   ASSERT_EQ(quick.code, 0) << quick.out;
   EXPECT_EQ(quick.out.find("GFLOPs"), std::string::npos) << quick.out;
 }
+
+// Issue 14, item 16: filter / derain / convert with OUT naming IN replaced the recording.
+TEST(Cli, AnOutputThatIsTheInputIsRefusedAndTheInputKept) {
+  TempDir dir;
+  const std::string in = dir.file("rec.raw");
+  std::filesystem::copy_file(kSample, in);
+  const std::vector<uint8_t> before = file_bytes(in);
+  std::filesystem::create_symlink(in, dir.file("link.raw"));
+  for (const std::string& cmd :
+       {"filter --method baf " + in + " " + in, "derain " + in + " " + dir.file("link.raw"),
+        "convert " + in + " " + dir.path().string() + "/./rec.raw"}) {
+    const CmdResult r = run(cmd);
+    EXPECT_NE(r.code, 0) << cmd;
+    EXPECT_NE(r.out.find("is the input file"), std::string::npos) << cmd << ": " << r.out;
+    EXPECT_EQ(file_bytes(in), before) << cmd;
+  }
+}
+
+// Issue 14, item 15: thresholds outside [0, 1) removed all or nothing without a word; item 5:
+// --threads 1000 started about 2000 threads.
+TEST(Cli, OutOfRangeOptionsAreErrorsNamingTheFlag) {
+  TempDir dir;
+  for (const char* t : {"-0.5", "2", "nan", "1"}) {
+    const CmdResult r =
+        run("derain --threshold " + std::string(t) + " " + kSample + " " + dir.file("o.raw"));
+    EXPECT_NE(r.code, 0) << t;
+    EXPECT_NE(r.out.find("--threshold"), std::string::npos) << t << ": " << r.out;
+    EXPECT_FALSE(std::filesystem::exists(dir.file("o.raw")));
+  }
+  const CmdResult w = run("derain --windows 0 " + kSample + " " + dir.file("o.raw"));
+  EXPECT_NE(w.out.find("--windows must be in 1..64"), std::string::npos) << w.out;
+  const CmdResult many = run("--threads 1000 info " + kSample);
+  EXPECT_EQ(many.code, 0) << many.out;
+}
+
+// Issue 14, item 20: SIGTERM / SIGINT left OUT.tmp-PID-RAND files of up to 155 MB behind.
+TEST(Cli, ASignalRemovesTheTemporaryOutput) {
+  TempDir dir;
+  for (const char* sig : {"TERM", "INT"}) {
+    // derain of the sample takes seconds; the signal comes while the output is being written.
+    const std::string cmd = std::string("timeout -s ") + sig + " 1.5 " + PREMAMBA_CLI +
+                            " --threads 1 derain " + kSample + " " + dir.file("out.h5") +
+                            " > /dev/null 2>&1";
+    const int st = std::system(cmd.c_str());
+    ASSERT_TRUE(WIFEXITED(st));
+    EXPECT_EQ(WEXITSTATUS(st), 124) << sig << ": the run ended before the signal";
+    size_t left = 0;
+    for (auto& e : std::filesystem::directory_iterator(dir.path()))
+      ++left, ADD_FAILURE() << e.path();
+    EXPECT_EQ(left, 0u) << sig;
+  }
+}
+
+// Issue 14, item 12: converting a labelled file to raw / dat / aedat4 dropped the labels silently.
+TEST(Cli, ConvertSaysWhenTheOutputCannotKeepTheLabels) {
+  TempDir dir;
+  const std::string labelled = source_dir() + "/samples/rainy_street_labelled.npz";
+  for (const char* ext : {"raw", "dat", "aedat4"}) {
+    const CmdResult r = run("convert " + labelled + " " + dir.file(std::string("o.") + ext));
+    ASSERT_EQ(r.code, 0) << r.out;
+    EXPECT_NE(r.out.find("warning: "), std::string::npos) << ext << ": " << r.out;
+    EXPECT_NE(r.out.find("labels of"), std::string::npos) << ext << ": " << r.out;
+  }
+  for (const std::string args :
+       {labelled + " " + dir.file("o.npz"), labelled + " " + dir.file("n.raw") + " --no-labels",
+        kSample + " " + dir.file("u.dat")}) {
+    const CmdResult r = run("convert " + args);
+    ASSERT_EQ(r.code, 0) << r.out;
+    EXPECT_EQ(r.out.find("warning"), std::string::npos) << args << ": " << r.out;
+  }
+}

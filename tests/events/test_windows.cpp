@@ -1,7 +1,9 @@
 // Windows and 4D multi-window samples: boundaries, clamping at the stream start as the official
 // loader does, z normalisation, and the defined behaviour for empty / single-timestamp windows.
+#include <algorithm>
 #include <cmath>
 #include <cstdlib>
+#include <limits>
 
 #include "premamba/tensors.hpp"
 #include "premamba/windows.hpp"
@@ -49,6 +51,51 @@ TEST(Windows, StreamingInChunksEqualsWhole) {
     ++k;
   }
   EXPECT_EQ(k, whole.size());
+}
+
+TEST(Windows, LongGapsAreSkippedInWholePeriodsKeepingTheLastContextWindows) {
+  // One day of silence between two events: 864,000 windows of 100 ms.
+  const int64_t day = 86400LL * 1000000;
+  for (const int64_t period : {1, 5, 12}) {
+    Windower w(100000, std::nullopt, period);
+    w.push(events_at({0, day}));
+    w.finish();
+    std::vector<Window> ws;
+    Window win;
+    while (w.pop(win)) ws.push_back(std::move(win));
+    ASSERT_GE(ws.size(), size_t(2 + 2 * Windower::kGapContext));
+    ASSERT_LE(ws.size(), size_t(2 + 2 * Windower::kGapContext + period));
+    EXPECT_EQ(ws.front().index, 0);
+    EXPECT_EQ(ws.back().index, day / 100000);
+    EXPECT_EQ(ws.back().events.size(), 1u);
+    // The first kGapContext windows after the event, then a jump over a whole number of
+    // periods, then contiguous windows to the next event.
+    const size_t jump = 1 + size_t(Windower::kGapContext);
+    for (size_t k = 1; k < ws.size(); ++k)
+      if (k != jump) EXPECT_EQ(ws[k].index, ws[k - 1].index + 1) << k;
+    EXPECT_EQ((ws[jump].index - ws[jump - 1].index - 1) % period, 0) << period;
+    EXPECT_GT(ws[jump].index - ws[jump - 1].index, 1000);
+    for (size_t k = 1; k + 1 < ws.size(); ++k) EXPECT_TRUE(ws[k].events.empty());
+  }
+  // A short gap is not skipped.
+  const auto ws = split_windows(events_at({0, 100 * (2 * Windower::kGapContext + 2)}), 100);
+  EXPECT_EQ(ws.size(), size_t(2 * Windower::kGapContext + 3));
+}
+
+TEST(Windows, TimesNearTheEndOfInt64DoNotOverflow) {
+  const int64_t top = std::numeric_limits<int64_t>::max();
+  const auto ws = split_windows(events_at({top - 250, top - 1, top}), 100);
+  ASSERT_EQ(ws.size(), 3u);  // [top-250, top-150) empty [top-50, top] (saturated end)
+  EXPECT_EQ(ws[0].events.size(), 1u);
+  EXPECT_EQ(ws[2].events.size(), 2u);
+  EXPECT_EQ(ws[2].t_end, top);
+  // From time 0 to the end of int64 in 1 ms windows: only the context windows are made.
+  const auto far = split_windows(events_at({0, top}), 1000);
+  EXPECT_EQ(far.size(), size_t(2 * Windower::kGapContext + 2));
+  EXPECT_EQ(far.back().index, top / 1000);
+  // An origin far before the events: the index would not fit.
+  EXPECT_THROW(split_windows(events_at({top}), 1, std::numeric_limits<int64_t>::min()),
+               std::invalid_argument);
 }
 
 TEST(Windows, OutOfOrderEventsAreRejected) {
@@ -117,10 +164,18 @@ TEST(Samples, TensorsFollowTheOfficialCollectLayout) {
   EXPECT_EQ(t.offset[0].item<int64_t>(), 8);
 }
 
-TEST(Threads, ConfigureSetsTheRequestedCount) {
-  EXPECT_EQ(configure_threads(2), 2);
-  EXPECT_EQ(at::get_num_threads(), 2);
-  EXPECT_GE(configure_threads(0), 1);
+TEST(Threads, ConfigureSetsTheRequestedCountUpToTheCores) {
+  const int cores = available_cores();
+  ASSERT_GE(cores, 1);
+  EXPECT_EQ(configure_threads(1), 1);
+  EXPECT_EQ(at::get_num_threads(), 1);
+  EXPECT_EQ(configure_threads(2), std::min(2, cores));
+  const char* env = std::getenv("PREMAMBA_THREADS");
+  const int from_env = env && std::atoi(env) > 0 ? std::min(std::atoi(env), cores) : cores;
+  EXPECT_EQ(configure_threads(0), from_env);
+  // Issue 14: --threads 1000 started about 2000 threads and ran 20x slower.
+  EXPECT_EQ(configure_threads(1000), cores);
+  EXPECT_EQ(at::get_num_threads(), cores);
 }
 
 // configure_allocator caps oneDNN's primitive cache (it grew by one primitive per new input shape,

@@ -1,5 +1,8 @@
 // iniVation AEDAT 4.0: the real DVXplorer recording of ../shared/data/real, chunked reading,
 // round trips through our writer with every compression, and malformed input.
+#include <zstd.h>
+
+#include <algorithm>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -507,4 +510,74 @@ TEST(Aedat4Malformed, MemorySourceAndFuzzishInputsDoNotCrash) {
     b[i] ^= 0xA5;
     try_read(b);
   }
+}
+
+namespace {
+/// A zstd frame of `bytes` zeros (a few KB), without a content size in its header unless
+/// `pledged`, padded with a skippable frame to exactly `size` bytes.
+std::vector<uint8_t> zstd_bomb(size_t bytes, bool pledged, size_t size) {
+  ZSTD_CCtx* c = ZSTD_createCCtx();
+  ZSTD_CCtx_setParameter(c, ZSTD_c_compressionLevel, 1);
+  ZSTD_CCtx_setParameter(c, ZSTD_c_contentSizeFlag, pledged ? 1 : 0);
+  if (pledged) ZSTD_CCtx_setPledgedSrcSize(c, bytes);
+  std::vector<uint8_t> zeros(1 << 20, 0), out(ZSTD_compressBound(1 << 20)), frame;
+  for (size_t done = 0; done < bytes;) {
+    const size_t n = std::min(zeros.size(), bytes - done);
+    done += n;
+    ZSTD_inBuffer in{zeros.data(), n, 0};
+    const ZSTD_EndDirective mode = done == bytes ? ZSTD_e_end : ZSTD_e_continue;
+    for (size_t left = 1; left != 0 && (in.pos < in.size || mode == ZSTD_e_end);) {
+      ZSTD_outBuffer ob{out.data(), out.size(), 0};
+      left = ZSTD_compressStream2(c, &ob, &in, mode);
+      frame.insert(frame.end(), out.data(), out.data() + ob.pos);
+      if (mode == ZSTD_e_continue && in.pos == in.size) break;
+    }
+  }
+  ZSTD_freeCCtx(c);
+  EXPECT_LE(frame.size() + 8, size) << "the packet is too small for the bomb";
+  const uint32_t magic = 0x184D2A50, skip = uint32_t(size - frame.size() - 8);
+  frame.resize(frame.size() + 8);
+  std::memcpy(frame.data() + frame.size() - 8, &magic, 4);
+  std::memcpy(frame.data() + frame.size() - 4, &skip, 4);
+  frame.resize(size, 0);
+  return frame;
+}
+}  // namespace
+
+// Issue 14, item 1: a 133 KB zstd packet reached 3.3 GB of memory before its "more than 2 GiB"
+// error, one without a content size 1.8 GB. Now a packet may decode to 256 MiB at most, checked
+// while inflating, and a frame whose header says more is refused before anything is allocated.
+TEST(Aedat4Malformed, DecompressionBombsStopAtTheDecodedPacketBound) {
+  TempDir dir;
+  const EventBuffer ev = random_events(16000, 320, 240, 12);  // one packet (16384 at most)
+  write_with(dir.file("z.aedat4"), ev, kZstd, ev.size());
+  const std::vector<uint8_t> clean = file_bytes(dir.file("z.aedat4"));
+  const Layout l = walk(clean);
+  ASSERT_EQ(l.headers.size(), 1u);
+  const uint64_t body = l.headers[0].first + 8;
+  const size_t size = size_t(get<int32_t>(clean, l.headers[0].first + 4));
+  for (const bool pledged : {false, true}) {
+    std::vector<uint8_t> b = clean;
+    const std::vector<uint8_t> bomb = zstd_bomb(size_t(300) << 20, pledged, size);
+    std::copy(bomb.begin(), bomb.end(), b.begin() + long(body));
+    put_bytes(dir.file("bomb.aedat4"), b);
+    const std::string err = read_error(dir.file("bomb.aedat4"));
+    EXPECT_NE(err.find("more than 256 MiB"), std::string::npos) << err;
+    EXPECT_NE(err.find("byte " + std::to_string(body)), std::string::npos) << err;
+  }
+}
+
+// Item 13: a packet of a stream the infoNode does not declare was skipped: 0 events, exit 0.
+TEST(Aedat4Malformed, APacketOfAnUndeclaredStreamIsAnError) {
+  TempDir dir;
+  const EventBuffer ev = random_events(3000, 320, 240, 13);
+  write_with(dir.file("s.aedat4"), ev, kLz4);
+  std::vector<uint8_t> b = file_bytes(dir.file("s.aedat4"));
+  const Layout l = walk(b);
+  ASSERT_FALSE(l.headers.empty());
+  put<int32_t>(b, l.headers[0].first, 7);
+  put_bytes(dir.file("s.aedat4"), b);
+  const std::string err = read_error(dir.file("s.aedat4"));
+  EXPECT_NE(err.find("packet of stream 7, which the infoNode does not declare"), std::string::npos)
+      << err;
 }

@@ -194,3 +194,40 @@ TEST(Text, RoundTripBothUnits) {
     expect_same_events(read_events(dir.file("r.txt")), ev, true);
   }
 }
+
+namespace {
+/// Sets the uncompressed size that the central directory gives for every member.
+void claim_size(std::vector<uint8_t>& zip, uint32_t size) {
+  for (size_t i = 0; i + 46 <= zip.size(); ++i)
+    if (zip[i] == 'P' && zip[i + 1] == 'K' && zip[i + 2] == 1 && zip[i + 3] == 2)
+      std::memcpy(zip.data() + i + 24, &size, 4);
+}
+}  // namespace
+
+// Issue 14, item 2: a 1 MB member reached 2.26 GB of memory before a length mismatch that its
+// zip headers already showed. A size beyond deflate's 1032:1 is refused up front; a size the
+// data does not reach costs only what the data gives.
+TEST(Npz, DeflateBombsAreRefusedFromTheHeadersOrAsTheyInflate) {
+  TempDir dir;
+  io::ZipBuilder z;
+  z.add("x.npy", std::vector<uint8_t>(size_t(4) << 20, 0), true);  // 4 MiB of zeros: ~4 KB
+  for (const char* m : {"y.npy", "t.npy", "p.npy"}) z.add(m, column<int64_t>({1}), true);
+  std::vector<uint8_t> bytes = z.finish();
+  ASSERT_LT(bytes.size(), 64u << 10);
+  claim_size(bytes, 0xFFFFFFF0u);
+  put_bytes(dir.file("bomb.npz"), bytes);
+  const std::string err = read_error(dir.file("bomb.npz"));
+  EXPECT_NE(err.find("more than deflate's 1032:1 maximum"), std::string::npos) << err;
+  // Incompressible data that claims 16x its size: inflated, then the shortfall named.
+  std::vector<uint8_t> noise(1 << 20);
+  uint32_t r = 1;
+  for (uint8_t& b : noise) b = uint8_t((r = r * 1664525u + 1013904223u) >> 24);
+  io::ZipBuilder z2;
+  z2.add("x.npy", noise, true);
+  for (const char* m : {"y.npy", "t.npy", "p.npy"}) z2.add(m, column<int64_t>({1}), true);
+  std::vector<uint8_t> short_zip = z2.finish();
+  claim_size(short_zip, 16u << 20);
+  put_bytes(dir.file("short.npz"), short_zip);
+  const std::string err2 = read_error(dir.file("short.npz"));
+  EXPECT_NE(err2.find("got 1048576"), std::string::npos) << err2;
+}

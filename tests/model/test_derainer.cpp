@@ -131,6 +131,35 @@ TEST(Derainer, ModesDifferAndStrideNIsChunked) {
   for (size_t i = 0; i < lab.size(); ++i) ASSERT_EQ(lab.label[i], b.rain[i] ? 1 : 0);
 }
 
+TEST(Derainer, AGapSkippedByTheWindowerGivesTheSameLabels) {
+  // The recording, a gap, the recording again. A gap of 70 windows is iterated window by window;
+  // one of 70 + 5,000 windows is mostly skipped (in whole passes and groups): the labels of
+  // every event must be the same.
+  const EventBuffer& ev = recording();
+  const auto twice = [&](int64_t gap_windows) {
+    EventBuffer b = ev;
+    EventBuffer later = ev;
+    const int64_t shift = (ev.t.back() / 100000 + 1 + gap_windows) * 100000;
+    for (int64_t& t : later.t) t += shift;
+    b.append(later);
+    return b;
+  };
+  const EventBuffer near = twice(70), far = twice(70 + 5000);
+  for (const auto& [mode, stride] :
+       {std::pair{ContextMode::Sliding, 1}, std::pair{ContextMode::Sliding, 2},
+        std::pair{ContextMode::Chunked, 1}}) {
+    Derainer a(model(), options(mode, stride)), b(model(), options(mode, stride));
+    const DerainedEvents x = a.push(near), y = b.push(far);
+    const DerainedEvents xf = a.finish(), yf = b.finish();
+    EXPECT_EQ(x.size() + xf.size(), near.size());
+    EXPECT_EQ(y.size() + yf.size(), far.size());
+    std::vector<float> px = x.rain_probability, py = y.rain_probability;
+    px.insert(px.end(), xf.rain_probability.begin(), xf.rain_probability.end());
+    py.insert(py.end(), yf.rain_probability.begin(), yf.rain_probability.end());
+    EXPECT_EQ(px, py) << to_string(mode) << " stride " << stride;
+  }
+}
+
 TEST(Derainer, TheCommandWritesTheLibrarysProbabilities) {
   TempDir dir;
   const std::string in = dir.file("rec.npz"), probs = dir.file("probs.npz");

@@ -20,10 +20,12 @@
 //                       (sequence, channel) pairs, the recurrence of each in one sequential
 //                       pass over L, its softplus, exponentials and SiLU vectorised (about
 //                       1 ulp, see selective_scan_cpu.cpp);
-//   selective_scan      the API boundary: validates the arguments (TORCH_CHECK) and dispatches
+//   selective_scan      the API boundary: validates the arguments once into a
+//                       SelectiveScanParams (selective_scan_params, TORCH_CHECK) and dispatches
 //                       (CPU only for now; a `selective_scan_cuda` would sit beside the cpu one).
-// The ref and cpu functions assume validated arguments (they are called through selective_scan
-// or by tests that validated them). `selective_scan` itself is forward only (no autograd graph).
+// The ref and cpu kernels take the validated SelectiveScanParams (their overloads on the nine
+// tensors, for tests and benchmarks, validate first). `selective_scan` itself is forward only (no
+// autograd graph).
 //
 // The backward:
 //   selective_scan_bwd_ref   plain loops in double: the definition of the gradients. Per
@@ -52,7 +54,30 @@
 
 namespace premamba::ops {
 
-/// Validates and runs the scan. Shapes (Bt sequences, D channels, L steps, N states):
+/// The scan's nine arguments with their sizes, validated once at the API boundary (as mamba's
+/// csrc fills its SSMParamsBase before any kernel runs); every kernel below takes one.
+struct SelectiveScanParams {
+  torch::Tensor u, delta;    // [Bt, D, L]
+  torch::Tensor A;           // [D, N]
+  torch::Tensor B, C;        // [Bt, N, L]
+  torch::Tensor D_skip;      // [D], or undefined: no skip term
+  torch::Tensor z;           // [Bt, D, L], or undefined: no output gate
+  torch::Tensor delta_bias;  // [D], or undefined: zero bias
+  bool delta_softplus = true;
+  int64_t batch = 0, dim = 0, length = 0, dstate = 0;  // Bt, D, L, N
+};
+
+/// Checks the arguments (every defined tensor of `dtype`, on the CPU, contiguous, of the shapes
+/// above) and returns them with their sizes. Throws c10::Error (TORCH_CHECK) that starts with
+/// `who` and names the bad argument, its expected and its actual shape or type.
+SelectiveScanParams selective_scan_params(const torch::Tensor& u, const torch::Tensor& delta,
+                                          const torch::Tensor& A, const torch::Tensor& B,
+                                          const torch::Tensor& C, const torch::Tensor& D_skip,
+                                          const torch::Tensor& z, const torch::Tensor& delta_bias,
+                                          bool delta_softplus, c10::ScalarType dtype,
+                                          const char* who = "selective_scan");
+
+/// Validates (float32) and runs the scan. Shapes (Bt sequences, D channels, L steps, N states):
 ///   u, delta, z: [Bt, D, L]; A: [D, N]; B, C: [Bt, N, L]; D_skip, delta_bias: [D].
 /// All float32, contiguous, on the CPU. `D_skip`, `z` and `delta_bias` may be undefined
 /// (torch::Tensor()), meaning absent: no skip term, no output gate, zero bias.
@@ -64,42 +89,76 @@ torch::Tensor selective_scan(const torch::Tensor& u, const torch::Tensor& delta,
 
 /// The definition: nested loops, double accumulation of h and y, result in the input dtype
 /// (float32 or float64).
-torch::Tensor selective_scan_ref(const torch::Tensor& u, const torch::Tensor& delta,
-                                 const torch::Tensor& A, const torch::Tensor& B,
-                                 const torch::Tensor& C, const torch::Tensor& D_skip,
-                                 const torch::Tensor& z, const torch::Tensor& delta_bias,
-                                 bool delta_softplus = true);
+torch::Tensor selective_scan_ref(const SelectiveScanParams& s);
 
-/// The fast CPU kernel (float32 throughout, as the CUDA kernel), same arguments.
-torch::Tensor selective_scan_cpu(const torch::Tensor& u, const torch::Tensor& delta,
-                                 const torch::Tensor& A, const torch::Tensor& B,
-                                 const torch::Tensor& C, const torch::Tensor& D_skip,
-                                 const torch::Tensor& z, const torch::Tensor& delta_bias,
-                                 bool delta_softplus = true);
+/// The fast CPU kernel (float32 throughout, as the CUDA kernel).
+torch::Tensor selective_scan_cpu(const SelectiveScanParams& s);
 
 /// Gradients of a scan; the optional ones are undefined where the input was absent.
 struct SelectiveScanGrads {
   torch::Tensor du, ddelta, dA, dB, dC, dD, dz, ddelta_bias;
 };
 
-/// The definition of the backward: given the forward's (validated) inputs and dout [Bt, D, L],
-/// the gradients of sum(out * dout) with respect to every input. Plain loops in double; float32
+/// The definition of the backward: given the forward's arguments and dout [Bt, D, L], the
+/// gradients of sum(out * dout) with respect to every input. Plain loops in double; float32
 /// or float64 inputs, the gradients in the input dtype.
-SelectiveScanGrads selective_scan_bwd_ref(const torch::Tensor& u, const torch::Tensor& delta,
-                                          const torch::Tensor& A, const torch::Tensor& B,
-                                          const torch::Tensor& C, const torch::Tensor& D_skip,
-                                          const torch::Tensor& z, const torch::Tensor& delta_bias,
-                                          bool delta_softplus, const torch::Tensor& dout);
+SelectiveScanGrads selective_scan_bwd_ref(const SelectiveScanParams& s, const torch::Tensor& dout);
 
-/// The fast backward, float32 (same arguments as the ref, validated forward arguments): parallel
-/// over (sequence, block of 8 channels), states recomputed per channel into per-task buffers, the
-/// sums over channels and sequences reduced in a fixed order (thread-count independent). Agrees
-/// with the ref to float32 rounding.
-SelectiveScanGrads selective_scan_bwd_cpu(const torch::Tensor& u, const torch::Tensor& delta,
-                                          const torch::Tensor& A, const torch::Tensor& B,
-                                          const torch::Tensor& C, const torch::Tensor& D_skip,
-                                          const torch::Tensor& z, const torch::Tensor& delta_bias,
-                                          bool delta_softplus, const torch::Tensor& dout);
+/// The fast backward, float32: parallel over (sequence, block of 8 channels), states recomputed
+/// per channel into per-task buffers, the sums over channels and sequences reduced in a fixed
+/// order (thread-count independent). Agrees with the ref to float32 rounding.
+SelectiveScanGrads selective_scan_bwd_cpu(const SelectiveScanParams& s, const torch::Tensor& dout);
+
+/// The kernels on the nine tensors (tests and benchmarks): validated by selective_scan_params
+/// in u's dtype, then run.
+inline SelectiveScanParams selective_scan_params_like_u(
+    const torch::Tensor& u, const torch::Tensor& delta, const torch::Tensor& A,
+    const torch::Tensor& B, const torch::Tensor& C, const torch::Tensor& D_skip,
+    const torch::Tensor& z, const torch::Tensor& delta_bias, bool delta_softplus, const char* who) {
+  return selective_scan_params(u, delta, A, B, C, D_skip, z, delta_bias, delta_softplus,
+                               u.defined() ? u.scalar_type() : torch::kFloat32, who);
+}
+inline torch::Tensor selective_scan_ref(const torch::Tensor& u, const torch::Tensor& delta,
+                                        const torch::Tensor& A, const torch::Tensor& B,
+                                        const torch::Tensor& C, const torch::Tensor& D_skip,
+                                        const torch::Tensor& z, const torch::Tensor& delta_bias,
+                                        bool delta_softplus = true) {
+  return selective_scan_ref(selective_scan_params_like_u(u, delta, A, B, C, D_skip, z, delta_bias,
+                                                         delta_softplus, "selective_scan_ref"));
+}
+inline torch::Tensor selective_scan_cpu(const torch::Tensor& u, const torch::Tensor& delta,
+                                        const torch::Tensor& A, const torch::Tensor& B,
+                                        const torch::Tensor& C, const torch::Tensor& D_skip,
+                                        const torch::Tensor& z, const torch::Tensor& delta_bias,
+                                        bool delta_softplus = true) {
+  return selective_scan_cpu(selective_scan_params(u, delta, A, B, C, D_skip, z, delta_bias,
+                                                  delta_softplus, torch::kFloat32,
+                                                  "selective_scan_cpu"));
+}
+inline SelectiveScanGrads selective_scan_bwd_ref(const torch::Tensor& u, const torch::Tensor& delta,
+                                                 const torch::Tensor& A, const torch::Tensor& B,
+                                                 const torch::Tensor& C,
+                                                 const torch::Tensor& D_skip,
+                                                 const torch::Tensor& z,
+                                                 const torch::Tensor& delta_bias,
+                                                 bool delta_softplus, const torch::Tensor& dout) {
+  return selective_scan_bwd_ref(
+      selective_scan_params_like_u(u, delta, A, B, C, D_skip, z, delta_bias, delta_softplus,
+                                   "selective_scan_bwd_ref"),
+      dout);
+}
+inline SelectiveScanGrads selective_scan_bwd_cpu(const torch::Tensor& u, const torch::Tensor& delta,
+                                                 const torch::Tensor& A, const torch::Tensor& B,
+                                                 const torch::Tensor& C,
+                                                 const torch::Tensor& D_skip,
+                                                 const torch::Tensor& z,
+                                                 const torch::Tensor& delta_bias,
+                                                 bool delta_softplus, const torch::Tensor& dout) {
+  return selective_scan_bwd_cpu(
+      selective_scan_params(u, delta, A, B, C, D_skip, z, delta_bias, delta_softplus,
+                            torch::kFloat32, "selective_scan_bwd_cpu"),
+      dout);
+}
 
 /// The scan with autograd (SelectiveScanFunction), same arguments as `selective_scan`.
 /// float32 inputs: the forward is `selective_scan` (same checks, same result bit for bit);
