@@ -16,14 +16,14 @@ std::string lower(std::string s) {
   return s;
 }
 
-std::string extension(const std::string& path) {
+}  // namespace
+
+std::string io::extension(const std::string& path) {
   const auto slash = path.find_last_of('/');
   const auto dot = path.find_last_of('.');
   if (dot == std::string::npos || (slash != std::string::npos && dot < slash)) return "";
   return lower(path.substr(dot + 1));
 }
-
-}  // namespace
 
 std::string format_name(Format f) {
   switch (f) {
@@ -56,7 +56,7 @@ Format parse_format(const std::string& name) {
 }
 
 Format format_from_extension(const std::string& path) {
-  const std::string e = extension(path);
+  const std::string e = io::extension(path);
   if (e == "npz") return Format::Npz;
   if (e == "npy") return Format::Npy;
   if (e == "txt" || e == "csv" || e == "text") return Format::Text;

@@ -13,6 +13,9 @@
 
 namespace premamba::io {
 
+/// The extension of a path's file name, lower case, without the dot ("" when none).
+std::string extension(const std::string& path);
+
 /// Output file written under a temporary name in the same directory and renamed over `path` by
 /// commit(); the destructor removes the temporary if commit() was never reached.
 class AtomicFile {

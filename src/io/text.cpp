@@ -249,7 +249,7 @@ class TextReader final : public EventReader {
 class TextWriter final : public EventWriter {
  public:
   TextWriter(const std::string& path, const WriteOptions& o)
-      : out_(path), opt_(o), sep_(is_csv(path) ? ',' : ' ') {
+      : out_(path), opt_(o), sep_(extension(path) == "csv" ? ',' : ' ') {
     if (o.text_time_unit != TimeUnit::Microseconds && o.text_time_unit != TimeUnit::Seconds)
       throw std::invalid_argument(path + ": text output writes t in us or s");
   }
@@ -287,10 +287,6 @@ class TextWriter final : public EventWriter {
   void close() override { out_.commit(); }
 
  private:
-  static bool is_csv(const std::string& path) {
-    return path.size() >= 4 && (path.compare(path.size() - 4, 4, ".csv") == 0 ||
-                                path.compare(path.size() - 4, 4, ".CSV") == 0);
-  }
   AtomicFile out_;
   WriteOptions opt_;
   char sep_;
