@@ -14,28 +14,17 @@ option(PREMAMBA_BUILD_TESTS "Build the GoogleTest suite" ON)
 option(PREMAMBA_BUILD_BENCH "Build the Google Benchmark programs" ON)
 option(PREMAMBA_FUZZ "Build libFuzzer targets (needs clang)" OFF)
 option(PREMAMBA_BUILD_PYTHON "Build the Python package (needs python3-dev, pybind11, numpy)" ON)
+option(PREMAMBA_IO_ONLY "Build only the I/O library and the fuzz targets (no LibTorch)" OFF)
 
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
 
-find_package(Torch REQUIRED)
-# LibTorch's at::parallel_for (OpenMP backend in Debian's build) is inline in ATen/Parallel.h:
-# the `#pragma omp parallel` is compiled in OUR translation units, so without -fopenmp every
-# parallel_for here silently runs on one thread, whatever at::set_num_threads says.
-find_package(OpenMP REQUIRED)
 find_package(ZLIB REQUIRED)
-find_package(PNG REQUIRED)
 find_package(HDF5 REQUIRED COMPONENTS C)
-find_package(fmt REQUIRED)
-find_package(CLI11 REQUIRED)
-find_package(nlohmann_json REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(LZ4 REQUIRED IMPORTED_TARGET liblz4)
 pkg_check_modules(ZSTD REQUIRED IMPORTED_TARGET libzstd)
 pkg_check_modules(BLOSC REQUIRED IMPORTED_TARGET blosc)
 find_program(FLATC flatc REQUIRED)
-# Gloo headers for c10d's ProcessGroupGloo (libtorch_cpu has the c10d code; Debian: libgloo-dev).
-find_path(GLOO_INCLUDE_DIR gloo/config.h REQUIRED)  # only checked: a system include dir
-find_library(GLOO_LIBRARY gloo REQUIRED)
 
 # AEDAT 4 flatbuffer schema -> generated header in the build tree (our own schema, src/io/aedat4.fbs).
 set(FBS ${CMAKE_CURRENT_SOURCE_DIR}/src/io/aedat4.fbs)
@@ -48,9 +37,42 @@ add_custom_command(
   COMMENT "flatc aedat4.fbs")
 add_custom_target(premamba_fbs DEPENDS ${FBS_OUT}/aedat4_generated.h)
 
+# The I/O library: every reader and writer with the event buffer and windows, without LibTorch,
+# so that the fuzz targets build with sanitizers on their own (scripts/fuzz.sh, issue 14).
+file(GLOB PREMAMBA_IO_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/io/*.cpp)
+list(APPEND PREMAMBA_IO_SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/src/events/event_buffer.cpp
+     ${CMAKE_CURRENT_SOURCE_DIR}/src/events/windows.cpp)
+add_library(premamba_io STATIC ${PREMAMBA_IO_SOURCES})
+add_dependencies(premamba_io premamba_fbs)
+target_include_directories(premamba_io
+  PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include
+  PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src ${FBS_OUT} ${HDF5_INCLUDE_DIRS})
+target_link_libraries(premamba_io
+  PRIVATE ZLIB::ZLIB ${HDF5_C_LIBRARIES} PkgConfig::LZ4 PkgConfig::ZSTD PkgConfig::BLOSC)
+target_compile_definitions(premamba_io PRIVATE ${HDF5_DEFINITIONS})
+
+if(PREMAMBA_IO_ONLY)
+  add_subdirectory(fuzz)
+  return()
+endif()
+
+find_package(Torch REQUIRED)
+# LibTorch's at::parallel_for (OpenMP backend in Debian's build) is inline in ATen/Parallel.h:
+# the `#pragma omp parallel` is compiled in OUR translation units, so without -fopenmp every
+# parallel_for here silently runs on one thread, whatever at::set_num_threads says.
+find_package(OpenMP REQUIRED)
+find_package(PNG REQUIRED)
+find_package(fmt REQUIRED)
+find_package(CLI11 REQUIRED)
+find_package(nlohmann_json REQUIRED)
+# Gloo headers for c10d's ProcessGroupGloo (libtorch_cpu has the c10d code; Debian: libgloo-dev).
+find_path(GLOO_INCLUDE_DIR gloo/config.h REQUIRED)  # only checked: a system include dir
+find_library(GLOO_LIBRARY gloo REQUIRED)
+
 file(GLOB_RECURSE PREMAMBA_LIB_SOURCES CONFIGURE_DEPENDS
      ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
 list(FILTER PREMAMBA_LIB_SOURCES EXCLUDE REGEX "/src/cli/")
+list(REMOVE_ITEM PREMAMBA_LIB_SOURCES ${PREMAMBA_IO_SOURCES})
 
 add_library(premamba ${PREMAMBA_LIB_SOURCES})
 # The inference engine's kernels, one copy per instruction set, chosen at run time
@@ -68,7 +90,7 @@ target_include_directories(premamba
   PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include
   PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src ${FBS_OUT} ${HDF5_INCLUDE_DIRS})
 target_link_libraries(premamba
-  PUBLIC ${TORCH_LIBRARIES} OpenMP::OpenMP_CXX
+  PUBLIC premamba_io ${TORCH_LIBRARIES} OpenMP::OpenMP_CXX
   PRIVATE ZLIB::ZLIB PNG::PNG ${HDF5_C_LIBRARIES} PkgConfig::LZ4 PkgConfig::ZSTD PkgConfig::BLOSC fmt::fmt
           ${GLOO_LIBRARY})
 target_compile_definitions(premamba PRIVATE ${HDF5_DEFINITIONS})

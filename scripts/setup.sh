@@ -12,7 +12,7 @@ PACKAGES=(
   libcli11-dev libfmt-dev nlohmann-json3-dev # CLI, formatting, JSON
   zlib1g-dev                                 # .npz (deflate)
   liblz4-dev libzstd-dev libflatbuffers-dev flatbuffers-compiler # AEDAT 4.0
-  libhdf5-dev hdf5-filter-plugin libblosc-dev # DSEC HDF5 (+ the Blosc codec DSEC files use)
+  libhdf5-dev hdf5-filter-plugin hdf5-filter-plugin-blosc-serial libblosc-dev # DSEC HDF5 (+ Blosc, the codec DSEC files use)
   libpng-dev                                 # pictures
   libgtest-dev libgmock-dev libbenchmark-dev # tests and benchmarks
   clang-14 libfuzzer-14-dev                  # fuzz targets (scripts/fuzz.sh)

@@ -14,11 +14,15 @@ struct Rgb {
   bool operator==(const Rgb& o) const { return r == o.r && g == o.g && b == o.b; }
 };
 
+/// Largest picture premamba allocates: 2^26 pixels (192 MiB of RGB, e.g. 8192 x 8192), so that
+/// options such as `render --grid 64 --scale 16` are refused instead of asking for gigabytes.
+constexpr int64_t kMaxImagePixels = int64_t(1) << 26;
+
 struct Image {
   int width = 0, height = 0;
   std::vector<uint8_t> rgb;  // [height, width, 3] row-major
   Image() = default;
-  Image(int w, int h, Rgb fill);
+  Image(int w, int h, Rgb fill);  // std::invalid_argument beyond kMaxImagePixels
   Rgb at(int x, int y) const {
     const size_t i = 3 * (size_t(y) * size_t(width) + size_t(x));
     return {rgb[i], rgb[i + 1], rgb[i + 2]};
@@ -54,6 +58,20 @@ Image render_frame(const EventBuffer& ev, size_t begin, size_t end, const Geomet
 /// Tiles images (same size) in rows of `columns`, separated by `gap` pixels of `gap_colour`.
 Image tile_images(const std::vector<Image>& images, int columns, int gap = 4,
                   Rgb gap_colour = {128, 128, 128});
+/// Where `count` tiles of tile_width x tile_height go in rows of `columns` (clamped to
+/// 1..count), `gap` pixels apart: the output's size and each tile's corner. Sizes in 64 bits so
+/// that a caller can check them against kMaxImagePixels before allocating anything.
+struct TileLayout {
+  int64_t count = 1, columns = 1, rows = 1, tile_width = 0, tile_height = 0, gap = 4;
+  int64_t width() const { return columns * tile_width + (columns - 1) * gap; }
+  int64_t height() const { return rows * tile_height + (rows - 1) * gap; }
+  int64_t x(int64_t k) const { return (k % columns) * (tile_width + gap); }
+  int64_t y(int64_t k) const { return (k / columns) * (tile_height + gap); }
+};
+TileLayout tile_layout(int64_t count, int64_t columns, int64_t tile_width, int64_t tile_height,
+                       int64_t gap = 4);
+/// Copies `tile` (layout-sized) into its place k of `out` (layout.width() x layout.height()).
+void place_tile(Image& out, const TileLayout& layout, int64_t k, const Image& tile);
 /// Writes an 8-bit RGB PNG via a temporary file renamed into place. Throws IoError.
 void write_png(const std::string& path, const Image& img);
 /// Reads an 8-bit RGB/RGBA/gray PNG (tests and later tools).

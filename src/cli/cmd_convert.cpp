@@ -1,6 +1,8 @@
 // premamba convert IN OUT: any readable format to any writable one, streaming chunk by chunk.
 #include <fmt/format.h>
 
+#include <limits>
+
 #include "cli/common.hpp"
 
 namespace premamba::cli {
@@ -30,6 +32,7 @@ void register_convert(CLI::App& app, Command& run) {
   auto quiet = std::make_shared<bool>(false);
   auto aedat = std::make_shared<std::string>("lz4");
   auto sort = std::make_shared<bool>(false);
+  auto rebase = std::make_shared<bool>(false);
   cmd->add_option("IN", *src, "input event file")->required();
   cmd->add_option("OUT", *dst, "output event file")->required();
   in->add_to(*cmd);
@@ -45,6 +48,9 @@ void register_convert(CLI::App& app, Command& run) {
       ->capture_default_str();
   cmd->add_flag("--sort", *sort,
                 "sort the events by time (stable; reads the whole input into memory)");
+  cmd->add_flag("--rebase", *rebase,
+                "shift the times so that the first event is at t = 0 (RAW EVT 2 / 3 count time "
+                "from 0: times such as epoch microseconds would need gigabytes of padding)");
   cmd->add_flag("-q,--quiet", *quiet, "no progress line");
   cmd->callback([=, &run] {
     run = [=] {
@@ -65,14 +71,32 @@ void register_convert(CLI::App& app, Command& run) {
                                     "' (expected none, lz4, lz4-high, zstd or zstd-high)");
       EventBuffer chunk;
       uint64_t n = 0;
+      // --rebase: t -= the first event's time (saturating: a shift never wraps a time around).
+      bool have_shift = false;
+      int64_t shift = 0;
+      const auto rebase_times = [&](EventBuffer& ev) {
+        if (!*rebase || ev.empty()) return;
+        if (!have_shift) shift = ev.t[0], have_shift = true;
+        for (int64_t& t : ev.t)
+          t = shift > 0 && t < std::numeric_limits<int64_t>::min() + shift
+                  ? std::numeric_limits<int64_t>::min()
+              : shift < 0 && t > std::numeric_limits<int64_t>::max() + shift
+                  ? std::numeric_limits<int64_t>::max()
+                  : t - shift;
+      };
+      const auto say_shift = [&] {
+        if (have_shift && !*quiet) fmt::print("times shifted by {} us (--rebase)\n", -shift);
+      };
       if (*sort) {
         EventBuffer all = read_events(*src, ro);
         all.sort_by_time();
+        rebase_times(all);
         const Geometry g = all.geometry_or_extent();
         auto writer = open_writer(*dst, g.known() ? g : Geometry{1, 1}, wo);
         writer->write(all);
         writer->close();
         if (!*quiet) fmt::print("{} events (sorted by time) -> {}\n", all.size(), *dst);
+        say_shift();
         warn_if_labels_dropped(all.has_labels() ? all.size() : 0, *dst, wo);
         return 0;
       }
@@ -89,6 +113,7 @@ void register_convert(CLI::App& app, Command& run) {
       std::unique_ptr<EventWriter> writer;
       uint64_t labelled = 0;  // events that carried labels
       while (reader->read_chunk(chunk, size_t(1) << 20)) {
+        rebase_times(chunk);
         if (!writer) writer = open_writer(*dst, g, wo);
         writer->write(chunk);
         n += chunk.size();
@@ -99,6 +124,7 @@ void register_convert(CLI::App& app, Command& run) {
       writer->close();
       prog.done(n);
       if (!*quiet) fmt::print("{} events -> {}\n", n, *dst);
+      say_shift();
       warn_if_labels_dropped(labelled, *dst, wo);
       return 0;
     };

@@ -4,6 +4,7 @@
 #include <cmath>
 
 #include "cli/common.hpp"
+#include "premamba/error.hpp"
 #include "premamba/viz.hpp"
 
 namespace premamba::cli {
@@ -39,7 +40,24 @@ void register_render(CLI::App& app, Command& run) {
       const int64_t from_us = parse_duration_us(*from), dur_us = parse_duration_us(*duration);
       if (dur_us <= 0) throw std::invalid_argument("--duration must be positive");
       if (*grid < 1 || *grid > 1024) throw std::invalid_argument("--grid must be in 1..1024");
+      if (*scale < 1 || *scale > 64) throw OptionError("scale", "must be in 1..64");
+      // The picture's size from the geometry, checked before the events are read when the
+      // header has it (issue 14, item 6: --grid 64 --scale 16 needed over 6 GB).
+      const int cols = *columns > 0 ? *columns : int(std::ceil(std::sqrt(double(*grid))));
+      const auto layout_for = [&](const Geometry& g) {
+        const TileLayout l =
+            tile_layout(*grid, cols, int64_t(g.width) * *scale, int64_t(g.height) * *scale);
+        if (l.width() * l.height() > kMaxImagePixels)
+          throw OptionError(
+              "scale", std::to_string(*scale) + " with --grid " + std::to_string(*grid) + " on a " +
+                           std::to_string(g.width) + "x" + std::to_string(g.height) +
+                           " sensor makes a picture of " + std::to_string(l.width()) + "x" +
+                           std::to_string(l.height()) + " pixels (at most " +
+                           std::to_string(kMaxImagePixels) + "): use a smaller --scale or --grid");
+        return l;
+      };
       auto reader = open_reader(*src, in->options());
+      if (reader->info().geometry.known()) layout_for(reader->info().geometry);
       // Stream: keep only the events of [t0 + from, t0 + from + grid * duration).
       EventBuffer chunk, sel;
       bool have_t0 = false;
@@ -64,16 +82,16 @@ void register_render(CLI::App& app, Command& run) {
       else if (*colour != "polarity" && *colour != "auto")
         throw std::invalid_argument("--colour '" + *colour +
                                     "' (expected polarity, label or auto)");
-      std::vector<Image> tiles;
+      // One tile at a time into the one picture: memory is the picture plus a tile.
+      const TileLayout layout = layout_for(g);
+      Image img(int(layout.width()), int(layout.height()), {128, 128, 128});
       size_t i = 0;
       for (int k = 0; k < *grid; ++k) {
         const int64_t end = t0 + from_us + (k + 1) * dur_us;
         const size_t b = i;
         while (i < sel.size() && sel.t[i] < end) ++i;
-        tiles.push_back(render_frame(sel, b, i, g, ro));
+        place_tile(img, layout, k, render_frame(sel, b, i, g, ro));
       }
-      const int cols = *columns > 0 ? *columns : int(std::ceil(std::sqrt(double(*grid))));
-      const Image img = tiles.size() == 1 ? tiles[0] : tile_images(tiles, cols);
       write_png(*dst, img);
       fmt::print("{} events in {} slice(s) of {} -> {} ({}x{})\n", sel.size(), *grid,
                  human_duration(double(dur_us) * 1e-6), *dst, img.width, img.height);

@@ -129,6 +129,9 @@ class Evt2Writer final : public EventWriter {
       }
       if (high != cur_high_) {
         constexpr int64_t kStep = (int64_t(1) << 27) - 1;
+        if (high - cur_high_ > kStep)
+          padding_.take(uint64_t((high - cur_high_ - 1) / kStep), out_.path(), "EVT2", written_ + i,
+                        t);
         while (high - cur_high_ > kStep) {
           cur_high_ += kStep;
           words_.push_back((kTimeHigh << 28) | uint32_t(cur_high_ & kHighMask));
@@ -152,6 +155,7 @@ class Evt2Writer final : public EventWriter {
   std::vector<uint32_t> words_;
   bool have_high_ = false;
   int64_t cur_high_ = 0;
+  TimePaddingBudget padding_;
   size_t written_ = 0;
 };
 

@@ -219,7 +219,7 @@ class Evt3Writer final : public EventWriter {
       if (ev.x[i] >= g_.width || ev.y[i] >= g_.height)
         throw std::invalid_argument(out_.path() + ": event " + std::to_string(written_ + i) +
                                     " outside the geometry");
-      set_time(t);
+      set_time(t, written_ + i);
       if (!have_y_ || ev.y[i] != y_) {
         y_ = ev.y[i];
         have_y_ = true;
@@ -258,7 +258,7 @@ class Evt3Writer final : public EventWriter {
   void close() override { out_.commit(); }
 
  private:
-  void set_time(int64_t t) {
+  void set_time(int64_t t, uint64_t index) {
     const int64_t high = t >> 12;  // includes the loop count
     if (!have_time_) {
       // Start from TIME_HIGH 0 so that the decoder counts every 24-bit loop up to the first event.
@@ -269,6 +269,8 @@ class Evt3Writer final : public EventWriter {
     }
     if (high != cur_high_) {
       // Steps of at most 2047 so that the decoder never mistakes a jump for a wrap.
+      if (high - cur_high_ > 2047)
+        padding_.take(uint64_t((high - cur_high_ - 1) / 2047), out_.path(), "EVT3", index, t);
       while (high - cur_high_ > 2047) {
         cur_high_ += 2047;
         words_.push_back(uint16_t((kTimeHigh << 12) | (cur_high_ & 0xFFF)));
@@ -289,6 +291,7 @@ class Evt3Writer final : public EventWriter {
   std::vector<uint16_t> words_;
   bool have_time_ = false, have_y_ = false;
   int64_t cur_high_ = 0, cur_low_ = -1, last_t_ = 0;
+  TimePaddingBudget padding_;
   unsigned y_ = 0;
   size_t written_ = 0;
 };

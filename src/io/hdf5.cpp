@@ -168,6 +168,7 @@ class Hdf5Reader final : public EventReader {
     info_.path = path;
     info_.format = Format::Hdf5;
 
+    if (!exists("events/x") && exists("CD/events")) refuse_metavision_hdf5();
     if (!exists("events"))
       throw FormatError(path, "group events",
                         "missing (a DSEC events file has datasets events/x, events/y, events/t, "
@@ -281,6 +282,53 @@ class Hdf5Reader final : public EventReader {
     return r > 0;
   }
 
+  /// OpenEB writes its HDF5 event files as one compound table CD/events {x, y, p, t}, chunked
+  /// and compressed with Prophesee's ECF codec (HDF5 filter 36559), for which Debian has no
+  /// plugin. Say what the file is instead of "group events missing".
+  [[noreturn]] void refuse_metavision_hdf5() const {
+    constexpr H5Z_filter_t kEcfFilter = 36559;
+    bool ecf = false;
+    const H5Handle ds(H5Dopen2(file_.get(), "CD/events", H5P_DEFAULT), H5Dclose);
+    const H5Handle dcpl(ds.valid() ? H5Dget_create_plist(ds.get()) : -1, H5Pclose);
+    const int nf = dcpl.valid() ? H5Pget_nfilters(dcpl.get()) : 0;
+    for (int i = 0; i < nf; ++i) {
+      unsigned flags = 0, config = 0;
+      size_t nelem = 0;
+      if (H5Pget_filter2(dcpl.get(), unsigned(i), &flags, &nelem, nullptr, 0, nullptr, &config) ==
+          kEcfFilter)
+        ecf = true;
+    }
+    hdf5_error_text();  // clear the stack of the probes
+    throw FormatError(
+        path_, "dataset CD/events",
+        std::string("a Metavision (OpenEB) HDF5 event file") +
+            (ecf ? ", compressed with Prophesee's ECF codec (HDF5 filter 36559)" : "") +
+            ": premamba reads the DSEC layout (events/x, events/y, events/t, events/p); convert "
+            "this file with OpenEB (metavision_file_to_dat or metavision_file_to_csv) and read "
+            "that");
+  }
+
+  /// Integers of 1..8 bytes only, and chunks of at most kMaxChunkBytes: libhdf5 allocates a
+  /// whole element or chunk as the file describes it before it checks the file's bounds (a
+  /// 26 KB fuzzed file whose scalar claimed 4 GB took 4.3 GB of memory to be refused).
+  void check_integer_size(hid_t type, const std::string& where) const {
+    const size_t b = H5Tget_size(type);
+    if (b < 1 || b > 8)
+      throw FormatError(path_, where,
+                        "a " + std::to_string(b) + "-byte integer type (expected 1 to 8 bytes)");
+  }
+  static constexpr uint64_t kMaxChunkBytes = uint64_t(256) << 20;
+  void check_chunk_size(hid_t dcpl, size_t element_bytes, const std::string& where) const {
+    if (H5Pget_layout(dcpl) != H5D_CHUNKED) return;
+    hsize_t dim = 0;
+    if (H5Pget_chunk(dcpl, 1, &dim) != 1) return;  // rank checked by the caller
+    if (dim == 0 || dim > kMaxChunkBytes / element_bytes)
+      throw FormatError(path_, where,
+                        "chunks of " + std::to_string(dim) + " elements (expected 1 to " +
+                            std::to_string(kMaxChunkBytes / element_bytes) +
+                            ", 256 MiB: a corrupt or hostile file)");
+  }
+
   std::string element(const Column& c, size_t i) const {
     return "dataset " + c.name + ", element " + std::to_string(pos_ + i);
   }
@@ -329,9 +377,11 @@ class Hdf5Reader final : public EventReader {
                         std::string("has a ") + class_name(cls) + " datatype, expected integers");
     c.is_signed = H5Tget_sign(int_type) == H5T_SGN_2;
     c.bytes = H5Tget_size(int_type);
+    check_integer_size(int_type, where);
 
     // Filters that cannot be loaded (Blosc in real DSEC files without its plugin).
     const H5Handle dcpl(H5Dget_create_plist(c.ds.get()), H5Pclose);
+    if (dcpl.valid()) check_chunk_size(dcpl.get(), c.bytes, where);
     const int nf = dcpl.valid() ? H5Pget_nfilters(dcpl.get()) : 0;
     for (int i = 0; i < nf; ++i) {
       unsigned flags = 0, config = 0;
@@ -438,6 +488,7 @@ class Hdf5Reader final : public EventReader {
     const H5Handle type(H5Dget_type(ds.get()), H5Tclose);
     if (!type.valid() || H5Tget_class(type.get()) != H5T_INTEGER)
       throw FormatError(path_, where, "expected an integer scalar (microseconds)");
+    check_integer_size(type.get(), where);
     const H5Handle space(H5Dget_space(ds.get()), H5Sclose);
     if (!space.valid() || H5Sget_simple_extent_npoints(space.get()) != 1)
       throw FormatError(path_, where, "expected a scalar (one integer)");
@@ -462,6 +513,7 @@ class Hdf5Reader final : public EventReader {
     if (!type.valid() || H5Tget_class(type.get()) != H5T_INTEGER || !space.valid() ||
         H5Sget_simple_extent_npoints(space.get()) != 1)
       throw FormatError(path_, where, "expected one integer (pixels)");
+    check_integer_size(type.get(), where);
     int64_t v = 0;
     if (H5Aread(a.get(), H5T_NATIVE_INT64, &v) < 0)
       throw FormatError(path_, where, with_reason("cannot read"));

@@ -53,13 +53,31 @@ size_t blosc_filter(unsigned flags, size_t cd_nelmts, const unsigned cd_values[]
   return out_size;
 }
 
-}  // namespace
+BloscProvider provider = BloscProvider::None;
 
-bool register_blosc_filter() {
-  if (H5Zfilter_avail(kBloscFilter) > 0) return true;  // a plugin or an earlier registration
+BloscProvider register_builtin() {
   static const H5Z_class2_t cls = {H5Z_CLASS_T_VERS,   kBloscFilter, 1,       1,
                                    "blosc (premamba)", nullptr,      nullptr, blosc_filter};
-  return H5Zregister(&cls) >= 0;
+  provider = H5Zregister(&cls) >= 0 ? BloscProvider::BuiltIn : BloscProvider::None;
+  return provider;
+}
+
+}  // namespace
+
+BloscProvider register_blosc_filter() {
+  if (provider != BloscProvider::None) return provider;
+  // H5Zfilter_avail searches HDF5's plugin path (HDF5_PLUGIN_PATH, else the library's default,
+  // which on Debian is where the plugin package installs) before saying no.
+  if (H5Zfilter_avail(kBloscFilter) > 0) return provider = BloscProvider::Plugin;
+  H5Eclear2(H5E_DEFAULT);
+  return register_builtin();
+}
+
+BloscProvider use_builtin_blosc_filter() {
+  if (provider == BloscProvider::BuiltIn) return provider;
+  if (H5Zfilter_avail(kBloscFilter) > 0) H5Zunregister(kBloscFilter);
+  H5Eclear2(H5E_DEFAULT);
+  return register_builtin();
 }
 
 }  // namespace premamba::io

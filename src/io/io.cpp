@@ -244,12 +244,6 @@ void BufferedReader::decode(EventBuffer& out, size_t max_events) {
   next_ = end;
 }
 
-void CollectingWriter::close() {
-  if (closed_) return;
-  closed_ = true;
-  write_all(events_);
-}
-
 }  // namespace io
 }  // namespace premamba
 

@@ -135,18 +135,33 @@ class BufferedReader : public EventReader {
   void decode(EventBuffer& out, size_t max_events) override;
 };
 
-/// A writer that collects every chunk and writes the file once in close() (formats whose layout
-/// needs the total count or per-column arrays: npz, npy, hdf5).
-class CollectingWriter : public EventWriter {
+/// The columns of an event stream spooled to anonymous temporary files next to the output
+/// (O_TMPFILE, or unlinked at once: nothing is left behind, even after SIGKILL), for the formats
+/// that can only be written once the count is known (.npy records, .npz members): memory stays at
+/// one chunk, not the whole stream (issue 14, item 8). The label and probability columns start
+/// with the first chunk that has them, the events before padded with unknown / 0 as
+/// EventBuffer::append does. Throws IoError naming the output (a full disk, for one).
+class ColumnSpool {
  public:
-  explicit CollectingWriter(Geometry g) { events_.geometry = g; }
-  void write(const EventBuffer& chunk) override { events_.append(chunk); }
-  void close() override;
+  enum Column { X, Y, T, P, Label, Prob, kColumns };
+  static constexpr size_t kItemSize[kColumns] = {2, 2, 8, 1, 1, 4};  // bytes per event
+  ColumnSpool(std::string output_path, bool keep_labels);
+  ~ColumnSpool();
+  ColumnSpool(const ColumnSpool&) = delete;
+  ColumnSpool& operator=(const ColumnSpool&) = delete;
+  void append(const EventBuffer& chunk);
+  uint64_t size() const { return count_; }
+  bool has(Column c) const { return fd_[c] >= 0; }
+  /// Copies items [begin, begin + n) of column `c` into `dst` (n * kItemSize[c] bytes).
+  void read(Column c, uint64_t begin, size_t n, void* dst) const;
 
- protected:
-  virtual void write_all(const EventBuffer& events) = 0;
-  EventBuffer events_;
-  bool closed_ = false;
+ private:
+  void put(Column c, uint64_t item, const void* data, size_t bytes);  // at item * item size
+  void pad(Column c, uint64_t item, uint64_t n);  // n items of unknown / 0 from `item`
+  std::string path_;
+  bool keep_labels_;
+  int fd_[kColumns] = {-1, -1, -1, -1, -1, -1};
+  uint64_t count_ = 0;
 };
 
 }  // namespace premamba::io
@@ -160,8 +175,14 @@ std::vector<uint8_t> slurp(const ByteSource& src);
 }  // namespace premamba::io
 
 namespace premamba::io {
-/// Registers the built-in HDF5 Blosc filter (id 32001, used by DSEC) unless one is available.
-bool register_blosc_filter();                                 // hdf5_blosc.cpp
+/// What decodes HDF5's Blosc filter (id 32001, used by DSEC) in this process.
+enum class BloscProvider { None, Plugin, BuiltIn };
+/// Makes the Blosc filter available, preferring a plugin that HDF5 finds on its plugin path
+/// (Debian's hdf5-filter-plugin-blosc-serial, the reference implementation) and registering
+/// premamba's built-in copy only when none loads. Idempotent.            // hdf5_blosc.cpp
+BloscProvider register_blosc_filter();
+/// Replaces whatever provides Blosc by the built-in copy (tests of the fallback).
+BloscProvider use_builtin_blosc_filter();
 EventBuffer parse_npz_events(const ByteSource& src);          // npz.cpp
 std::vector<int8_t> parse_label_file(const ByteSource& src);  // npz.cpp: .npy or .npz
 }  // namespace premamba::io

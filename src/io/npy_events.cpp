@@ -45,38 +45,67 @@ EventBuffer events_from_array(const NpyArray& a, const std::string& file) {
   return ev;
 }
 
-class NpyWriter final : public CollectingWriter {
+/// Streams: the chunks go to a ColumnSpool, and close() writes the header (which needs the
+/// count) and the interleaved records block by block.
+class NpyWriter final : public EventWriter {
  public:
-  NpyWriter(std::string path, Geometry g, WriteOptions o)
-      : CollectingWriter(g), out_(std::move(path)), opt_(o) {}
-
- private:
-  void write_all(const EventBuffer& ev) override {
-    const bool labels = opt_.write_labels && ev.has_labels();
-    const bool probs = ev.has_probability();
+  NpyWriter(std::string path, WriteOptions o)
+      : out_(path), spool_(std::move(path), o.write_labels) {}
+  void write(const EventBuffer& chunk) override {
+    for (size_t i = 0; i < chunk.size(); ++i)
+      if (chunk.x[i] > 32767 || chunk.y[i] > 32767)
+        throw std::invalid_argument(out_.path() + ": event " + std::to_string(spool_.size() + i) +
+                                    " at (" + std::to_string(chunk.x[i]) + ", " +
+                                    std::to_string(chunk.y[i]) +
+                                    "): .npy events store x, y as int16");
+    spool_.append(chunk);
+  }
+  void close() override {
+    if (closed_) return;
+    closed_ = true;
+    using C = ColumnSpool;
+    const bool labels = spool_.has(C::Label), probs = spool_.has(C::Prob);
     std::string descr = "[('t', '<i8'), ('x', '<i2'), ('y', '<i2'), ('p', '|u1')";
     size_t rec = 13;
     if (labels) descr += ", ('label', '|i1')", rec += 1;
     if (probs) descr += ", ('prob', '<f4')", rec += 4;
     descr += "]";
-    std::vector<uint8_t> data(ev.size() * rec);
-    for (size_t i = 0; i < ev.size(); ++i) {
-      uint8_t* r = data.data() + i * rec;
-      const int16_t xx = int16_t(ev.x[i]), yy = int16_t(ev.y[i]);
-      std::memcpy(r, &ev.t[i], 8);
-      std::memcpy(r + 8, &xx, 2);
-      std::memcpy(r + 10, &yy, 2);
-      r[12] = ev.p[i];
-      size_t o = 13;
-      if (labels) r[o++] = uint8_t(ev.label[i]);
-      if (probs) std::memcpy(r + o, &ev.prob[i], 4);
+    const uint64_t n = spool_.size();
+    const auto header = make_npy(descr, {n}, nullptr, 0);
+    out_.write(header.data(), header.size());
+    constexpr size_t kBlock = size_t(1) << 20;
+    EventBuffer b;
+    std::vector<uint8_t> data;
+    for (uint64_t at = 0; at < n; at += kBlock) {
+      const size_t m = size_t(std::min<uint64_t>(kBlock, n - at));
+      b.x.resize(m), b.y.resize(m), b.t.resize(m), b.p.resize(m);
+      spool_.read(C::X, at, m, b.x.data());
+      spool_.read(C::Y, at, m, b.y.data());
+      spool_.read(C::T, at, m, b.t.data());
+      spool_.read(C::P, at, m, b.p.data());
+      if (labels) b.label.resize(m), spool_.read(C::Label, at, m, b.label.data());
+      if (probs) b.prob.resize(m), spool_.read(C::Prob, at, m, b.prob.data());
+      data.resize(m * rec);
+      for (size_t i = 0; i < m; ++i) {
+        uint8_t* r = data.data() + i * rec;
+        const int16_t xx = int16_t(b.x[i]), yy = int16_t(b.y[i]);
+        std::memcpy(r, &b.t[i], 8);
+        std::memcpy(r + 8, &xx, 2);
+        std::memcpy(r + 10, &yy, 2);
+        r[12] = b.p[i];
+        size_t o = 13;
+        if (labels) r[o++] = uint8_t(b.label[i]);
+        if (probs) std::memcpy(r + o, &b.prob[i], 4);
+      }
+      out_.write(data.data(), data.size());
     }
-    const auto bytes = make_npy(descr, {ev.size()}, data.data(), data.size());
-    out_.write(bytes.data(), bytes.size());
     out_.commit();
   }
+
+ private:
   AtomicFile out_;
-  WriteOptions opt_;
+  ColumnSpool spool_;
+  bool closed_ = false;
 };
 
 }  // namespace
@@ -153,7 +182,7 @@ std::unique_ptr<EventWriter> make_npy_writer(const std::string& path, const Geom
   for (int v : {g.width, g.height})
     if (v > 32767)
       throw std::invalid_argument(path + ": .npy events store x, y as int16; geometry too large");
-  return std::make_unique<NpyWriter>(path, g, o);
+  return std::make_unique<NpyWriter>(path, o);
 }
 
 }  // namespace premamba::io

@@ -26,34 +26,54 @@ NpyArray read_member(const ByteSource& src, const ZipEntry& z) {
   return a;
 }
 
-class NpzWriter final : public CollectingWriter {
+/// Streams: the chunks go to a ColumnSpool, and close() writes each column as one member
+/// (x.npy, y.npy, t.npy, p.npy, then label.npy / prob.npy), block by block.
+class NpzWriter final : public EventWriter {
  public:
-  NpzWriter(std::string path, Geometry g, WriteOptions o)
-      : CollectingWriter(g), out_(std::move(path)), opt_(o) {}
-
- private:
-  void write_all(const EventBuffer& ev) override {
-    ZipBuilder zip;
+  NpzWriter(std::string path, WriteOptions o)
+      : out_(path), spool_(std::move(path), o.write_labels), opt_(o) {}
+  void write(const EventBuffer& chunk) override { spool_.append(chunk); }
+  void close() override {
+    if (closed_) return;
+    closed_ = true;
+    using C = ColumnSpool;
+    ZipStreamWriter zip(out_);
+    const uint64_t n = spool_.size();
     // The dtypes of EventRain-27K files: x, y, p int64-compatible; we keep them compact.
-    zip.add("x.npy", make_npy_column(ev.x), opt_.compress);
-    zip.add("y.npy", make_npy_column(ev.y), opt_.compress);
-    zip.add("t.npy", make_npy_column(ev.t), opt_.compress);
-    if (opt_.signed_polarity) {
-      std::vector<int8_t> sp(ev.p.size());
-      for (size_t i = 0; i < sp.size(); ++i) sp[i] = ev.p[i] ? 1 : -1;
-      zip.add("p.npy", make_npy_column(sp), opt_.compress);
-    } else {
-      zip.add("p.npy", make_npy_column(ev.p), opt_.compress);
+    const struct {
+      C::Column column;
+      const char *name, *descr;
+    } members[] = {
+        {C::X, "x.npy", "'<u2'"},         {C::Y, "y.npy", "'<u2'"},
+        {C::T, "t.npy", "'<i8'"},         {C::P, "p.npy", opt_.signed_polarity ? "'|i1'" : "'|u1'"},
+        {C::Label, "label.npy", "'|i1'"}, {C::Prob, "prob.npy", "'<f4'"}};
+    std::vector<uint8_t> block;
+    for (const auto& m : members) {
+      if (!spool_.has(m.column)) continue;
+      zip.begin(m.name, opt_.compress);
+      const auto header = make_npy(m.descr, {n}, nullptr, 0);
+      zip.data(header.data(), header.size());
+      const size_t item = C::kItemSize[m.column];
+      constexpr size_t kBlock = size_t(1) << 20;
+      for (uint64_t at = 0; at < n; at += kBlock) {
+        const size_t k = size_t(std::min<uint64_t>(kBlock, n - at));
+        block.resize(k * item);
+        spool_.read(m.column, at, k, block.data());
+        if (m.column == C::P && opt_.signed_polarity)
+          for (auto& v : block) v = v ? 1 : uint8_t(-1);  // int8 -1 / +1
+        zip.data(block.data(), block.size());
+      }
+      zip.end();
     }
-    if (opt_.write_labels && ev.has_labels())
-      zip.add("label.npy", make_npy_column(ev.label), opt_.compress);
-    if (ev.has_probability()) zip.add("prob.npy", make_npy_column(ev.prob), opt_.compress);
-    const auto bytes = zip.finish();
-    out_.write(bytes.data(), bytes.size());
+    zip.finish();
     out_.commit();
   }
+
+ private:
   AtomicFile out_;
+  ColumnSpool spool_;
   WriteOptions opt_;
+  bool closed_ = false;
 };
 
 }  // namespace
@@ -146,7 +166,7 @@ std::unique_ptr<EventReader> make_npz_reader(std::unique_ptr<ByteSource> src,
 
 std::unique_ptr<EventWriter> make_npz_writer(const std::string& path, const Geometry& g,
                                              const WriteOptions& o) {
-  return std::make_unique<NpzWriter>(path, g, o);
+  return std::make_unique<NpzWriter>(path, o);
 }
 
 }  // namespace premamba::io

@@ -109,4 +109,18 @@ std::string prophesee_raw_header(const char* evt_version, const char* format_tok
   return s;
 }
 
+void TimePaddingBudget::take(uint64_t words, const std::string& path, const char* format,
+                             uint64_t index, int64_t t) {
+  if (words <= kMaxTimePaddingWords - used_) {
+    used_ += words;
+    return;
+  }
+  throw std::invalid_argument(
+      path + ": " + format + " counts time from 0 in wrapping words; event " +
+      std::to_string(index) + " at t = " + std::to_string(t) + " us would need more than " +
+      std::to_string(kMaxTimePaddingWords) + " time words of padding in all (" + format +
+      " suits times that start near 0, as cameras write them: shift them with convert --rebase, "
+      "or write a format that keeps 64-bit times: .npz, .h5, .aedat4, text)");
+}
+
 }  // namespace premamba::io

@@ -25,6 +25,22 @@ void apply_geometry(StreamInfo& info, const RawHeaderInfo& h, const ReadOptions&
 std::string prophesee_raw_header(const char* evt_version, const char* format_token,
                                  const Geometry& g);
 
+/// RAW EVT 2 / 3 count time from 0 in TIME_HIGH words that wrap (EVT 2: 2^34 us, EVT 3: 2^24 us),
+/// so a writer reaches an event time T, or crosses a gap, with padding words stepping less than
+/// half a wrap each (EVT 2: 2^33 us, EVT 3: 8.4 s). The padding of one file is bounded by
+/// kMaxTimePaddingWords (2^24: 64 MiB of EVT 2 that reach 4,500 years, 32 MiB of EVT 3 that
+/// reach 4.5 years) instead of writing gigabytes for times near INT64_MAX (issue 14, item 4b).
+class TimePaddingBudget {
+ public:
+  static constexpr uint64_t kMaxTimePaddingWords = uint64_t(1) << 24;
+  /// Takes `words` more padding words for event `index` at time `t`, or throws
+  /// std::invalid_argument naming the file, the event and `convert --rebase`.
+  void take(uint64_t words, const std::string& path, const char* format, uint64_t index, int64_t t);
+
+ private:
+  uint64_t used_ = 0;
+};
+
 /// What the RAW and DAT readers share: the "% " header, the geometry (header or --geometry;
 /// without one, coordinates are bounded by the format's field width) and a cursor over the
 /// payload that starts after the header.

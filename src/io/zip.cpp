@@ -25,11 +25,12 @@ uint64_t u64(const uint8_t* p) {
 
 }  // namespace
 
-std::vector<ZipEntry> zip_list(const ByteSource& src) {
+std::vector<ZipEntry> zip_list(const ByteSource& src, const std::string& expected) {
   const std::string& file = src.name();
   const uint64_t size = src.size();
   if (size < 22)
-    throw FormatError(file, at_byte(0), "not a zip archive (too short for the end record)");
+    throw FormatError(file, at_byte(0),
+                      "not a zip archive (too short for the end record): not " + expected);
   // End of central directory: last 22 bytes unless a comment follows (up to 64 KiB).
   const uint64_t tail_len = std::min<uint64_t>(size, 22 + 65535);
   std::vector<uint8_t> tail(tail_len);
@@ -42,8 +43,9 @@ std::vector<ZipEntry> zip_list(const ByteSource& src) {
     }
   if (eocd < 0)
     throw FormatError(file, at_byte(size),
-                      "not a zip archive: end of central directory record "
-                      "missing (truncated or not an .npz)");
+                      "not a zip archive: end of central directory record missing (truncated, or "
+                      "not " +
+                          expected + ")");
   const uint8_t* e = &tail[size_t(eocd)];
   uint64_t count = u16(e + 10), cd_size = u32(e + 12), cd_offset = u32(e + 16);
   const uint64_t eocd_abs = size - tail_len + uint64_t(eocd);
@@ -234,56 +236,159 @@ void ZipBuilder::add_stored(const std::string& name, const uint8_t* data, size_t
   entries_.push_back(z);
 }
 
-void ZipBuilder::local_header(const ZipEntry& z, uint32_t extra_len) {
+namespace {
+
+void check_zip32(const ZipEntry& z) {
   if (z.compressed_size >= 0xFFFFFFFFu || z.size >= 0xFFFFFFFFu ||
       z.local_header_offset >= 0xFFFFFFFFu)
-    throw std::length_error(z.name + ": zip members above 4 GiB are not supported for writing");
-  append_le<uint32_t>(out_, kLocalSig);
-  append_le<uint16_t>(out_, 20);  // version needed
-  append_le<uint16_t>(out_, 0);   // flags
-  append_le<uint16_t>(out_, z.method);
-  append_le<uint16_t>(out_, 0);     // time
-  append_le<uint16_t>(out_, 0x21);  // date 1980-01-01
-  append_le<uint32_t>(out_, z.crc32);
-  append_le<uint32_t>(out_, uint32_t(z.compressed_size));
-  append_le<uint32_t>(out_, uint32_t(z.size));
-  append_le<uint16_t>(out_, uint16_t(z.name.size()));
-  append_le<uint16_t>(out_, uint16_t(extra_len));
-  out_.insert(out_.end(), z.name.begin(), z.name.end());
+    throw std::length_error(z.name +
+                            ": zip members and offsets above 4 GiB are not supported for writing "
+                            "(write .npy or .h5 for more)");
+}
+
+void append_local_header(std::vector<uint8_t>& out, const ZipEntry& z, uint32_t extra_len) {
+  check_zip32(z);
+  append_le<uint32_t>(out, kLocalSig);
+  append_le<uint16_t>(out, 20);  // version needed
+  append_le<uint16_t>(out, 0);   // flags
+  append_le<uint16_t>(out, z.method);
+  append_le<uint16_t>(out, 0);     // time
+  append_le<uint16_t>(out, 0x21);  // date 1980-01-01
+  append_le<uint32_t>(out, z.crc32);
+  append_le<uint32_t>(out, uint32_t(z.compressed_size));
+  append_le<uint32_t>(out, uint32_t(z.size));
+  append_le<uint16_t>(out, uint16_t(z.name.size()));
+  append_le<uint16_t>(out, uint16_t(extra_len));
+  out.insert(out.end(), z.name.begin(), z.name.end());
+}
+
+/// The central directory of `entries` starting at `cd_start`, then the end record.
+void append_central_directory(std::vector<uint8_t>& out, const std::vector<ZipEntry>& entries,
+                              uint64_t cd_start) {
+  const size_t begin = out.size();
+  for (const auto& z : entries) {
+    append_le<uint32_t>(out, kCentralSig);
+    append_le<uint16_t>(out, 20);
+    append_le<uint16_t>(out, 20);
+    append_le<uint16_t>(out, 0);
+    append_le<uint16_t>(out, z.method);
+    append_le<uint16_t>(out, 0);
+    append_le<uint16_t>(out, 0x21);
+    append_le<uint32_t>(out, z.crc32);
+    append_le<uint32_t>(out, uint32_t(z.compressed_size));
+    append_le<uint32_t>(out, uint32_t(z.size));
+    append_le<uint16_t>(out, uint16_t(z.name.size()));
+    append_le<uint16_t>(out, 0);  // extra
+    append_le<uint16_t>(out, 0);  // comment
+    append_le<uint16_t>(out, 0);  // disk
+    append_le<uint16_t>(out, 0);  // internal attrs
+    append_le<uint32_t>(out, 0);  // external attrs
+    append_le<uint32_t>(out, uint32_t(z.local_header_offset));
+    out.insert(out.end(), z.name.begin(), z.name.end());
+  }
+  const uint64_t cd_size = out.size() - begin;
+  if (cd_start + cd_size >= 0xFFFFFFFFu)
+    throw std::length_error("zip archive above 4 GiB is not supported for writing");
+  append_le<uint32_t>(out, kEndSig);
+  append_le<uint16_t>(out, 0);
+  append_le<uint16_t>(out, 0);
+  append_le<uint16_t>(out, uint16_t(entries.size()));
+  append_le<uint16_t>(out, uint16_t(entries.size()));
+  append_le<uint32_t>(out, uint32_t(cd_size));
+  append_le<uint32_t>(out, uint32_t(cd_start));
+  append_le<uint16_t>(out, 0);
+}
+
+}  // namespace
+
+void ZipBuilder::local_header(const ZipEntry& z, uint32_t extra_len) {
+  append_local_header(out_, z, extra_len);
 }
 
 std::vector<uint8_t> ZipBuilder::finish() {
-  const uint64_t cd_start = out_.size();
-  for (const auto& z : entries_) {
-    append_le<uint32_t>(out_, kCentralSig);
-    append_le<uint16_t>(out_, 20);
-    append_le<uint16_t>(out_, 20);
-    append_le<uint16_t>(out_, 0);
-    append_le<uint16_t>(out_, z.method);
-    append_le<uint16_t>(out_, 0);
-    append_le<uint16_t>(out_, 0x21);
-    append_le<uint32_t>(out_, z.crc32);
-    append_le<uint32_t>(out_, uint32_t(z.compressed_size));
-    append_le<uint32_t>(out_, uint32_t(z.size));
-    append_le<uint16_t>(out_, uint16_t(z.name.size()));
-    append_le<uint16_t>(out_, 0);  // extra
-    append_le<uint16_t>(out_, 0);  // comment
-    append_le<uint16_t>(out_, 0);  // disk
-    append_le<uint16_t>(out_, 0);  // internal attrs
-    append_le<uint32_t>(out_, 0);  // external attrs
-    append_le<uint32_t>(out_, uint32_t(z.local_header_offset));
-    out_.insert(out_.end(), z.name.begin(), z.name.end());
-  }
-  const uint64_t cd_size = out_.size() - cd_start;
-  append_le<uint32_t>(out_, kEndSig);
-  append_le<uint16_t>(out_, 0);
-  append_le<uint16_t>(out_, 0);
-  append_le<uint16_t>(out_, uint16_t(entries_.size()));
-  append_le<uint16_t>(out_, uint16_t(entries_.size()));
-  append_le<uint32_t>(out_, uint32_t(cd_size));
-  append_le<uint32_t>(out_, uint32_t(cd_start));
-  append_le<uint16_t>(out_, 0);
+  append_central_directory(out_, entries_, out_.size());
   return std::move(out_);
+}
+
+ZipStreamWriter::~ZipStreamWriter() {
+  if (deflating_) deflateEnd(&zs_);
+}
+
+void ZipStreamWriter::begin(const std::string& name, bool compress) {
+  if (open_) throw std::logic_error("ZipStreamWriter::begin: member " + cur_.name + " still open");
+  cur_ = ZipEntry{};
+  cur_.name = name;
+  cur_.method = compress ? 8 : 0;
+  cur_.local_header_offset = out_.tell();
+  crc_ = crc32(0L, Z_NULL, 0);
+  std::vector<uint8_t> h;
+  append_local_header(h, cur_, 0);  // CRC and sizes patched by end()
+  out_.write(h.data(), h.size());
+  if (compress) {
+    zs_ = z_stream{};
+    if (deflateInit2(&zs_, Z_DEFAULT_COMPRESSION, Z_DEFLATED, -MAX_WBITS, 8, Z_DEFAULT_STRATEGY) !=
+        Z_OK)
+      throw std::runtime_error(out_.path() + ": zlib deflateInit2 failed");
+    deflating_ = true;
+  }
+  open_ = true;
+}
+
+void ZipStreamWriter::deflate_some(const uint8_t* p, size_t n, int flush) {
+  buf_.resize(size_t(1) << 18);
+  zs_.next_in = const_cast<uint8_t*>(p);
+  zs_.avail_in = uInt(n);
+  int r;
+  do {
+    zs_.next_out = buf_.data();
+    zs_.avail_out = uInt(buf_.size());
+    r = deflate(&zs_, flush);
+    const size_t made = buf_.size() - zs_.avail_out;
+    out_.write(buf_.data(), made);
+    cur_.compressed_size += made;
+  } while (zs_.avail_out == 0 || (flush == Z_FINISH && r != Z_STREAM_END));
+}
+
+void ZipStreamWriter::data(const void* data, size_t n) {
+  if (!open_) throw std::logic_error("ZipStreamWriter::data: no member open");
+  const auto* p = static_cast<const uint8_t*>(data);
+  for (size_t k = 0; k < n;) {  // zlib takes uInt lengths
+    const size_t m = std::min<size_t>(n - k, size_t(1) << 30);
+    crc_ = crc32(crc_, p + k, uInt(m));
+    if (deflating_)
+      deflate_some(p + k, m, Z_NO_FLUSH);
+    else
+      out_.write(p + k, m), cur_.compressed_size += m;
+    cur_.size += m;
+    k += m;
+    check_zip32(cur_);
+  }
+}
+
+void ZipStreamWriter::end() {
+  if (!open_) throw std::logic_error("ZipStreamWriter::end: no member open");
+  if (deflating_) {
+    deflate_some(nullptr, 0, Z_FINISH);
+    deflateEnd(&zs_);
+    deflating_ = false;
+  }
+  check_zip32(cur_);
+  cur_.crc32 = uint32_t(crc_);
+  uint8_t fields[12];
+  std::memcpy(fields, &cur_.crc32, 4);  // little-endian, as the loaders assume
+  const uint32_t cs = uint32_t(cur_.compressed_size), us = uint32_t(cur_.size);
+  std::memcpy(fields + 4, &cs, 4);
+  std::memcpy(fields + 8, &us, 4);
+  out_.pwrite(cur_.local_header_offset + 14, fields, sizeof fields);
+  entries_.push_back(cur_);
+  open_ = false;
+}
+
+void ZipStreamWriter::finish() {
+  if (open_) end();
+  std::vector<uint8_t> cd;
+  append_central_directory(cd, entries_, out_.tell());
+  out_.write(cd.data(), cd.size());
 }
 
 }  // namespace premamba::io

@@ -6,6 +6,9 @@
 #include <string>
 #include <vector>
 
+#include <zlib.h>
+
+#include "io_internal.hpp"
 #include "premamba/io.hpp"
 
 namespace premamba::io {
@@ -18,10 +21,38 @@ struct ZipEntry {
   uint64_t local_header_offset = 0;
 };
 
-/// Lists the central directory of `src` (throws FormatError naming offsets).
-std::vector<ZipEntry> zip_list(const ByteSource& src);
+/// Lists the central directory of `src` (throws FormatError naming offsets). `expected` names
+/// what the file should have been ("an .npz", "a torch.save checkpoint") in the error for a file
+/// that is not a zip archive at all.
+std::vector<ZipEntry> zip_list(const ByteSource& src, const std::string& expected = "an .npz");
 /// Decompresses one member and checks its CRC; errors name "<file>:<member>".
 std::vector<uint8_t> zip_read(const ByteSource& src, const ZipEntry& e);
+
+/// Writes a zip into `out` member by member as the data comes, with the memory of one deflate
+/// buffer: begin(), data() any number of times, end() (which patches the local header's CRC and
+/// sizes); finish() writes the central directory. Members and the archive stay below 4 GiB
+/// (no zip64 on writing: std::length_error).
+class ZipStreamWriter {
+ public:
+  explicit ZipStreamWriter(AtomicFile& out) : out_(out) {}
+  ~ZipStreamWriter();
+  ZipStreamWriter(const ZipStreamWriter&) = delete;
+  ZipStreamWriter& operator=(const ZipStreamWriter&) = delete;
+  void begin(const std::string& name, bool compress);
+  void data(const void* data, size_t n);
+  void end();
+  void finish();
+
+ private:
+  void deflate_some(const uint8_t* p, size_t n, int flush);
+  AtomicFile& out_;
+  std::vector<ZipEntry> entries_;
+  ZipEntry cur_;
+  bool open_ = false, deflating_ = false;
+  z_stream zs_{};
+  unsigned long crc_ = 0;
+  std::vector<uint8_t> buf_;
+};
 
 /// Builds a zip image in memory.
 class ZipBuilder {

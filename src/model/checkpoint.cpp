@@ -79,7 +79,7 @@ namespace {
 
 pickle::ValuePtr read_root(const std::string& path) {
   auto src = open_file_source(path);
-  const auto entries = io::zip_list(*src);  // "not a zip archive" errors name the file
+  const auto entries = io::zip_list(*src, "a torch.save checkpoint (.pth)");
   const io::ZipEntry* pkl = nullptr;
   for (const auto& e : entries)
     if (e.name == "data.pkl" ||

@@ -6,7 +6,17 @@
 
 namespace premamba {
 
-Image::Image(int w, int h, Rgb fill) : width(w), height(h), rgb(size_t(w) * size_t(h) * 3) {
+namespace {
+int checked_pixels(int w, int h) {
+  if (w < 0 || h < 0 || int64_t(w) * h > kMaxImagePixels)
+    throw std::invalid_argument("a picture of " + std::to_string(w) + "x" + std::to_string(h) +
+                                " pixels (at most " + std::to_string(kMaxImagePixels) + " pixels)");
+  return w;
+}
+}  // namespace
+
+Image::Image(int w, int h, Rgb fill)
+    : width(checked_pixels(w, h)), height(h), rgb(size_t(w) * size_t(h) * 3) {
   for (size_t i = 0; i < rgb.size(); i += 3) {
     rgb[i] = fill.r;
     rgb[i + 1] = fill.g;
@@ -60,20 +70,42 @@ Image render_frame(const EventBuffer& ev, size_t begin, size_t end, const Geomet
   return img;
 }
 
+TileLayout tile_layout(int64_t count, int64_t columns, int64_t tile_width, int64_t tile_height,
+                       int64_t gap) {
+  if (count < 1 || tile_width < 0 || tile_height < 0 || gap < 0)
+    throw std::invalid_argument("tile_layout: bad sizes");
+  TileLayout l;
+  l.count = count;
+  l.columns = std::max<int64_t>(1, std::min(columns, count));
+  l.rows = (count + l.columns - 1) / l.columns;
+  l.tile_width = tile_width;
+  l.tile_height = tile_height;
+  l.gap = gap;
+  return l;
+}
+
+void place_tile(Image& out, const TileLayout& l, int64_t k, const Image& tile) {
+  if (tile.width != l.tile_width || tile.height != l.tile_height || out.width != l.width() ||
+      out.height != l.height() || k < 0 || k >= l.count)
+    throw std::invalid_argument("place_tile: tile or picture does not match the layout");
+  const size_t w = size_t(tile.width), ox = size_t(l.x(k)), oy = size_t(l.y(k));
+  for (size_t y = 0; y < size_t(tile.height); ++y)
+    std::copy_n(&tile.rgb[3 * y * w], 3 * w, &out.rgb[3 * ((oy + y) * size_t(out.width) + ox)]);
+}
+
 Image tile_images(const std::vector<Image>& images, int columns, int gap, Rgb gap_colour) {
   if (images.empty()) throw std::invalid_argument("tile_images: no images");
-  columns = std::max(1, std::min(columns, int(images.size())));
-  const int rows = (int(images.size()) + columns - 1) / columns;
-  const int w = images[0].width, h = images[0].height;
+  const TileLayout l =
+      tile_layout(int64_t(images.size()), columns, images[0].width, images[0].height, gap);
   for (const auto& im : images)
-    if (im.width != w || im.height != h) throw std::invalid_argument("tile_images: sizes differ");
-  Image out(columns * w + (columns - 1) * gap, rows * h + (rows - 1) * gap, gap_colour);
-  for (size_t k = 0; k < images.size(); ++k) {
-    const int ox = int(k % size_t(columns)) * (w + gap), oy = int(k / size_t(columns)) * (h + gap);
-    for (int y = 0; y < h; ++y)
-      std::copy_n(&images[k].rgb[3 * size_t(y) * size_t(w)], 3 * size_t(w),
-                  &out.rgb[3 * ((size_t(oy) + size_t(y)) * size_t(out.width) + size_t(ox))]);
-  }
+    if (im.width != l.tile_width || im.height != l.tile_height)
+      throw std::invalid_argument("tile_images: sizes differ");
+  if (l.width() * l.height() > kMaxImagePixels)
+    throw std::invalid_argument("tile_images: a picture of " + std::to_string(l.width()) + "x" +
+                                std::to_string(l.height()) + " pixels (at most " +
+                                std::to_string(kMaxImagePixels) + ")");
+  Image out(int(l.width()), int(l.height()), gap_colour);
+  for (size_t k = 0; k < images.size(); ++k) place_tile(out, l, int64_t(k), images[k]);
   return out;
 }
 

@@ -1,12 +1,14 @@
 // End-to-end: the premamba program as a user runs it (exit codes, output, files left behind).
 #include <sys/wait.h>
 
+#include <algorithm>
 #include <array>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 
 #include "premamba/io.hpp"
+#include "premamba/toy_scene.hpp"
 #include "premamba/viz.hpp"
 #include "test_support.hpp"
 
@@ -220,4 +222,96 @@ TEST(Cli, ConvertSaysWhenTheOutputCannotKeepTheLabels) {
     ASSERT_EQ(r.code, 0) << r.out;
     EXPECT_EQ(r.out.find("warning"), std::string::npos) << args << ": " << r.out;
   }
+}
+
+// Issue 14, item 4b: times that RAW cannot reach without gigabytes of padding are refused with
+// the way out, and `convert --rebase` takes it: times shifted so that the first event is at 0.
+TEST(Cli, ConvertRebaseShiftsEpochTimesIntoRaw) {
+  TempDir dir;
+  EventBuffer ev;
+  ev.geometry = {64, 48};
+  const int64_t epoch = 1605537493718345;  // DVXplorer times are epoch microseconds
+  for (int k = 0; k < 100; ++k)
+    ev.push_back(uint16_t(k % 64), uint16_t(k % 48), epoch + 37 * k, k & 1);
+  write_events(dir.file("epoch.npz"), ev);
+  const CmdResult refused = run("convert " + dir.file("epoch.npz") + " " + dir.file("o.raw"));
+  EXPECT_NE(refused.code, 0);
+  EXPECT_NE(refused.out.find("--rebase"), std::string::npos) << refused.out;
+  EXPECT_FALSE(std::filesystem::exists(dir.file("o.raw")));
+  const CmdResult r = run("convert --rebase " + dir.file("epoch.npz") + " " + dir.file("o.raw"));
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("shifted by -" + std::to_string(epoch) + " us"), std::string::npos) << r.out;
+  const EventBuffer back = read_events(dir.file("o.raw"));
+  ASSERT_EQ(back.size(), ev.size());
+  for (size_t i = 0; i < ev.size(); ++i) EXPECT_EQ(back.t[i], ev.t[i] - epoch) << i;
+  EXPECT_EQ(back.x, ev.x);
+}
+
+// Issue 14, item 6: `render --grid 64 --scale 16` of a 346x260 file needed over 6 GB. The
+// picture is bounded before anything is read, naming the options; what fits renders tile by
+// tile into the one output image.
+TEST(Cli, RenderRefusesPicturesBeyondItsBound) {
+  TempDir dir;
+  const CmdResult big = run("render --grid 64 --scale 16 " + kSample + " " + dir.file("big.png"));
+  EXPECT_NE(big.code, 0);
+  EXPECT_NE(big.out.find("--scale"), std::string::npos) << big.out;
+  EXPECT_NE(big.out.find("pixels"), std::string::npos) << big.out;
+  EXPECT_FALSE(std::filesystem::exists(dir.file("big.png")));
+  const CmdResult ok = run("render --grid 6 --columns 3 --scale 2 --duration 10ms " + kSample +
+                           " " + dir.file("ok.png"));
+  ASSERT_EQ(ok.code, 0) << ok.out;
+  const Image img = read_png(dir.file("ok.png"));
+  const Geometry g = open_reader(kSample)->info().geometry;
+  EXPECT_EQ(img.width, 3 * 2 * g.width + 2 * 4);
+  EXPECT_EQ(img.height, 2 * 2 * g.height + 4);
+}
+
+// Issue 14, item 25: the "no partial output" tests failed before any writer opened. Here each
+// command fails in the middle of its stream, after its writer has written: convert and filter
+// on a text file whose line 1,100,001 is garbage (the first chunk of 2^20 events is written
+// first), derain on events whose last window comes 2^32 us later, which its .dat output
+// refuses after the earlier windows were written. Each exits non-zero, names the problem, and
+// leaves nothing but the input.
+TEST(Cli, AFailureInTheMiddleOfTheStreamLeavesNoOutput) {
+  TempDir dir;
+  {
+    std::string text;
+    text.reserve(20u << 20);
+    for (int i = 0; i < 1'100'000; ++i)
+      text += std::to_string(i) + " " + std::to_string(i % 300) + " " + std::to_string(i % 200) +
+              " " + std::to_string(i & 1) + "\n";
+    text += "12 garbage here 1\n";
+    put_text(dir.file("bad.txt"), text);
+  }
+  const auto only_inputs_left = [&](const std::vector<std::string>& inputs) {
+    for (auto& e : std::filesystem::directory_iterator(dir.path())) {
+      const std::string name = e.path().filename().string();
+      EXPECT_NE(std::find(inputs.begin(), inputs.end(), name), inputs.end())
+          << "left behind: " << name;
+    }
+  };
+  for (const std::string cmd : {"convert", "filter --method baf"}) {
+    for (const char* out : {"o.npz", "o.raw", "o.h5"}) {
+      // --geometry: no first pass over the input (which would fail before a writer opens).
+      const CmdResult r =
+          run(cmd + " --geometry 300x200 " + dir.file("bad.txt") + " " + dir.file(out));
+      EXPECT_NE(r.code, 0) << cmd << " -> " << out;
+      EXPECT_NE(r.out.find("line 1100001"), std::string::npos) << r.out;
+      only_inputs_left({"bad.txt"});
+    }
+  }
+  ToySceneOptions toy;
+  toy.geometry = {96, 72};
+  toy.duration_us = 450000;
+  toy.seed = 9;
+  toy.rain_drops_per_s = 400;
+  EventBuffer ev = toy_rain_scene(toy);
+  ev.push_back(5, 5, ev.t.back() + (int64_t(1) << 32), 1);
+  if (ev.has_labels()) ev.label.push_back(kLabelBackground);
+  write_events(dir.file("gap.npz"), ev);
+  const CmdResult r = run("derain -q --emit all " + dir.file("gap.npz") + " " + dir.file("o.dat") +
+                          " --probabilities " + dir.file("p.npz"));
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.out.find("o.dat"), std::string::npos) << r.out;
+  only_inputs_left({"bad.txt", "gap.npz"});
 }

@@ -1,6 +1,8 @@
 // Voxelization and serialization against the official model's golden files: grid coordinates,
 // hash order, serialization codes and orders, bt, exactly (for every case found).
 #include <array>
+#include <fstream>
+#include <nlohmann/json.hpp>
 #include <set>
 
 #include "golden_support.hpp"
@@ -55,32 +57,61 @@ TEST(CloudGolden, GridCoordinatesHashOrderAndSerialization) {
   }
 }
 
+// The batch case runs the official test protocol per sample (the official tester is B = 1):
+// its events, pre-sampled block and fragments are checked sample by sample (issue 14, item 22:
+// this test skipped it).
 TEST(CloudGolden, TestModeFragmentsHaveTheOfficialSizes) {
   for (const auto& c : golden_cases()) {
     SCOPED_TRACE(c);
     const auto in = golden_arrays(c, "input");
-    if (in.count("sample")) continue;  // the batch case runs the test protocol per sample
     const auto t = golden_arrays(c, "test");
+    const nlohmann::json meta =
+        nlohmann::json::parse(std::ifstream(golden_dir() + "/" + c + "_meta.json"));
     const torch::Tensor coord = official_coord(in);
-    // Step 1 keeps one event per 0.05 cell (the official random pick is given), step 2 splits the
-    // kept points into count.max() fragments of one point per 0.1 cell each.
-    const torch::Tensor pre = t.at("presample_event_id").to(torch::kInt64);
-    const VoxelCells presample = voxel_cells(coord, 0.05);
-    EXPECT_EQ(presample.start.size(0), pre.size(0));
-    // Every event maps to the cell of its pre-sampled representative.
-    const torch::Tensor inv = t.at("inverse").to(torch::kInt64);
-    EXPECT_TRUE(torch::equal(presample.inverse,
-                             presample.inverse.index_select(0, pre.index_select(0, inv))));
-    const VoxelCells cells = voxel_cells(coord.index_select(0, pre), 0.1);
-    const auto frags = grid_sample_test(cells);
-    ASSERT_EQ(int64_t(frags.size()), t.at("n_fragments").item<int64_t>());
-    for (size_t i = 0; i < frags.size(); ++i) {
-      const torch::Tensor want = t.at("frag" + std::to_string(i) + "_index").to(torch::kInt64);
-      EXPECT_EQ(frags[i].size(0), want.size(0));
-      // Same cells, in the same (hash) order: grid coordinates agree row by row.
-      EXPECT_TRUE(torch::equal(cells.grid_coord.index_select(0, frags[i]),
-                               t.at("frag" + std::to_string(i) + "_grid_coord").to(torch::kInt64)));
+    const torch::Tensor pre_all = t.at("presample_event_id").to(torch::kInt64);
+    const torch::Tensor inv_all = t.at("inverse").to(torch::kInt64);
+    const int64_t nf = t.at("n_fragments").item<int64_t>();
+    // Per sample: [event rows), [pre-sampled rows) and its fragments (one sample for B = 1).
+    std::vector<int64_t> event_end = {coord.size(0)}, block_end = {pre_all.size(0)},
+                         frag_sample(size_t(nf), 0);
+    if (in.count("sample_offset")) {
+      const torch::Tensor so = in.at("sample_offset").to(torch::kInt64).contiguous();
+      event_end.assign(so.data_ptr<int64_t>(), so.data_ptr<int64_t>() + so.size(0));
+      block_end = meta["test"]["presample_offset"].get<std::vector<int64_t>>();
+      frag_sample = meta["test"]["fragment_sample"].get<std::vector<int64_t>>();
     }
+    ASSERT_EQ(event_end.size(), block_end.size());
+    int64_t checked = 0;
+    for (size_t smp = 0; smp < event_end.size(); ++smp) {
+      SCOPED_TRACE("sample " + std::to_string(smp));
+      const int64_t e0 = smp ? event_end[smp - 1] : 0, e1 = event_end[smp];
+      const int64_t b0 = smp ? block_end[smp - 1] : 0, b1 = block_end[smp];
+      const torch::Tensor xyz = coord.slice(0, e0, e1);
+      // Step 1 keeps one event per 0.05 cell (the official random pick is given), step 2 splits
+      // the kept points into count.max() fragments of one point per 0.1 cell each.
+      const torch::Tensor pre = pre_all.slice(0, b0, b1) - e0;
+      const VoxelCells presample = voxel_cells(xyz, 0.05);
+      EXPECT_EQ(presample.start.size(0), pre.size(0));
+      // Every event maps to the cell of its pre-sampled representative.
+      const torch::Tensor inv = inv_all.slice(0, e0, e1) - b0;
+      EXPECT_TRUE(torch::equal(presample.inverse,
+                               presample.inverse.index_select(0, pre.index_select(0, inv))));
+      const VoxelCells cells = voxel_cells(xyz.index_select(0, pre), 0.1);
+      const auto frags = grid_sample_test(cells);
+      std::vector<int64_t> mine;
+      for (int64_t f = 0; f < nf; ++f)
+        if (frag_sample[size_t(f)] == int64_t(smp)) mine.push_back(f);
+      ASSERT_EQ(frags.size(), mine.size());
+      for (size_t i = 0; i < frags.size(); ++i) {
+        const std::string f = "frag" + std::to_string(mine[i]);
+        EXPECT_EQ(frags[i].size(0), t.at(f + "_index").size(0));
+        // Same cells, in the same (hash) order: grid coordinates agree row by row.
+        EXPECT_TRUE(torch::equal(cells.grid_coord.index_select(0, frags[i]),
+                                 t.at(f + "_grid_coord").to(torch::kInt64)));
+        ++checked;
+      }
+    }
+    EXPECT_EQ(checked, nf);
   }
 }
 

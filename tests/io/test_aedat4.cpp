@@ -142,6 +142,35 @@ TEST(Aedat4Real, DecodesDvxplorerRecording) {
   EXPECT_EQ(sx, 18342405u);
   EXPECT_EQ(sy, 15105898u);
   EXPECT_FALSE(ev.has_labels());
+  // Every event, in order (issue 14, item 24: aggregates alone miss a swapped or shifted event):
+  // FNV-1a 64 over the packed records (t <i8, x <i2, y <i2, p u1) of the EVTS packets, and a few
+  // events by index, from a second hand-written decoder (Python standard library + the `lz4`
+  // tool, flatbuffer vtables read by hand; the script is described in docs/hostile_input.md).
+  uint64_t fnv = 0xcbf29ce484222325ull;
+  for (size_t i = 0; i < ev.size(); ++i) {
+    uint8_t rec[13];
+    const int16_t x = int16_t(ev.x[i]), y = int16_t(ev.y[i]);
+    std::memcpy(rec, &ev.t[i], 8);
+    std::memcpy(rec + 8, &x, 2);
+    std::memcpy(rec + 10, &y, 2);
+    rec[12] = ev.p[i];
+    for (uint8_t c : rec) fnv = (fnv ^ c) * 0x100000001b3ull;
+  }
+  EXPECT_EQ(fnv, 0x6aa4096c070f0559ull);
+  const struct {
+    size_t i;
+    int64_t t;
+    uint16_t x, y;
+    uint8_t p;
+  } spots[] = {{1, 1605537493718348, 149, 206, 0},
+               {1000, 1605537493728966, 208, 221, 0},
+               {50000, 1605537493968065, 222, 62, 1}};
+  for (const auto& s : spots) {
+    EXPECT_EQ(ev.t[s.i], s.t) << s.i;
+    EXPECT_EQ(ev.x[s.i], s.x) << s.i;
+    EXPECT_EQ(ev.y[s.i], s.y) << s.i;
+    EXPECT_EQ(ev.p[s.i], s.p) << s.i;
+  }
 }
 
 TEST(Aedat4Real, StreamInfoAndMetadata) {

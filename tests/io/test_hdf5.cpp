@@ -433,11 +433,17 @@ size_t xor_filter(unsigned, size_t, const unsigned[], size_t nbytes, size_t*, vo
 }  // namespace
 
 // Real DSEC files: every dataset chunked and Blosc-compressed (zstd, bit shuffle, level 1, as the
-// DSEC maintainers describe it), read through premamba's built-in Blosc filter. The file is
-// written by the HDF5 C API with the same filter's compression side.
+// DSEC maintainers describe it). Written by the HDF5 C API through the filter in use (Debian's
+// plugin where it is installed, as setup.sh does), then read through it and through premamba's
+// built-in fallback.
 TEST(Hdf5, ReadsBloscCompressedDsecFile) {
   TempDir dir;
-  ASSERT_TRUE(io::register_blosc_filter());
+  const io::BloscProvider provider = io::register_blosc_filter();
+  ASSERT_NE(provider, io::BloscProvider::None);
+  if (std::filesystem::exists("/usr/lib/x86_64-linux-gnu/hdf5/serial/plugins/libH5Zblosc.so") &&
+      !std::getenv("HDF5_PLUGIN_PATH") && !std::getenv("HDF5_PLUGIN_PRELOAD"))
+    EXPECT_EQ(provider, io::BloscProvider::Plugin)
+        << "Debian's Blosc plugin is installed but unused";
   const EventBuffer ev = random_events(50000, 640, 480, 21);
   const int64_t t_offset = ev.t[0];
   auto blosc = [](hid_t dcpl) {
@@ -469,6 +475,46 @@ TEST(Hdf5, ReadsBloscCompressedDsecFile) {
   }
   const EventBuffer back = read_events(dir.file("dsec.h5"), {Format::Auto, {640, 480}});
   expect_same_events(back, ev);
+  // The built-in filter decodes what the plugin wrote (and itself, when it wrote the file).
+  ASSERT_EQ(io::use_builtin_blosc_filter(), io::BloscProvider::BuiltIn);
+  expect_same_events(read_events(dir.file("dsec.h5"), {Format::Auto, {640, 480}}), ev);
+}
+
+// OpenEB's HDF5 event files (one compound table CD/events, ECF-compressed) are named as such,
+// not reported as a DSEC file missing its events group.
+TEST(Hdf5, MetavisionHdf5FilesAreRecognisedAndRefusedByName) {
+  TempDir dir;
+  quiet_hdf5();
+  for (const bool ecf : {true, false}) {
+    const std::string path = dir.file(ecf ? "ecf.hdf5" : "plain.hdf5");
+    build_file(path, [&](hid_t f) {
+      struct Cd {
+        uint16_t x, y;
+        int16_t p;
+        int64_t t;
+      };
+      Id type(H5Tcreate(H5T_COMPOUND, sizeof(Cd)), H5Tclose);
+      H5Tinsert(type, "x", HOFFSET(Cd, x), H5T_NATIVE_UINT16);
+      H5Tinsert(type, "y", HOFFSET(Cd, y), H5T_NATIVE_UINT16);
+      H5Tinsert(type, "p", HOFFSET(Cd, p), H5T_NATIVE_INT16);
+      H5Tinsert(type, "t", HOFFSET(Cd, t), H5T_NATIVE_INT64);
+      Id group(H5Gcreate2(f, "CD", H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT), H5Gclose);
+      const hsize_t n = 4, chunk = 4;
+      Id space(H5Screate_simple(1, &n, nullptr), H5Sclose);
+      Id dcpl(H5Pcreate(H5P_DATASET_CREATE), H5Pclose);
+      H5Pset_chunk(dcpl, 1, &chunk);
+      // ECF (36559) is not available here: as an optional filter it is recorded, not applied.
+      if (ecf) ASSERT_GE(H5Pset_filter(dcpl, 36559, H5Z_FLAG_OPTIONAL, 0, nullptr), 0);
+      Id ds(H5Dcreate2(group, "events", type, space, H5P_DEFAULT, dcpl, H5P_DEFAULT), H5Dclose);
+      const Cd rows[4] = {{1, 2, 1, 10}, {3, 4, 0, 20}, {5, 6, 1, 30}, {7, 8, 0, 40}};
+      ASSERT_GE(H5Dwrite(ds, type, H5S_ALL, H5S_ALL, H5P_DEFAULT, rows), 0);
+    });
+    const std::string err = read_error(path);
+    EXPECT_TRUE(has(err, "dataset CD/events")) << err;
+    EXPECT_TRUE(has(err, "Metavision (OpenEB) HDF5")) << err;
+    EXPECT_EQ(has(err, "ECF codec (HDF5 filter 36559)"), ecf) << err;
+    EXPECT_TRUE(has(err, "DSEC layout")) << err;
+  }
 }
 
 TEST(Hdf5, UnavailableFilterNamesTheFilterAndPluginPath) {
@@ -498,6 +544,37 @@ TEST(Hdf5, UnavailableFilterNamesTheFilterAndPluginPath) {
   EXPECT_TRUE(has(err, "dataset events/x")) << err;
   EXPECT_TRUE(has(err, "filter 305")) << err;
   EXPECT_TRUE(has(err, "HDF5_PLUGIN_PATH")) << err;
+}
+
+// Found by the HDF5 fuzz target: a 26 KB file whose t_offset claimed a 4 GB integer type made
+// libhdf5 allocate 4.3 GB before refusing it. Integer types are 1..8 bytes and chunks at most
+// 256 MiB, checked before anything is read.
+TEST(Hdf5, HugeTypesAndChunksAreRefusedBeforeLibhdf5AllocatesThem) {
+  TempDir dir;
+  quiet_hdf5();
+  const std::vector<int64_t> v(10, 1);
+  build_file(dir.file("wide.h5"), [&](hid_t f) {
+    for (const char* n : {"events/x", "events/y", "events/t", "events/p"})
+      put_dataset(f, n, H5T_STD_U16LE, v);
+    Id wide(H5Tcopy(H5T_STD_I64LE), H5Tclose);
+    ASSERT_GE(H5Tset_size(wide, 16), 0);  // a 128-bit integer
+    Id space(H5Screate(H5S_SCALAR), H5Sclose);
+    Id ds(H5Dcreate2(f, "t_offset", wide, space, H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT), H5Dclose);
+  });
+  std::string err = read_error(dir.file("wide.h5"));
+  EXPECT_TRUE(has(err, "dataset t_offset")) << err;
+  EXPECT_TRUE(has(err, "16-byte integer type")) << err;
+  build_file(dir.file("chunk.h5"), [&](hid_t f) {
+    for (const char* n : {"events/x", "events/y", "events/t"}) put_dataset(f, n, H5T_STD_U16LE, {});
+    const hsize_t zero = 0, unlimited = H5S_UNLIMITED, chunk = hsize_t(1) << 29;  // 512 MiB
+    Id space(H5Screate_simple(1, &zero, &unlimited), H5Sclose);
+    Id dcpl(H5Pcreate(H5P_DATASET_CREATE), H5Pclose);
+    H5Pset_chunk(dcpl, 1, &chunk);
+    Id ds(H5Dcreate2(f, "events/p", H5T_STD_U8LE, space, H5P_DEFAULT, dcpl, H5P_DEFAULT), H5Dclose);
+  });
+  err = read_error(dir.file("chunk.h5"));
+  EXPECT_TRUE(has(err, "dataset events/p")) << err;
+  EXPECT_TRUE(has(err, "chunks of 536870912 elements")) << err;
 }
 
 TEST(Hdf5, FailedWriteLeavesNoFileOrTemporary) {

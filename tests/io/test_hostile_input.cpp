@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <filesystem>
+#include <limits>
 #include <string>
 
 #include "premamba/error.hpp"
@@ -41,6 +42,20 @@ TEST(HostileHeader, HugeOrNonNumericSizesNameTheField) {
   const std::string dat = dir.file("x.dat");
   put_text(dat, "% Version 2\n% Width 12x\n% Height 10\n");
   expect_error_has(dat, "% Width");
+}
+
+// Item 21: a NUL byte quoted from the input cut the message there (what() is a C string);
+// control bytes are written as \xNN and the message goes on to its end.
+TEST(HostileHeader, ControlBytesInQuotedInputDoNotCutTheMessage) {
+  TempDir dir;
+  const std::string dat = dir.file("nul.dat");
+  put_text(dat, std::string("% Version 2\n% Width 1\0\x1b"
+                            "2\n% Height 10\n",
+                            37));
+  const std::string err = read_error(dat);
+  EXPECT_NE(err.find("'1\\x00\\x1b2'"), std::string::npos) << err;
+  EXPECT_NE(err.find("the format's address range"), std::string::npos) << err;
+  EXPECT_EQ(err.find('\0'), std::string::npos);
 }
 
 // Item 3: a 65535x65535 header made render and the filters allocate gigabytes; the EVT
@@ -127,6 +142,44 @@ TEST(HostileWrite, DatRefusesTimesItWouldCutAndKeepsTheOnesItCanStore) {
     wraps.push_back(uint16_t(t % 64), 3, t, 1);
   write_events(dir.file("c.dat"), wraps);
   expect_same_events(read_events(dir.file("c.dat")), wraps);
+}
+
+// Item 4b: `convert --to evt2` of times near INT64_MAX wrote 4.3 GB (EVT 3 would have written
+// terabytes): the padding that counts time up from 0 is bounded. Times that real recordings have
+// (camera clocks, a few days) still round-trip, and the error points at --rebase.
+TEST(HostileWrite, RawWritersBoundTheirTimePadding) {
+  TempDir dir;
+  for (const char* ext : {"evt2.raw", "evt3.raw"}) {
+    const std::string path = dir.file(std::string("huge.") + ext);
+    const Format f = std::string(ext) == "evt2.raw" ? Format::Evt2 : Format::Evt3;
+    WriteOptions wo;
+    wo.format = f;
+    for (const int64_t t :
+         {std::numeric_limits<int64_t>::max() / 2, std::numeric_limits<int64_t>::max()}) {
+      EventBuffer ev;
+      ev.geometry = {64, 48};
+      ev.push_back(1, 2, 5, 1);
+      ev.push_back(3, 4, t, 0);
+      try {
+        write_events(path, ev, wo);
+        ADD_FAILURE() << ext << ": wrote t = " << t;
+      } catch (const std::invalid_argument& e) {
+        const std::string what = e.what();
+        EXPECT_NE(what.find("event 1 at t = " + std::to_string(t)), std::string::npos) << what;
+        EXPECT_NE(what.find("--rebase"), std::string::npos) << what;
+      }
+      EXPECT_TRUE(std::filesystem::is_empty(dir.path())) << "partial output left";
+    }
+    // Twelve days of camera clock with a one-day gap: within the bound, exact.
+    EventBuffer ok;
+    ok.geometry = {64, 48};
+    for (int64_t k = 0; k < 12; ++k) ok.push_back(uint16_t(k), 5, k * 86'400'000'000 + 17, k & 1);
+    const std::string good = dir.file(std::string("days.") + ext);
+    write_events(good, ok, wo);
+    expect_same_events(read_events(good), ok);
+    EXPECT_LT(std::filesystem::file_size(good), 4u << 20) << "padding of a 12-day file";
+    std::filesystem::remove(good);
+  }
 }
 
 // Item 10: a CSV header "x,y,t,p" was skipped and the columns still read as t x y p.

@@ -1,5 +1,9 @@
 // .npy, .npz (EventRain windows) and text events: round trips, dtypes numpy writes, malformed
 // input.
+#include <malloc.h>
+#include <sys/resource.h>
+#include <sys/wait.h>
+#include <unistd.h>
 #include <zlib.h>
 
 #include <cstring>
@@ -19,6 +23,15 @@ namespace {
 template <typename T>
 std::vector<uint8_t> column(std::vector<T> v) {
   return io::make_npy_column(v);
+}
+/// A "Name:   123 kB" line of /proc/self/status, in kB (-1 if missing).
+long proc_status_kb(const std::string& name) {
+  std::ifstream f("/proc/self/status");
+  std::string line;
+  while (std::getline(f, line))
+    if (line.compare(0, name.size() + 1, name + ":") == 0)
+      return std::stol(line.substr(name.size() + 1));
+  return -1;
 }
 }  // namespace
 
@@ -230,4 +243,90 @@ TEST(Npz, DeflateBombsAreRefusedFromTheHeadersOrAsTheyInflate) {
   put_bytes(dir.file("short.npz"), short_zip);
   const std::string err2 = read_error(dir.file("short.npz"));
   EXPECT_NE(err2.find("got 1048576"), std::string::npos) << err2;
+}
+
+// Issue 14, item 8: the npy / npz writers held the whole output in memory (20.5 M events: about
+// 1 GB). They stream through a spool now: written chunk by chunk, the result equals the events
+// appended in memory (optional columns appearing or missing in later chunks padded with
+// unknown / 0 as EventBuffer::append does), and nothing is left next to the output.
+TEST(NpyNpz, StreamingWritersEqualTheWholeBufferAndLeaveNothingBehind) {
+  TempDir dir;
+  const EventBuffer a = random_events(3000, 640, 480, 31);
+  EventBuffer b = random_events(2500, 640, 480, 32);
+  b.label.assign(b.size(), kLabelRain);
+  for (size_t i = 0; i < b.size(); i += 3) b.label[i] = kLabelBackground;
+  EventBuffer c = random_events(1200, 640, 480, 33);
+  c.prob.assign(c.size(), 0.25f);
+  EventBuffer whole;
+  for (const EventBuffer* e : std::initializer_list<const EventBuffer*>{&a, &b, &c})
+    whole.append(*e);
+  for (const char* name : {"s.npz", "c.npz", "r.npy"}) {
+    WriteOptions o;
+    o.compress = std::string(name) != "s.npz";
+    {
+      auto w = open_writer(dir.file(name), {640, 480}, o);
+      for (const EventBuffer* e : std::initializer_list<const EventBuffer*>{&a, &b, &c})
+        w->write(*e);
+      w->close();
+    }
+    const EventBuffer back = read_events(dir.file(name));
+    expect_same_events(back, whole);
+    EXPECT_EQ(back.label, whole.label) << name;
+    EXPECT_EQ(back.prob, whole.prob) << name;
+  }
+  {  // a writer dropped before close() leaves no file, no temporary, no spool
+    auto w = open_writer(dir.file("dropped.npz"), {640, 480});
+    w->write(a);
+  }
+  size_t files = 0;
+  for (auto& e : std::filesystem::directory_iterator(dir.path())) (void)e, ++files;
+  EXPECT_EQ(files, 3u);
+}
+
+// Memory: a child process writes 8 M events in chunks of 256 K to each format; the growth of
+// its peak RSS over what it inherited stays far below what the whole stream takes in memory
+// (8 M x 14 bytes = 112 MB of columns, and the old writers built the whole file image on top).
+TEST(NpyNpz, StreamingWritersKeepMemoryAtAChunk) {
+  TempDir dir;
+  for (const char* name : {"big.npz", "big.npy"}) {
+    int fds[2];
+    ASSERT_EQ(::pipe(fds), 0);
+    const pid_t pid = ::fork();
+    ASSERT_GE(pid, 0);
+    if (pid == 0) {
+      try {
+        // The peak RSS (VmHWM) is reset to the current RSS (clear_refs 5), so that what the
+        // parent used before does not hide the writer's own peak.
+        ::malloc_trim(0);  // free heap kept from before the fork would hide new allocations
+        std::ofstream("/proc/self/clear_refs") << "5";
+        const long start_kb = proc_status_kb("VmRSS");
+        WriteOptions o;
+        o.compress = false;
+        auto w = open_writer(dir.file(name), {640, 480}, o);
+        EventBuffer chunk = random_events(size_t(1) << 18, 640, 480, 5);
+        for (int k = 0; k < 32; ++k) {
+          for (auto& t : chunk.t) t += 1'000'000;
+          w->write(chunk);
+        }
+        w->close();
+        const long grown_kb = proc_status_kb("VmHWM") - start_kb;
+        if (::write(fds[1], &grown_kb, sizeof grown_kb) != sizeof grown_kb) std::_Exit(4);
+        std::_Exit(0);
+      } catch (...) {
+        std::_Exit(3);
+      }
+    }
+    ::close(fds[1]);
+    int status = 0;
+    ASSERT_EQ(::waitpid(pid, &status, 0), pid);
+    ASSERT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << name;
+    long grown_kb = -1;
+    ASSERT_EQ(::read(fds[0], &grown_kb, sizeof grown_kb), ssize_t(sizeof grown_kb));
+    ::close(fds[0]);
+    RecordProperty(std::string("peak_rss_growth_mb_") + name, int(grown_kb / 1024));
+    EXPECT_LT(grown_kb / 1024, 80) << name << ": growth of the writer's peak RSS (MB)";
+    // (Read back elsewhere: reading 8 M events here would leave heap the next child reuses.)
+    EXPECT_GT(std::filesystem::file_size(dir.file(name)), (size_t(8) << 20) * 13) << name;
+    std::filesystem::remove(dir.file(name));
+  }
 }

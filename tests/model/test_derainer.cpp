@@ -160,29 +160,44 @@ TEST(Derainer, AGapSkippedByTheWindowerGivesTheSameLabels) {
   }
 }
 
+// The command's defaults (sliding, stride 2), and chunked groups of 3 windows over the 7 of the
+// recording: two whole groups and a partial last one (issue 14, item 23).
 TEST(Derainer, TheCommandWritesTheLibrarysProbabilities) {
   TempDir dir;
   const std::string in = dir.file("rec.npz"), probs = dir.file("probs.npz");
   write_events(in, recording());
   const std::string weights = shared_dir() + "/weights/premamba_synthetic_official.pth";
-  // The same thread count as this process: sums are exact per thread count only.
-  const CmdResult r = run_cli("--threads " + std::to_string(at::get_num_threads()) + " derain " +
-                              in + " " + dir.file("out.npz") + " -q --seed 3 --model " + weights +
-                              " --probabilities " + probs);
-  ASSERT_EQ(r.code, 0) << r.out;
-  DerainerOptions o;  // the command's defaults: sliding, stride 2
-  o.seed = 3;
-  Derainer d(weights, o);
-  const DerainedEvents lib = run(d, 1 << 18);
-  const EventBuffer cli = read_events(probs);
-  expect_same_events(cli, lib.events);
-  ASSERT_EQ(cli.prob.size(), lib.size());
-  for (size_t i = 0; i < cli.size(); ++i) {
-    ASSERT_FLOAT_EQ(cli.prob[i], lib.rain_probability[i]) << i;
-    ASSERT_EQ(cli.label[i], lib.rain[i] ? 1 : 0) << i;
+  for (const bool chunked : {false, true}) {
+    SCOPED_TRACE(chunked ? "chunked, 3 windows" : "defaults");
+    // The same thread count as this process: sums are exact per thread count only.
+    const CmdResult r =
+        run_cli("--threads " + std::to_string(at::get_num_threads()) + " derain " + in + " " +
+                dir.file("out.npz") + " -q --seed 3 --model " + weights + " --probabilities " +
+                probs + (chunked ? " --mode chunked --windows 3" : ""));
+    ASSERT_EQ(r.code, 0) << r.out;
+    DerainerOptions o;
+    o.seed = 3;
+    if (chunked) o.mode = ContextMode::Chunked, o.windows = 3;
+    Derainer d(weights, o);
+    const DerainedEvents lib = run(d, 1 << 18);
+    const EventBuffer cli = read_events(probs);
+    expect_same_events(cli, lib.events);
+    ASSERT_EQ(cli.prob.size(), lib.size());
+    ASSERT_EQ(lib.size(), recording().size());
+    for (size_t i = 0; i < cli.size(); ++i) {
+      ASSERT_FLOAT_EQ(cli.prob[i], lib.rain_probability[i]) << i;
+      ASSERT_EQ(cli.label[i], lib.rain[i] ? 1 : 0) << i;
+    }
+    // The last, partial group is classified too: its events have probabilities of their own.
+    size_t last_window = 0, last_rain = 0;
+    const int64_t t_last_group = recording().t.front() + 600000;
+    for (size_t i = 0; i < lib.size(); ++i)
+      if (lib.events.t[i] >= t_last_group) ++last_window, last_rain += lib.rain[i];
+    EXPECT_GT(last_window, 0u);
+    EXPECT_GT(last_rain, 0u) << "nothing removed in the last, partial group";
+    const EventBuffer out = read_events(dir.file("out.npz"));
+    EXPECT_EQ(out.size(), lib.background().size());
   }
-  const EventBuffer out = read_events(dir.file("out.npz"));
-  EXPECT_EQ(out.size(), lib.background().size());
 }
 
 TEST(Derainer, BadOptionsAndModelsAreClearErrors) {

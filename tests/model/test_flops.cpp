@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include "golden_support.hpp"
+#include "premamba/cloud.hpp"
 #include "premamba/engine.hpp"
 #include "premamba/flops.hpp"
 #include "premamba/ops/selective_scan.hpp"
@@ -67,7 +68,7 @@ TEST(Flops, SelectiveScanCountsEveryStateAndStep) {
 }
 
 namespace {
-/// Multiply-adds of one Block on n points of C channels (B = 1) from the architecture alone:
+/// Multiply-adds of one Block on n points of C channels from the architecture alone:
 /// cpe (sparse conv over `pairs`, Linear), MS3M (PRE_Mamba.py / mssm.py shapes), MLP. The
 /// single-sequence work runs on S rows: the reference's padded sequences (S = 5 x the largest
 /// window for every single op, and the x half of in_proj recomputed on them), or the fast
@@ -92,13 +93,16 @@ double block_macs(double n, double C, double pairs, const SingleRows& r) {
   const double mlp = 2 * n * C * 4 * C;
   return cpe + mssm + mlp;
 }
-/// Single-sequence rows of a stage with windows `tn` under either engine.
-SingleRows single_rows(const torch::Tensor& tn, bool padded) {
-  const torch::Tensor counts = torch::bincount(tn.flatten().to(torch::kInt64), {}, 5);
+/// Single-sequence rows of a stage with windows `tn` of samples `batch` under either engine: one
+/// sequence per (sample, window), the reference padding all B x 5 to the longest.
+SingleRows single_rows(const torch::Tensor& tn, const torch::Tensor& batch, bool padded) {
+  const int64_t B = batch.max().item<int64_t>() + 1;
+  const torch::Tensor key = batch.flatten().to(torch::kInt64) * 5 + tn.flatten().to(torch::kInt64);
+  const torch::Tensor counts = torch::bincount(key, {}, 5 * B);
   const int64_t BT_L = counts.max().item<int64_t>();
-  if (padded) return {5.0 * double(BT_L), 5.0 * double(BT_L), true};
+  if (padded) return {5.0 * double(B * BT_L), 5.0 * double(B * BT_L), true};
   double up = 0, n = 0;
-  for (int64_t w = 0; w < 5; ++w) {  // tiles of 128 ranks, each with a 2-row halo on both sides
+  for (int64_t w = 0; w < 5 * B; ++w) {  // tiles of 128 ranks, each with a 2-row halo per side
     const int64_t cnt = counts[w].item<int64_t>();
     n += double(cnt);
     for (int64_t r0 = 0; r0 < cnt; r0 += 128)
@@ -113,9 +117,17 @@ TEST(Flops, WholeNetworkMatchesTheArchitectureCount) {
   PreMamba model = official_model();
   const InferenceEngine saved = inference_engine();
   for (const auto& c : golden_cases()) {
-    const auto in = golden_arrays(c, "single_in");
-    if (in.at("offset").numel() != 1) continue;  // the closed form below is for B = 1
+    const auto in = golden_arrays(c, "single_in");  // the batch case too (issue 14, item 22)
+    const torch::Tensor offset = in.at("offset").to(torch::kInt64);
+    const torch::Tensor batch0 = batch_from_offset(offset);
+    const int64_t B = offset.numel();
+    // STDF convolves each sample's serialized sequence padded to the longest, in both engines:
+    // B x L0 rows (n0 for B = 1).
+    const double stdf_rows = double(B * torch::bincount(batch0).max().item<int64_t>());
     for (const InferenceEngine e : {InferenceEngine::reference, InferenceEngine::fast}) {
+      // The reference also computes the padding of each block's multi sequences (B x L rows);
+      // the closed form below counts real rows only, which is all the fast engine computes.
+      if (B > 1 && e == InferenceEngine::reference) continue;
       SCOPED_TRACE(c + " " + to_string(e));
       set_inference_engine(e);
       OrderPermutation perm;  // identity: the count does not depend on it
@@ -126,14 +138,13 @@ TEST(Flops, WholeNetworkMatchesTheArchitectureCount) {
         model->forward(in.at("feat"), in.at("grid_coord"), in.at("tn"), in.at("offset"), perm, &tr);
       }
       const double n0 = double(in.at("feat").size(0)), n1 = double(tr.stage1.feat.size(0));
-      const double pairs0 = double(KernelMap(torch::zeros({int64_t(n0)}, torch::kInt64),
-                                             in.at("grid_coord").to(torch::kInt64))
-                                       .pair_count());
+      const double pairs0 =
+          double(KernelMap(batch0, in.at("grid_coord").to(torch::kInt64)).pair_count());
       const double pairs1 = double(KernelMap(tr.stage1.batch, tr.stage1.grid_coord).pair_count());
       const bool padded = e == InferenceEngine::reference;
-      const SingleRows S0 = single_rows(in.at("tn"), padded),
-                       S1 = single_rows(tr.stage1.tn, padded);
-      const double stdf = n0 * 16 * 4 * 3 + n0 * 3 + n0 * 16 * 3 + n0 * 3 + n0 * 16 * 16 * 3;
+      const SingleRows S0 = single_rows(in.at("tn"), batch0, padded),
+                       S1 = single_rows(tr.stage1.tn, tr.stage1.batch, padded);
+      const double stdf = stdf_rows * (16 * 4 * 3 + 3 + 16 * 3 + 3 + 16 * 16 * 3);
       const double want = stdf + 4 * block_macs(n0, 16, pairs0, S0) +
                           4 * block_macs(n1, 32, pairs1, S1) + n0 * 16 * 32  // pooling proj
                           + n1 * 32 * 16 + n0 * 16 * 16  // unpooling proj, proj_skip

@@ -1,7 +1,11 @@
 // The whole network against the official model's golden single pass, end to end: every block's
 // output, pooling and unpooling state, and the logits, for every case in the golden folder.
+#include <fstream>
+#include <nlohmann/json.hpp>
+
 #include "golden_support.hpp"
 #include "premamba/pre_mamba.hpp"
+#include "premamba/train.hpp"
 
 using namespace premamba;
 using namespace premamba::testing;
@@ -66,6 +70,25 @@ TEST(ModelGolden, SinglePassEndToEnd) {
     EXPECT_TRUE(all_close(tr.block_out[6], dec.at("dec0.block0__out"))) << "dec0.block0";
     EXPECT_TRUE(all_close(tr.block_out[7], dec.at("dec0.block1__out"))) << "dec0.block1";
     EXPECT_TRUE(all_close(logits, dec.at("seg_logits"))) << "logits";
+    // The official objective on these logits and the golden labels: the loss terms the meta
+    // records (issue 14, item 26: never compared). The official frequency term is the error rate
+    // (FrequencyMode::Official); CE is the mean over the labelled points.
+    const nlohmann::json meta =
+        nlohmann::json::parse(std::ifstream(golden_dir() + "/" + c + "_meta.json"));
+    const torch::Tensor target = in.at("segment").to(torch::kInt64);
+    LossOptions lo;
+    lo.frequency = FrequencyMode::Official;
+    const LossTerms lt =
+        training_loss(logits, target, in.at("serialized_order")[0].to(torch::kInt64),
+                      in.at("offset").to(torch::kInt64), lo, (target >= 0).sum().item<int64_t>(),
+                      in.at("offset").numel());
+    const auto& want = meta["single"];
+    EXPECT_NEAR(lt.ce, want["ce_loss"].get<double>(), 1e-5);
+    EXPECT_NEAR(lt.frequency_official, want["frequency_loss"].get<double>(), 1e-6);
+    // The official total is CE + the (constant) frequency value; our `total` carries only the
+    // differentiable terms, so the official frequency term adds nothing to it.
+    EXPECT_NEAR(lt.ce + lt.frequency_official, want["loss"].get<double>(), 1e-5);
+    EXPECT_NEAR(lt.total.item<double>(), lt.ce, 1e-6);
   }
 }
 

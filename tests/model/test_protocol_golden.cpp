@@ -9,6 +9,7 @@
 #include <nlohmann/json.hpp>
 
 #include "golden_support.hpp"
+#include "premamba/metrics.hpp"
 #include "premamba/test_protocol.hpp"
 
 using namespace premamba;
@@ -69,15 +70,38 @@ TEST(ProtocolGolden, FragmentsProbSumAndPredictions) {
     const torch::Tensor inverse = t.at("inverse").to(torch::kInt64);
     const torch::Tensor pred = prob_sum.argmax(1).index_select(0, inverse).to(torch::kInt8);
     EXPECT_EQ((pred != t.at("pred_event").to(torch::kInt8)).sum().item<int64_t>(), 0);
-    // The official metric on the current window (tn == 0): SR, NR, DA as the meta records them.
-    const torch::Tensor seg = t.at("origin_segment").to(torch::kInt64),
-                        tn = t.at("origin_tn").to(torch::kInt64);
-    const torch::Tensor cur = tn == 0, bg = cur & (seg == 0), rain = cur & (seg == 1);
-    const double sr = (bg & (pred == 0)).sum().item<double>() / bg.sum().item<double>();
-    const double nr = (rain & (pred == 1)).sum().item<double>() / rain.sum().item<double>();
-    if (!meta["test"].contains("presample_offset")) {  // batch case: metrics are per sample there
-      EXPECT_NEAR(sr, meta["test"]["SR"].get<double>(), 1e-12);
-      EXPECT_NEAR(nr, meta["test"]["NR"].get<double>(), 1e-12);
+    // The official metric on the current window (tn == 0), through our confusion and score: SR,
+    // NR, DA and the counts as the meta records them (the official TP / GP count background kept
+    // / background, TN / GN rain removed / rain). A batch case is scored pooled over its
+    // samples and per sample (issue 14, item 22: the DA was never checked).
+    const torch::Tensor seg = t.at("origin_segment").to(torch::kInt64).contiguous(),
+                        tn = t.at("origin_tn").to(torch::kInt64).contiguous();
+    const auto check_score = [&](const nlohmann::json& want, int64_t r0, int64_t r1) {
+      std::vector<int8_t> label;
+      std::vector<uint8_t> removed;
+      for (int64_t i = r0; i < r1; ++i) {
+        if (tn[i].item<int64_t>() != 0) continue;
+        label.push_back(int8_t(seg[i].item<int64_t>()));
+        removed.push_back(uint8_t(pred[i].item<int8_t>() == 1));
+      }
+      const Confusion cf = confusion(label, removed);
+      const Score sc = official_score(cf);
+      EXPECT_EQ(cf.bg_kept, want["TP"].get<uint64_t>());
+      EXPECT_EQ(cf.bg_kept + cf.bg_removed, want["GP"].get<uint64_t>());
+      EXPECT_EQ(cf.rain_removed, want["TN"].get<uint64_t>());
+      EXPECT_EQ(cf.rain_kept + cf.rain_removed, want["GN"].get<uint64_t>());
+      EXPECT_NEAR(sc.sr, want["SR"].get<double>(), 1e-12);
+      EXPECT_NEAR(sc.nr, want["NR"].get<double>(), 1e-12);
+      EXPECT_NEAR(sc.da, want["DA"].get<double>(), 1e-12);
+    };
+    check_score(meta["test"], 0, seg.size(0));
+    if (meta["test"].contains("per_sample")) {
+      const auto rows = meta["batch"]["input_rows"].get<std::vector<std::vector<int64_t>>>();
+      ASSERT_EQ(rows.size(), meta["test"]["per_sample"].size());
+      for (size_t s = 0; s < rows.size(); ++s) {
+        SCOPED_TRACE("sample " + std::to_string(s));
+        check_score(meta["test"]["per_sample"][s], rows[s][0], rows[s][1]);
+      }
     }
   }
 }

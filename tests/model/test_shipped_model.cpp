@@ -3,6 +3,9 @@
 #include <gtest/gtest.h>
 
 #include "premamba/checkpoint.hpp"
+#include "premamba/derainer.hpp"
+#include "premamba/io.hpp"
+#include "premamba/metrics.hpp"
 #include "premamba/pre_mamba.hpp"
 #include "test_support.hpp"
 
@@ -24,6 +27,41 @@ TEST(ShippedModel, LoadsStrictlyAndIsOurOwn) {
   ASSERT_NE(w, nullptr);
   EXPECT_FALSE(torch::allclose(*w, m->seg_head->weight.detach()));
   for (const auto& p : m->parameters()) EXPECT_TRUE(torch::isfinite(p).all().item<bool>());
+}
+
+/// The default Derainer (the shipped model, the CLI's defaults) over a whole recording:
+/// the confusion against its labels, or (no labels) everything counted as background.
+Confusion derain_with_the_shipped_model(const std::string& path) {
+  const EventBuffer ev = read_events(path);
+  Derainer d;  // default model, default options, as `premamba derain IN OUT`
+  std::vector<int8_t> label;
+  std::vector<uint8_t> removed;
+  auto take = [&](const DerainedEvents& part) {
+    for (size_t i = 0; i < part.size(); ++i) {
+      label.push_back(part.events.has_labels() ? part.events.label[i] : kLabelBackground);
+      removed.push_back(part.rain[i]);
+    }
+  };
+  take(d.push(ev));
+  take(d.finish());
+  EXPECT_EQ(label.size(), ev.size());
+  return confusion(label, removed);
+}
+
+// Quality floors of the shipped model (issue 14, item 26: its quality was not tested at all), a
+// little under what it measures (docs/results.md: on the shipped labelled sample SR 0.762,
+// NR 0.671, DA 0.717; on the dry pedestrians recording it keeps only 57 % of the events, the
+// shortfall issue 12 is about). A model that ships must keep at least these; the floors rise
+// with the next one.
+TEST(ShippedModel, KeepsItsMeasuredQuality) {
+  const Score sample = official_score(derain_with_the_shipped_model(
+      std::string(PREMAMBA_SOURCE_DIR) + "/samples/rainy_street_labelled.npz"));
+  EXPECT_GE(sample.sr, 0.74);
+  EXPECT_GE(sample.nr, 0.64);
+  EXPECT_GE(sample.da, 0.70);
+  const Confusion dry = derain_with_the_shipped_model(testing::real_data("evt3_pedestrians.raw"));
+  ASSERT_EQ(dry.rain_kept + dry.rain_removed, 0u);
+  EXPECT_GE(double(dry.bg_kept) / double(dry.events()), 0.55);
 }
 
 }  // namespace

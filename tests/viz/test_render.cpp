@@ -56,6 +56,13 @@ TEST(Render, TileAndPngRoundTrip) {
   EXPECT_EQ(t.at(0, 0), tiles[0].at(0, 0));
   EXPECT_EQ(t.at(36 + 5, 7), tiles[1].at(5, 7));
   EXPECT_EQ(t.at(33, 0), (Rgb{128, 128, 128}));
+  EXPECT_EQ(t.at(5, 28 + 3), tiles[2].at(5, 3));  // second row
+  // The layout that tile_images uses, and its bound: sizes beyond kMaxImagePixels are errors
+  // before any allocation (a 64-tile grid of 16x-scaled 346x260 frames would be 4.4 GB).
+  const TileLayout l = tile_layout(64, 8, 346 * 16, 260 * 16);
+  EXPECT_EQ(l.width(), 8 * 346 * 16 + 7 * 4);
+  EXPECT_GT(l.width() * l.height(), kMaxImagePixels);
+  EXPECT_THROW(Image(int(l.width()), int(l.height()), {0, 0, 0}), std::invalid_argument);
   write_png(dir.file("t.png"), t);
   const Image back = read_png(dir.file("t.png"));
   EXPECT_EQ(back.width, t.width);
