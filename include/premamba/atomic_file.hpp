@@ -17,6 +17,9 @@ void move_into_place(const std::string& temp, const std::string& path);
 
 /// Removes an unfinished `temp` (no error if it is not there).
 void discard_temporary(const std::string& temp);
+/// Unregisters a `temp` that was never created, without touching the file system (a file of
+/// that name, if any, is not ours to remove).
+void forget_temporary(const std::string& temp);
 
 /// Makes SIGINT, SIGTERM, SIGHUP and SIGPIPE remove every registered temporary before the
 /// process dies of the signal (the handler then restores the default action and re-raises

@@ -75,6 +75,10 @@ void discard_temporary(const std::string& temp) {
   unregister_temporary(temp);
 }
 
+void forget_temporary(const std::string& temp) {
+  unregister_temporary(temp);
+}
+
 void install_signal_cleanup() {
   static const bool installed = [] {
     for (const int sig : {SIGINT, SIGTERM, SIGHUP, SIGPIPE}) {

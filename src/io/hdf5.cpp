@@ -547,6 +547,7 @@ class Hdf5Writer final : public EventWriter {
     if (!file_.valid()) {
       const int e = errno;
       const std::string why = hdf5_error_text();
+      forget_temporary(temp_);  // never created: only the signal handler's registry holds it
       throw IoError(path + ": cannot create output file: " + (e ? std::strerror(e) : why.c_str()));
     }
     created_ = true;
