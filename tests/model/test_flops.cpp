@@ -74,24 +74,31 @@ namespace {
 /// window for every single op, and the x half of in_proj recomputed on them), or the fast
 /// engine's real rows (S = n, in_proj_single on the real rows, the x projection shared with the
 /// multi sequence) with adapt_up on U rows (the real rows plus the halo it recomputes).
+/// The multi sequence runs on M rows: the reference's B x L padded rows (L the longest sample),
+/// the fast engine's n real ones.
 struct SingleRows {
   double S, up;
   bool padded;
 };
-double block_macs(double n, double C, double pairs, const SingleRows& r) {
+double block_macs(double n, double C, double pairs, const SingleRows& r, double M) {
   const double Di = 2 * C, R = std::ceil(C / 16), N = 16, k = 5;
   const double cpe = pairs * C * C + n * C * C;
-  const double proj = r.padded ? n * C * 2 * Di + 2 * r.S * C * Di  // in_proj; x half + single
+  const double proj = r.padded ? M * C * 2 * Di + 2 * r.S * C * Di  // in_proj; x half + single
                                : n * C * 3 * Di;                    // one C -> 3 Di product
-  const double mssm = proj + n * Di * k                             // conv1d (depthwise)
+  const double mssm = proj + M * Di * k                             // conv1d (depthwise)
                       + r.S * Di * k                                // conv1d_single
                       + r.up * 2 * Di * k                  // adapt_up (Di -> 2 Di, groups Di)
                       + r.S * Di * 2 * k                   // adapt_down (2 Di -> Di, groups Di)
-                      + n * Di * (R + 2 * N) + n * R * Di  // x_proj, dt_proj
-                      + n * Di * N * 2                     // scan
-                      + n * Di * C;                        // out_proj
+                      + M * Di * (R + 2 * N) + M * R * Di  // x_proj, dt_proj
+                      + M * Di * N * 2                     // scan
+                      + M * Di * C;                        // out_proj
   const double mlp = 2 * n * C * 4 * C;
   return cpe + mssm + mlp;
+}
+/// B x (points of the longest sample) of a stage with samples `batch`.
+double padded_rows(const torch::Tensor& batch) {
+  const torch::Tensor counts = torch::bincount(batch.flatten().to(torch::kInt64));
+  return double(counts.size(0) * counts.max().item<int64_t>());
 }
 /// Single-sequence rows of a stage with windows `tn` of samples `batch` under either engine: one
 /// sequence per (sample, window), the reference padding all B x 5 to the longest.
@@ -120,14 +127,10 @@ TEST(Flops, WholeNetworkMatchesTheArchitectureCount) {
     const auto in = golden_arrays(c, "single_in");  // the batch case too (issue 14, item 22)
     const torch::Tensor offset = in.at("offset").to(torch::kInt64);
     const torch::Tensor batch0 = batch_from_offset(offset);
-    const int64_t B = offset.numel();
     // STDF convolves each sample's serialized sequence padded to the longest, in both engines:
     // B x L0 rows (n0 for B = 1).
-    const double stdf_rows = double(B * torch::bincount(batch0).max().item<int64_t>());
+    const double stdf_rows = padded_rows(batch0);
     for (const InferenceEngine e : {InferenceEngine::reference, InferenceEngine::fast}) {
-      // The reference also computes the padding of each block's multi sequences (B x L rows);
-      // the closed form below counts real rows only, which is all the fast engine computes.
-      if (B > 1 && e == InferenceEngine::reference) continue;
       SCOPED_TRACE(c + " " + to_string(e));
       set_inference_engine(e);
       OrderPermutation perm;  // identity: the count does not depend on it
@@ -145,8 +148,10 @@ TEST(Flops, WholeNetworkMatchesTheArchitectureCount) {
       const SingleRows S0 = single_rows(in.at("tn"), batch0, padded),
                        S1 = single_rows(tr.stage1.tn, tr.stage1.batch, padded);
       const double stdf = stdf_rows * (16 * 4 * 3 + 3 + 16 * 3 + 3 + 16 * 16 * 3);
-      const double want = stdf + 4 * block_macs(n0, 16, pairs0, S0) +
-                          4 * block_macs(n1, 32, pairs1, S1) + n0 * 16 * 32  // pooling proj
+      const double M0 = padded ? padded_rows(batch0) : n0,
+                   M1 = padded ? padded_rows(tr.stage1.batch) : n1;
+      const double want = stdf + 4 * block_macs(n0, 16, pairs0, S0, M0) +
+                          4 * block_macs(n1, 32, pairs1, S1, M1) + n0 * 16 * 32  // pooling proj
                           + n1 * 32 * 16 + n0 * 16 * 16  // unpooling proj, proj_skip
                           + n0 * 16 * 2;                 // head
       EXPECT_NEAR(fc.macs, want, 1e-9 * want);
