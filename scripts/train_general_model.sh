@@ -5,7 +5,8 @@
 # when exp/general_model has none (a fresh machine), trains with --resume when a checkpoint
 # exists, and copies the log, curves, config and checkpoints back into results/general_model/
 # after every epoch, so that the next session can go on. The whole run is about 9 h on 2 cores;
-# stop it any time (an epoch is ~16 min; a stop loses the epoch in progress).
+# stop it any time (an epoch is ~16 min of 217 steps; model_last.pth is also saved every 40 steps,
+# checkpoint_steps, so a stop loses at most those 3 min: --resume continues inside the epoch).
 set -euo pipefail
 S=${PREMAMBA:-build/premamba}
 THREADS=${PREMAMBA_THREADS:-2}

@@ -170,6 +170,10 @@ struct TrainConfig {
                            // epochs over a 4x looped dataset)
   int64_t data_loop = 1;   // the dataset is repeated this many times per epoch
   int64_t max_steps = 0;   // > 0: stop after this many optimiser steps (smoke runs)
+  /// > 0: model_last.pth is also saved every this many optimiser steps inside an epoch, and a
+  /// --resume continues from that step of the epoch (runs longer than a session lose at most
+  /// this many steps, not the epoch in progress). 0: saved at epoch ends only.
+  int64_t checkpoint_steps = 0;
   double lr = 4.8e-4, weight_decay = 5e-3, block_lr_scale = 0.1;
   double pct_start = 0.05, div_factor = 10, final_div_factor = 1000;
   double drop_path = 0.3;
@@ -219,6 +223,15 @@ struct EpochRecord {
   std::optional<double> val_sr, val_nr, val_da;
 };
 
+/// Where a checkpoint saved inside an epoch stands: the next iteration of the epoch and the sums
+/// of the iterations before it (EpochRecord's loss terms summed, not averaged; events, points
+/// and seconds so far). next_it 0: the checkpoint ends an epoch.
+struct EpochProgress {
+  int64_t next_it = 0;
+  EpochRecord sums;
+  double events = 0, points = 0;
+};
+
 /// Validation scores of the argmax on the current window's points (tn = 0) of the val pipeline.
 struct ValScores {
   double sr = 0, nr = 0, da = 0;
@@ -246,10 +259,17 @@ class Trainer {
   /// Receives the progress lines (iteration, loss terms, lr, events/s, ETA) when
   /// config().progress is on; the library itself never prints (the CLI sets stderr).
   std::function<void(const std::string&)> on_progress;
+  /// Asked after every optimiser step (and its checkpoint, if one is due): true makes run()
+  /// return at once, as if the process were stopped there (tests; a graceful stop).
+  std::function<bool()> should_stop;
   /// Writes the official checkpoint layout (+ our resume state) to `path` (temp + rename).
-  void save(const std::string& path, int64_t epoch, double best_da) const;
-  /// Restores a save(): model, optimiser, schedule position; returns (epoch, best_da).
+  /// `epoch` counts the finished epochs; `partial` (inside an epoch) where the next one stands.
+  void save(const std::string& path, int64_t epoch, double best_da,
+            const EpochProgress& partial = {}) const;
+  /// Restores a save(): model, optimiser, schedule position, and where an epoch stood
+  /// (resume_point()); returns (epoch, best_da).
   std::pair<int64_t, double> load(const std::string& path);
+  const EpochProgress& resume_point() const { return resume_point_; }
 
  private:
   struct Impl;
@@ -260,6 +280,7 @@ class Trainer {
   ParamGroups groups_;
   OneCycleSchedule schedule_;
   int64_t global_step_ = 0;
+  EpochProgress resume_point_;
 };
 
 }  // namespace premamba

@@ -34,6 +34,7 @@ json to_json(const TrainConfig& c) {
       {"epochs", c.epochs},
       {"data_loop", c.data_loop},
       {"max_steps", c.max_steps},
+      {"checkpoint_steps", c.checkpoint_steps},
       {"lr", c.lr},
       {"weight_decay", c.weight_decay},
       {"block_lr_scale", c.block_lr_scale},
@@ -104,6 +105,7 @@ TrainConfig from_json_object(const json& j, const std::string& origin, TrainConf
   take(j, "epochs", c.epochs, origin);
   take(j, "data_loop", c.data_loop, origin);
   take(j, "max_steps", c.max_steps, origin);
+  take(j, "checkpoint_steps", c.checkpoint_steps, origin);
   take(j, "lr", c.lr, origin);
   take(j, "weight_decay", c.weight_decay, origin);
   take(j, "block_lr_scale", c.block_lr_scale, origin);

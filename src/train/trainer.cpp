@@ -12,6 +12,7 @@
 #include <numeric>
 #include <stdexcept>
 
+#include "premamba/atomic_file.hpp"
 #include "premamba/checkpoint.hpp"
 #include "premamba/cloud.hpp"
 #include "premamba/distributed.hpp"
@@ -264,6 +265,24 @@ void plot_curves(const fs::path& log_path, const fs::path& png) {
   write_png(png.string(), line_plot(series, opt));
 }
 
+/// After a resume: the log lines of steps beyond the checkpoint's (run before the process
+/// stopped, and about to be run again) are dropped, so that every step is logged once.
+void drop_log_lines_after(const fs::path& log, int64_t global_step) {
+  std::ifstream in(log);
+  if (!in) return;
+  std::string kept, line;
+  bool dropped = false;
+  while (std::getline(in, line)) {
+    const json j = json::parse(line, nullptr, false);
+    if (!j.is_discarded() && j.contains("step") && j["step"].get<int64_t>() > global_step) {
+      dropped = true;
+      continue;
+    }
+    kept += line + "\n";
+  }
+  if (dropped) write_file_atomically(log.string(), kept);
+}
+
 }  // namespace
 
 void Trainer::run() {
@@ -273,10 +292,13 @@ void Trainer::run() {
   int64_t start_epoch = 0;
   double best_da = -1;
   const fs::path last = out / "model" / "model_last.pth";
+  EpochProgress resumed;
   if (cfg_.resume) {
     if (!fs::exists(last))
       throw std::invalid_argument("--resume: no checkpoint at " + last.string());
     std::tie(start_epoch, best_da) = load(last.string());
+    resumed = resume_point_;
+    if (main_rank) drop_log_lines_after(out / "log.jsonl", global_step_);
   }
   if (main_rank) {
     std::ofstream(out / "config.json") << config_to_json(cfg_) << "\n";
@@ -296,10 +318,22 @@ void Trainer::run() {
     std::mt19937_64 shuffle_rng(stream_seed(cfg_.seed, 0x65706f63, uint64_t(epoch)));
     std::shuffle(order.begin(), order.end(), shuffle_rng);
     EpochRecord rec;
-    rec.epoch = epoch + 1;
-    const auto t_epoch = std::chrono::steady_clock::now();
     double events = 0, points = 0;
-    for (int64_t it = 0; it < steps_per_epoch; ++it) {
+    int64_t first_it = 0;
+    if (epoch == start_epoch && resumed.next_it > 0) {  // a checkpoint saved inside this epoch
+      rec = resumed.sums;
+      events = resumed.events;
+      points = resumed.points;
+      first_it = resumed.next_it;
+    }
+    rec.epoch = epoch + 1;
+    const double carried_seconds = rec.seconds;
+    const auto t_epoch = std::chrono::steady_clock::now();
+    const auto epoch_seconds = [&] {
+      return carried_seconds +
+             std::chrono::duration<double>(std::chrono::steady_clock::now() - t_epoch).count();
+    };
+    for (int64_t it = first_it; it < steps_per_epoch; ++it) {
       if (cfg_.max_steps > 0 && global_step_ >= cfg_.max_steps) break;
       std::vector<TrainBatch> shards;
       for (int64_t k = 0; k < shards_here; ++k) {
@@ -327,8 +361,7 @@ void Trainer::run() {
       rec.frequency += t.frequency;
       rec.lovasz += t.lovasz;
       rec.frequency_official += t.frequency_official;
-      const double el =
-          std::chrono::duration<double>(std::chrono::steady_clock::now() - t_epoch).count();
+      const double el = epoch_seconds();
       const double total_el =
           std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
       const int64_t left_steps =
@@ -362,9 +395,22 @@ void Trainer::run() {
               t.frequency, cfg_.loss.lovasz_weight ? fmt::format(" lovasz {:.4f}", t.lovasz) : "",
               lr0, events * cfg_.world_size / el, points * cfg_.world_size / el, eta));
       }
+      // Inside the epoch: a checkpoint every checkpoint_steps steps, so that a stopped run
+      // resumes from here (the per-step randomness is keyed by epoch, position and global step).
+      if (main_rank && cfg_.checkpoint_steps > 0 && global_step_ % cfg_.checkpoint_steps == 0 &&
+          it + 1 < steps_per_epoch) {
+        EpochProgress p;
+        p.next_it = it + 1;
+        p.sums = rec;
+        p.sums.seconds = el;
+        p.events = events;
+        p.points = points;
+        save(last.string(), epoch, best_da, p);
+      }
+      if (should_stop && should_stop()) return;
     }
     if (rec.steps == 0) break;
-    rec.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_epoch).count();
+    rec.seconds = epoch_seconds();
     for (double* v : {&rec.loss, &rec.ce, &rec.frequency, &rec.lovasz, &rec.frequency_official})
       *v /= double(rec.steps);
     rec.events_per_s = events * cfg_.world_size / rec.seconds;

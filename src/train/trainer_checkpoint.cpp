@@ -20,7 +20,8 @@ std::string state_key(const torch::Tensor& p) {
 
 }  // namespace
 
-void Trainer::save(const std::string& path, int64_t epoch, double best_da) const {
+void Trainer::save(const std::string& path, int64_t epoch, double best_da,
+                   const EpochProgress& partial) const {
   TrainingCheckpoint ck;
   ck.epoch = epoch;
   ck.state_dict = state_dict_of(*model_);
@@ -102,6 +103,22 @@ void Trainer::save(const std::string& path, int64_t epoch, double best_da) const
   ck.scheduler = sch;
   ck.extra = pk::dict();
   ck.extra->set("global_step", pk::integer(global_step_));
+  if (partial.next_it > 0) {  // saved inside epoch `epoch` + 1
+    const EpochRecord& r = partial.sums;
+    auto p = pk::dict();
+    p->set("next_it", pk::integer(partial.next_it));
+    p->set("steps", pk::integer(r.steps));
+    for (const auto& [name, v] : {std::pair<const char*, double>{"loss", r.loss},
+                                  {"ce", r.ce},
+                                  {"frequency", r.frequency},
+                                  {"lovasz", r.lovasz},
+                                  {"frequency_official", r.frequency_official},
+                                  {"seconds", r.seconds},
+                                  {"events", partial.events},
+                                  {"points", partial.points}})
+      p->set(name, pk::real(v));
+    ck.extra->set("epoch_progress", p);
+  }
   ck.extra->set("config", pk::str(config_to_json(cfg_)));
   save_checkpoint(path, ck);
 }
@@ -144,6 +161,21 @@ std::pair<int64_t, double> Trainer::load(const std::string& path) {
       st->exp_avg_sq(entry->at("exp_avg_sq")->as_tensor().to(p.options()).clone());
       opt_state[state_key(p)] = std::move(st);
     }
+  }
+  resume_point_ = {};
+  if (ck.extra && ck.extra->get("epoch_progress")) {
+    const pk::ValuePtr p = ck.extra->at("epoch_progress");
+    resume_point_.next_it = p->at("next_it")->as_int();
+    EpochRecord& r = resume_point_.sums;
+    r.steps = p->at("steps")->as_int();
+    r.loss = p->at("loss")->as_float();
+    r.ce = p->at("ce")->as_float();
+    r.frequency = p->at("frequency")->as_float();
+    r.lovasz = p->at("lovasz")->as_float();
+    r.frequency_official = p->at("frequency_official")->as_float();
+    r.seconds = p->at("seconds")->as_float();
+    resume_point_.events = p->at("events")->as_float();
+    resume_point_.points = p->at("points")->as_float();
   }
   if (ck.extra && ck.extra->get("global_step"))
     global_step_ = ck.extra->at("global_step")->as_int();

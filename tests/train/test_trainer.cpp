@@ -6,6 +6,7 @@
 #include <netinet/in.h>
 #include <sys/socket.h>
 #include <unistd.h>
+#include <nlohmann/json.hpp>
 
 #include <filesystem>
 #include <fstream>
@@ -169,6 +170,48 @@ TEST(Trainer, CheckpointsHaveTheOfficialLayoutAndResumeIsBitExact) {
     const std::string cmd = "python3 " + std::string(PREMAMBA_SOURCE_DIR) +
                             "/scripts/check_pth.py --strict " + a_last + " > /dev/null 2>&1";
     EXPECT_EQ(std::system(cmd.c_str()), 0) << cmd;
+  }
+}
+
+// Issue 12: a run stopped inside an epoch resumes from its last checkpoint_steps checkpoint and
+// ends bit-exact with one that never stopped; the steps logged after that checkpoint (run again
+// on resume) are logged once, and the resumed epoch's record equals the uninterrupted one.
+TEST(Trainer, ResumeInsideAnEpochIsBitExact) {
+  TempDir dir;
+  write_dataset(dir.path() / "data", 6);
+  TrainConfig a = small_config(dir.path() / "data", dir.path() / "a");
+  Trainer(a).run();
+  TrainConfig b = small_config(dir.path() / "data", dir.path() / "b");
+  b.checkpoint_steps = 2;  // steps 2 (epoch 1) and 4 (epoch 2, iteration 1 of 3)
+  {
+    Trainer t(b);
+    t.should_stop = [&t] { return t.global_step() == 5; };  // stopped after step 5
+    t.run();
+  }
+  const std::string b_last = (dir.path() / "b" / "model" / "model_last.pth").string();
+  {
+    Trainer probe(b);
+    probe.load(b_last);
+    EXPECT_EQ(probe.global_step(), 4);
+    EXPECT_EQ(probe.resume_point().next_it, 1);
+    EXPECT_EQ(probe.resume_point().sums.steps, 1);
+  }
+  b.resume = true;
+  Trainer(b).run();
+  const std::string a_last = (dir.path() / "a" / "model" / "model_last.pth").string();
+  std::string why;
+  EXPECT_TRUE(same_state(a_last, b_last, 0, &why)) << why;
+  EXPECT_EQ(load_checkpoint(b_last).epoch, 2);
+  std::vector<nlohmann::json> lines[2];
+  for (int r = 0; r < 2; ++r) {
+    std::ifstream f(dir.path() / (r ? "b" : "a") / "log.jsonl");
+    for (std::string line; std::getline(f, line);) lines[r].push_back(nlohmann::json::parse(line));
+  }
+  ASSERT_EQ(lines[0].size(), lines[1].size());  // 6 steps and 2 epochs each, step 5 once
+  for (size_t i = 0; i < lines[0].size(); ++i) {
+    EXPECT_EQ(lines[0][i]["type"], lines[1][i]["type"]) << i;
+    EXPECT_EQ(lines[0][i]["step"], lines[1][i]["step"]) << i;
+    EXPECT_EQ(lines[0][i]["loss"].get<double>(), lines[1][i]["loss"].get<double>()) << i;
   }
 }
 
