@@ -8,6 +8,7 @@
 
 #include "premamba/pickle_value.hpp"
 
+#include <optional>
 #include <string>
 #include <utility>
 #include <vector>
@@ -19,6 +20,9 @@ struct Checkpoint {
   int64_t epoch = -1;  // -1 when the file has none
   /// The model's parameters and buffers in file order, keys without the "module." prefix.
   std::vector<std::pair<std::string, torch::Tensor>> state_dict;
+  /// The rain threshold the model was calibrated for (`premamba calibrate`: "premamba" ->
+  /// "threshold" in data.pkl); none when the file has none (then 0.5, the official argmax).
+  std::optional<double> threshold;
 
   const torch::Tensor* find(const std::string& key) const;
   int64_t parameter_count() const;  // elements of all floating tensors except BatchNorm stats
@@ -35,6 +39,15 @@ void load_into(torch::nn::Module& module, const Checkpoint& ck, const std::strin
 /// an unknown pickle opcode, a storage missing from the archive or of the wrong size, no
 /// state_dict. A bare state dict (torch.save(model.state_dict())) is accepted too.
 Checkpoint load_checkpoint(const std::string& path);
+
+/// Writes the model of checkpoint `in` as `out` with its calibrated threshold: epoch,
+/// state_dict, best_metric_value and our "premamba" data are kept, with "premamba" ->
+/// {"threshold": T, "calibration": what it was chosen on} set (a bare state dict becomes
+/// {"state_dict": it, "premamba": ...}). The optimizer and scheduler state are left out: the copy
+/// is for inference; training resumes from the original. Throws std::invalid_argument for T
+/// outside [0, 1), and what load_checkpoint / save_pickle throw.
+void write_calibrated_checkpoint(const std::string& in, const std::string& out, double threshold,
+                                 pickle::ValuePtr calibration);
 
 /// Everything a training run saves and resumes from. The layout is the official one
 /// ({"epoch", "state_dict", "optimizer", "scheduler", "scaler", "best_metric_value"}) plus

@@ -31,6 +31,16 @@ std::string default_model_path();
 /// model. Throws what load_checkpoint / load_into throw (FormatError / IoError naming the file).
 PreMamba load_model(const std::string& path = "");
 
+/// The official argmax of the summed softmax: the threshold of a model that was not calibrated.
+constexpr double kDefaultThreshold = 0.5;
+
+/// A model and the rain threshold it was calibrated for (none: not calibrated).
+struct CalibratedModel {
+  PreMamba model;
+  std::optional<double> threshold;
+};
+CalibratedModel load_calibrated_model(const std::string& path = "");
+
 /// Which windows form the network's samples.
 enum class ContextMode {
   /// A sample of the current window and the n - 1 before it (the official evaluation at
@@ -52,8 +62,10 @@ struct DerainerOptions {
   int windows = 5;                   // windows per sample: the current one and n - 1 before it
   ContextMode mode = ContextMode::Sliding;
   int stride = kDefaultStride;  // sliding: windows classified per pass, 1..windows (<= windows)
-  double threshold = 0.5;       // rain when the rain probability exceeds this, in [0, 1)
-  uint64_t seed = 0;            // the test protocol's voxel picks and order permutations
+  /// Rain when the rain probability exceeds this, in [0, 1); none: the threshold the model was
+  /// calibrated for (Checkpoint::threshold, `premamba calibrate`), else 0.5.
+  std::optional<double> threshold;
+  uint64_t seed = 0;  // the test protocol's voxel picks and order permutations
   /// Sensor size; unknown: each chunk's geometry, else the first chunk's events' extent.
   Geometry geometry;
   /// Throws OptionError (a std::invalid_argument) naming the option and its value: window_us <= 0,
@@ -83,7 +95,9 @@ class Derainer {
   /// model_path "" = default_model_path(). Throws std::invalid_argument for bad options (before
   /// the model is read) and what load_model throws.
   explicit Derainer(const std::string& model_path = "", const DerainerOptions& opt = {});
+  /// A model without a calibrated threshold: options().threshold, else kDefaultThreshold.
   Derainer(PreMamba model, const DerainerOptions& opt);
+  Derainer(CalibratedModel model, const DerainerOptions& opt);
   Derainer(const Derainer&) = delete;  // holds a pointer to its own generator
   Derainer& operator=(const Derainer&) = delete;
 
@@ -100,6 +114,10 @@ class Derainer {
   SamplePrediction predict(const Sample& s);
 
   const DerainerOptions& options() const { return opt_; }
+  /// The threshold in use: the options', else the model's calibrated one, else 0.5.
+  double threshold() const { return threshold_; }
+  /// The threshold the model was calibrated for (none: not calibrated).
+  std::optional<double> model_threshold() const { return model_threshold_; }
   PreMamba& model() { return model_; }
   /// Events pushed and events handed back since construction (over every stream).
   uint64_t events_in() const { return events_in_; }
@@ -115,6 +133,8 @@ class Derainer {
 
   PreMamba model_;
   DerainerOptions opt_;
+  double threshold_ = kDefaultThreshold;
+  std::optional<double> model_threshold_;
   Geometry geometry_;
   std::mt19937_64 rng_;
   OrderPermutation perm_;

@@ -9,12 +9,14 @@
 #include <functional>
 #include <map>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
 #include "premamba/filters.hpp"
 #include "premamba/io.hpp"
 #include "premamba/metrics.hpp"
+#include "premamba/pickle_value.hpp"
 
 namespace premamba {
 
@@ -32,8 +34,9 @@ struct EvalOptions {
   std::vector<std::string> methods;
   std::string model;  // the checkpoint of "model"
   /// Model: rain when the rain probability exceeds T, each T scored from one pass (0.5 is the
-  /// official argmax of the summed softmax). Rows "model" (one threshold) or "model@T".
-  std::vector<double> thresholds = {0.5};
+  /// official argmax of the summed softmax). Rows "model" (one threshold) or "model@T". Empty:
+  /// the model's calibrated threshold (Checkpoint::threshold), else 0.5, as derain uses it.
+  std::vector<double> thresholds;
   bool roc = true;  // sweep each filter's parameter (MethodInfo::sweep) for the ROC curves
 };
 
@@ -100,6 +103,41 @@ class Evaluation {
   EvalOptions opt_;
   std::unique_ptr<Data> data_;
 };
+
+/// One threshold of a calibration: the model's official scores (per-sample means) on each data
+/// set, and their mean over the sets (each set counts once, whatever its size).
+struct ThresholdScores {
+  double threshold = 0;
+  std::vector<Score> per_set;
+  Score mean;
+};
+
+/// What `premamba calibrate` measures and chooses (calibration.cpp).
+struct Calibration {
+  std::vector<std::string> sets;      // the data sets, in order
+  std::vector<ThresholdScores> rows;  // in the order of the thresholds
+  double min_sr = 0;
+  std::optional<size_t> chosen;  // index into rows; none: no threshold keeps min_sr
+};
+
+/// The thresholds a calibration tries when none are given: 0.05, 0.10, ..., 0.95.
+std::vector<double> calibration_thresholds();
+
+/// The rule: the highest mean DA among the thresholds whose mean SR >= min_sr; a tie goes to the
+/// higher threshold (it keeps more background). None when no threshold reaches min_sr.
+std::optional<size_t> choose_threshold(const std::vector<ThresholdScores>& rows, double min_sr);
+
+/// Scores base.model on each data set (`base.data` is ignored; base.methods too: the model
+/// only; base.thresholds empty: calibration_thresholds()), one pass per set, and chooses.
+/// Throws std::invalid_argument for no data sets or min_sr outside [0, 1], and what Evaluation
+/// throws.
+Calibration calibrate_threshold(const EvalOptions& base, const std::vector<std::string>& data,
+                                double min_sr, const EvalProgress& progress = {});
+
+/// The calibration as a markdown table (a row per threshold, the chosen one marked) and as the
+/// value stored with the threshold in the checkpoint ("calibration": sets, rule, scores).
+std::string calibration_table(const Calibration& c);
+pickle::ValuePtr calibration_record(const Calibration& c);
 
 /// The report as text and files (report.cpp).
 std::string eval_table_scores(const EvalReport& r);      // Table 1 (markdown)

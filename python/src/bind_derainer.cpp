@@ -16,7 +16,7 @@ namespace {
 class PyDerainer {
  public:
   PyDerainer(const py::object& model, int64_t window_us, int windows, const std::string& mode,
-             int stride, double threshold, uint64_t seed, const py::object& sensor_size,
+             int stride, const py::object& threshold, uint64_t seed, const py::object& sensor_size,
              const py::object& origin_us, const py::object& threads, const std::string& precision) {
     if (precision != "float32")
       throw py::value_error("precision '" + precision +
@@ -26,7 +26,7 @@ class PyDerainer {
     o.windows = windows;
     o.mode = parse_context_mode(mode);
     o.stride = stride;
-    o.threshold = threshold;
+    if (!threshold.is_none()) o.threshold = threshold.cast<double>();
     o.seed = seed;
     o.geometry = geometry_from_python(sensor_size);
     if (!origin_us.is_none()) o.origin_us = origin_us.cast<int64_t>();
@@ -115,7 +115,9 @@ class PyDerainer {
     d["windows"] = o.windows;
     d["mode"] = to_string(o.mode);
     d["stride"] = o.stride;
-    d["threshold"] = o.threshold;
+    d["threshold"] = d_->threshold();  // the options', else the model's calibrated one, else 0.5
+    d["model_threshold"] =
+        d_->model_threshold() ? py::object(py::float_(*d_->model_threshold())) : py::none();
     d["seed"] = o.seed;
     d["sensor_size"] = geometry_to_python(o.geometry);
     d["origin_us"] = o.origin_us ? py::object(py::int_(*o.origin_us)) : py::none();
@@ -160,13 +162,14 @@ void bind_derainer(py::module_& m) {
   m.def("default_model_path", &default_model_path);
 
   py::class_<PyDerainer>(m, "Derainer")
-      .def(py::init<const py::object&, int64_t, int, const std::string&, int, double, uint64_t,
-                    const py::object&, const py::object&, const py::object&, const std::string&>(),
+      .def(py::init<const py::object&, int64_t, int, const std::string&, int, const py::object&,
+                    uint64_t, const py::object&, const py::object&, const py::object&,
+                    const std::string&>(),
            py::arg("model") = py::none(), py::arg("window_us") = 100000, py::arg("windows") = 5,
            py::arg("mode") = "sliding", py::arg("stride") = kDefaultStride,
-           py::arg("threshold") = 0.5, py::arg("seed") = 0, py::arg("sensor_size") = py::none(),
-           py::arg("origin_us") = py::none(), py::arg("threads") = py::none(),
-           py::arg("precision") = "float32")
+           py::arg("threshold") = py::none(), py::arg("seed") = 0,
+           py::arg("sensor_size") = py::none(), py::arg("origin_us") = py::none(),
+           py::arg("threads") = py::none(), py::arg("precision") = "float32")
       .def("push", &PyDerainer::push, py::arg("chunk"), py::arg("sensor_size") = py::none())
       .def("finish", &PyDerainer::finish)
       .def("rain_probability", &PyDerainer::rain_probability, py::arg("events"),

@@ -21,8 +21,8 @@ struct DerainFlags {
   std::string src, dst, model, emit = "background", mode = "sliding", probabilities, to = "auto";
   std::string window = "100ms", origin = "first";
   int windows = 5;
-  int stride = kDefaultStride;  // sliding: one pass every `stride` windows, for the newest
-  double threshold = 0.5;
+  int stride = kDefaultStride;           // sliding: one pass every `stride` windows, for the newest
+  double threshold = kDefaultThreshold;  // used when --threshold is given
   uint64_t seed = 0;
   bool quiet = false, profile = false;
 };
@@ -81,8 +81,10 @@ void register_derain(CLI::App& app, Command& run) {
       "sample, each keeping at least n - k windows of context (k times cheaper than "
       "k = 1, the official evaluation); 1..n, default 2 (measured within 0.01 DA of "
       "k = 1, docs/results.md)");
-  cmd->add_option("--threshold", f->threshold, "rain when the rain probability exceeds this")
-      ->capture_default_str();
+  auto* threshold_opt = cmd->add_option(
+      "--threshold", f->threshold,
+      "rain when the rain probability exceeds this; default: the model's calibrated threshold "
+      "(premamba calibrate, shown by model-info), else 0.5");
   cmd->add_option("--emit", f->emit,
                   "background (derained stream), rain, or all (with predicted labels)")
       ->capture_default_str();
@@ -94,9 +96,10 @@ void register_derain(CLI::App& app, Command& run) {
       ->capture_default_str();
   cmd->add_flag("-q,--quiet", f->quiet, "no progress line");
   cmd->add_flag("--profile", f->profile, "print the time spent per stage");
-  cmd->callback([f, stride_opt, &run] {
+  cmd->callback([f, stride_opt, threshold_opt, &run] {
     const bool stride_given = stride_opt->count() > 0;
-    run = [f, stride_given] {
+    const bool threshold_given = threshold_opt->count() > 0;
+    run = [f, stride_given, threshold_given] {
       if (f->emit != "background" && f->emit != "rain" && f->emit != "all")
         throw std::invalid_argument("--emit '" + f->emit + "' (expected background, rain or all)");
       DerainerOptions dopt;
@@ -112,7 +115,7 @@ void register_derain(CLI::App& app, Command& run) {
       dopt.stride = f->stride;
       dopt.window_us = parse_duration_us(f->window);
       if (f->origin != "first") dopt.origin_us = parse_duration_us(f->origin);
-      dopt.threshold = f->threshold;
+      if (threshold_given) dopt.threshold = f->threshold;
       dopt.seed = f->seed;
       dopt.validate();  // the ranges, before the input is opened
       stage_profile() = StageProfile{};
@@ -172,8 +175,11 @@ void register_derain(CLI::App& app, Command& run) {
         print_op_profile(ops);
       }
       if (!f->quiet) {
-        fmt::print("{} events in, {} events out ({} emitted) -> {}\n", sink.seen, sink.written,
-                   f->emit, f->dst);
+        const char* whose = threshold_given              ? ""
+                            : derainer.model_threshold() ? ", the model's calibrated one"
+                                                         : ", the default";
+        fmt::print("{} events in, {} events out ({} emitted; threshold {}{}) -> {}\n", sink.seen,
+                   sink.written, f->emit, derainer.threshold(), whose, f->dst);
         print_label_scores(sink.scores);
       }
       return 0;

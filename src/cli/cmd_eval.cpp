@@ -15,23 +15,11 @@ namespace {
 struct EvalFlags {
   InputFlags in;
   std::string data, split = "test", methods = "all", model, out, window = "100ms",
-                    thresholds = "0.5";
+                    thresholds;  // empty: the model's calibrated threshold, else 0.5
   int windows = 5, limit = 0;
   uint64_t seed = 0;
   bool quiet = false, no_roc = false;
 };
-
-/// "0.3,0.5,0.7" -> thresholds, in the order given (Evaluation checks that they are in [0, 1)).
-std::vector<double> parse_thresholds(const std::string& text) {
-  std::vector<double> out;
-  for (const std::string& item : split_commas(text)) {
-    const std::optional<double> v = parse_number(item);
-    if (!v)
-      throw std::invalid_argument("--threshold '" + text + "': '" + item + "' is not a number");
-    out.push_back(*v);
-  }
-  return out;
-}
 
 }  // namespace
 
@@ -61,8 +49,8 @@ void register_eval(CLI::App& app, Command& run) {
       ->capture_default_str();
   cmd->add_option("--threshold", f->thresholds,
                   "model: rain when the rain probability exceeds this; a comma-separated list "
-                  "scores each from one pass (rows model@T, and the model's ROC curve)")
-      ->capture_default_str();
+                  "scores each from one pass (rows model@T, and the model's ROC curve); default: "
+                  "the model's calibrated threshold (premamba calibrate), else 0.5");
   cmd->add_option("--out", f->out, "folder for table.md, results.csv and results.json");
   f->in.add_to(*cmd);
   cmd->add_flag("--no-roc", f->no_roc, "skip the filters' parameter sweeps (roc.png)");

@@ -33,6 +33,9 @@ Geometry parse_geometry(const std::string& s);  // "1280x720"
 std::vector<std::string> split_commas(const std::string& s);
 /// All of `item` as a number (std::stod), or nothing: empty, not a number, characters after it.
 std::optional<double> parse_number(const std::string& item);
+/// "0.3,0.5,0.7" -> thresholds, in the order given ("" -> none; the library checks the range).
+std::vector<double> parse_thresholds(const std::string& text,
+                                     const std::string& flag = "--threshold");
 /// Throws std::invalid_argument when OUT names the same file as IN (also through links or
 /// another spelling of the path): the output would replace the user's recording.
 void refuse_output_over_input(const std::string& in, const std::string& out);
@@ -69,6 +72,7 @@ void register_model_info(CLI::App& app, Command& run);
 void register_simulate(CLI::App& app, Command& run);
 void register_filter(CLI::App& app, Command& run);
 void register_eval(CLI::App& app, Command& run);
+void register_calibrate(CLI::App& app, Command& run);
 void register_train(CLI::App& app, Command& run);
 
 }  // namespace premamba::cli

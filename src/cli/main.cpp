@@ -32,6 +32,7 @@ int main(int argc, char** argv) {
   register_simulate(app, run);
   register_filter(app, run);
   register_eval(app, run);
+  register_calibrate(app, run);
   register_train(app, run);
   try {
     app.parse(argc, argv);

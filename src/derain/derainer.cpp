@@ -41,12 +41,17 @@ std::string default_model_path() {
                               "; set PREMAMBA_MODEL or pass a model path)");
 }
 
-PreMamba load_model(const std::string& path) {
+CalibratedModel load_calibrated_model(const std::string& path) {
   const Checkpoint ck = load_checkpoint(path.empty() ? default_model_path() : path);
-  PreMamba model;
-  load_into(*model, ck);
-  model->eval();
-  return model;
+  CalibratedModel m;
+  load_into(*m.model, ck);
+  m.model->eval();
+  m.threshold = ck.threshold;
+  return m;
+}
+
+PreMamba load_model(const std::string& path) {
+  return load_calibrated_model(path).model;
 }
 
 ContextMode parse_context_mode(const std::string& name) {
@@ -68,9 +73,9 @@ void DerainerOptions::validate() const {
   if (mode == ContextMode::Sliding && (stride < 1 || stride > windows))
     throw OptionError("stride", std::to_string(stride) + " (expected 1..n = " +
                                     std::to_string(windows) + ", the windows per sample)");
-  if (!(threshold >= 0 && threshold < 1))
+  if (threshold && !(*threshold >= 0 && *threshold < 1))
     throw OptionError("threshold",
-                      fmt::format("must be a probability in [0, 1), got {}", threshold));
+                      fmt::format("must be a probability in [0, 1), got {}", *threshold));
   if (geometry.width < 0 || geometry.height < 0)
     throw OptionError("sensor_size", std::to_string(geometry.width) + "x" +
                                          std::to_string(geometry.height) +
@@ -104,10 +109,14 @@ const DerainerOptions& checked(const DerainerOptions& opt) {
 
 // The options are checked before the (slow) model load.
 Derainer::Derainer(const std::string& model_path, const DerainerOptions& opt)
-    : Derainer((checked(opt), load_model(model_path)), opt) {}
+    : Derainer((checked(opt), load_calibrated_model(model_path)), opt) {}
 
 Derainer::Derainer(PreMamba model, const DerainerOptions& opt)
-    : model_(std::move(model)), opt_(checked(opt)) {
+    : Derainer(CalibratedModel{std::move(model), std::nullopt}, opt) {}
+
+Derainer::Derainer(CalibratedModel model, const DerainerOptions& opt)
+    : model_(std::move(model.model)), opt_(checked(opt)), model_threshold_(model.threshold) {
+  threshold_ = opt_.threshold.value_or(model_threshold_.value_or(kDefaultThreshold));
   model_->eval();
   perm_.rng = &rng_;
   reset();
@@ -139,7 +148,7 @@ void Derainer::emit(const EventBuffer& events, const std::vector<float>& prob, i
   for (size_t i = 0; i < events.size(); ++i) {
     const float pr = prob[size_t(begin) + i];
     out.rain_probability.push_back(pr);
-    out.rain.push_back(pr > opt_.threshold);
+    out.rain.push_back(pr > threshold_);
   }
   events_out_ += events.size();
 }

@@ -79,7 +79,6 @@ struct Evaluation::Data {
 };
 
 Evaluation::Evaluation(EvalOptions opt) : opt_(std::move(opt)), data_(std::make_unique<Data>()) {
-  if (opt_.thresholds.empty()) throw std::invalid_argument("eval: no thresholds");
   for (double t : opt_.thresholds)
     if (!(t >= 0 && t < 1))
       throw OptionError("threshold", fmt::format("{} is not a probability in [0, 1)", t));
@@ -150,10 +149,6 @@ MethodResult Evaluation::score_filter(const std::string& m, const filters::Filte
 
 std::vector<MethodResult> Evaluation::score_model(const EvalProgress& progress) const {
   const Data& d = *data_;
-  const std::vector<double>& thresholds = opt_.thresholds;
-  std::vector<MethodResult> rows(thresholds.size());
-  MethodResult& r = rows[0];  // the pass's cost and sizes, copied to the other rows at the end
-  r.title = "PRE-Mamba (" + fs::path(opt_.model).filename().string() + ")";
   // The samples are built here (dataset windows, or the official sliding samples of a
   // recording); the Derainer runs the test protocol on each with its seeded state.
   DerainerOptions dopt;
@@ -161,6 +156,12 @@ std::vector<MethodResult> Evaluation::score_model(const EvalProgress& progress) 
   dopt.windows = opt_.windows;
   dopt.stride = 1;
   Derainer derainer(opt_.model, dopt);
+  // No thresholds given: the model's calibrated one (else 0.5), as derain uses it.
+  const std::vector<double> thresholds =
+      opt_.thresholds.empty() ? std::vector<double>{derainer.threshold()} : opt_.thresholds;
+  std::vector<MethodResult> rows(thresholds.size());
+  MethodResult& r = rows[0];  // the pass's cost and sizes, copied to the other rows at the end
+  r.title = "PRE-Mamba (" + fs::path(opt_.model).filename().string() + ")";
   for (const auto& p : derainer.model()->parameters()) r.parameters += p.numel();
   FlopCount fc;
   std::vector<int8_t> label;

@@ -77,6 +77,13 @@ void load_into(torch::nn::Module& module, const Checkpoint& ck, const std::strin
 
 namespace {
 
+/// The archive folder inside the zip: torch.save names it after the file's stem.
+std::string archive_name(const std::string& path) {
+  std::string stem = std::filesystem::path(path).stem().string();
+  if (stem.empty() || stem.find_first_of("/\\") != std::string::npos) stem = "archive";
+  return stem;
+}
+
 pickle::ValuePtr read_root(const std::string& path) {
   auto src = open_file_source(path);
   const auto entries = io::zip_list(*src, "a torch.save checkpoint (.pth)");
@@ -146,7 +153,43 @@ Checkpoint load_checkpoint(const std::string& path) {
   if (!sd) sd = root;  // a bare state dict
   if (auto e = root->get("epoch"); e && e->kind == pickle::Value::Kind::Int) ck.epoch = e->i;
   ck.state_dict = read_state_dict(path, *sd);
+  if (const auto ours = root->get("premamba"))
+    if (const auto t = ours->get("threshold"); t && t->kind != pickle::Value::Kind::None) {
+      double v = -1;
+      try {
+        v = t->as_float();
+      } catch (const std::invalid_argument&) {
+      }
+      if (!(v >= 0 && v < 1))
+        throw FormatError(path, "premamba.threshold",
+                          "expected a probability in [0, 1), found " + t->describe() +
+                              (t->kind == pickle::Value::Kind::Float ? " " + std::to_string(t->f)
+                                                                     : std::string()));
+      ck.threshold = v;
+    }
   return ck;
+}
+
+void write_calibrated_checkpoint(const std::string& in, const std::string& out, double threshold,
+                                 pickle::ValuePtr calibration) {
+  if (!(threshold >= 0 && threshold < 1))
+    throw std::invalid_argument(out + ": threshold " + std::to_string(threshold) +
+                                " is not a probability in [0, 1)");
+  load_checkpoint(in);  // the same checks as a model load: a state dict of tensors
+  const pickle::ValuePtr src = read_root(in);
+  // The model and our own data only: an official file's scheduler pickles objects that refer
+  // back to themselves, and the copy is for inference (training resumes from the original).
+  auto root = pickle::dict();
+  const pickle::ValuePtr sd = src->get("state_dict");
+  for (const char* key : {"epoch", "best_metric_value"})
+    if (sd && src->get(key)) root->set(key, src->get(key));
+  root->set("state_dict", sd ? sd : src);  // a bare state dict is wrapped
+  pickle::ValuePtr ours = sd ? src->get("premamba") : nullptr;
+  if (!ours || ours->kind != pickle::Value::Kind::Dict) ours = pickle::dict();
+  root->set("premamba", ours);
+  ours->set("threshold", pickle::real(threshold));
+  ours->set("calibration", calibration ? calibration : pickle::none());
+  save_pickle(out, *root, archive_name(out));
 }
 
 TrainingCheckpoint load_training_checkpoint(const std::string& path) {
@@ -221,9 +264,7 @@ void save_checkpoint(const std::string& path, const TrainingCheckpoint& ck) {
   root->set("scaler", none());  // no AMP grad scaler (the official key, None when unused)
   root->set("best_metric_value", real(ck.best_metric_value));
   if (ck.extra) root->set("premamba", ck.extra);
-  std::string stem = std::filesystem::path(path).stem().string();  // torch names it so
-  if (stem.empty() || stem.find_first_of("/\\") != std::string::npos) stem = "archive";
-  save_pickle(path, *root, stem);
+  save_pickle(path, *root, archive_name(path));
 }
 
 }  // namespace premamba

@@ -7,6 +7,8 @@
 #include <filesystem>
 #include <fstream>
 
+#include <fmt/format.h>
+
 #include "premamba/io.hpp"
 #include "premamba/toy_scene.hpp"
 #include "premamba/viz.hpp"
@@ -314,4 +316,59 @@ TEST(Cli, AFailureInTheMiddleOfTheStreamLeavesNoOutput) {
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.out.find("o.dat"), std::string::npos) << r.out;
   only_inputs_left({"bad.txt", "gap.npz"});
+}
+
+// Issue 12: a threshold chosen on validation data travels with the model. calibrate writes it
+// into a copy of the checkpoint; model-info shows it; derain and eval use it unless told
+// otherwise; a floor no threshold reaches is an error that writes nothing.
+TEST(Cli, CalibrateStoresAThresholdThatDerainAndEvalUse) {
+  TempDir dir;
+  const std::string labelled = source_dir() + "/samples/rainy_street_labelled.npz";
+  const std::string shipped = source_dir() + "/models/premamba_sim.pth";
+  const std::string cal = dir.file("cal.pth");
+  const std::string common = "--threads 2 calibrate -q --limit 2 --threshold 0.3,0.7 " + labelled +
+                             " --model " + shipped + " --out " + cal;
+  CmdResult r = run(common + " --min-sr 0.999");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.out.find("no threshold keeps a mean SR of 0.999"), std::string::npos) << r.out;
+  EXPECT_FALSE(std::filesystem::exists(cal));
+  r = run(common + " --min-sr 0 --table " + dir.file("cal.md"));
+  ASSERT_EQ(r.code, 0) << r.out;
+  const size_t at = r.out.find("chosen threshold ");
+  ASSERT_NE(at, std::string::npos) << r.out;
+  const double chosen = std::stod(r.out.substr(at + 17));
+  EXPECT_TRUE(chosen == 0.3 || chosen == 0.7) << r.out;
+  EXPECT_TRUE(std::filesystem::exists(dir.file("cal.md")));
+  r = run("model-info --no-flops " + cal);
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("threshold   " + fmt::format("{}", chosen) + " (calibrated"),
+            std::string::npos)
+      << r.out;
+  // derain without --threshold = derain --threshold <chosen>, and not the 0.5 of the original.
+  const std::string in = source_dir() + "/samples/rainy_street.raw";
+  auto derain = [&](const std::string& model, const std::string& extra, const std::string& out) {
+    const CmdResult d = run("--threads 2 derain " + in + " " + dir.file(out) + " -m " + model +
+                            " --mode chunked " + extra);
+    EXPECT_EQ(d.code, 0) << d.out;
+    return d.out;
+  };
+  const std::string own = derain(cal, "", "own.npz");
+  EXPECT_NE(own.find("the model's calibrated one"), std::string::npos) << own;
+  derain(shipped, fmt::format("--threshold {}", chosen), "given.npz");
+  const std::string half = derain(cal, "--threshold 0.5", "half.npz");
+  EXPECT_EQ(half.find("calibrated"), std::string::npos) << half;
+  const EventBuffer a = read_events(dir.file("own.npz")), b = read_events(dir.file("given.npz")),
+                    c = read_events(dir.file("half.npz"));
+  EXPECT_EQ(a.t, b.t);
+  EXPECT_NE(a.size(), c.size());
+  // eval: the calibrated threshold is its row "model".
+  r = run("--threads 2 eval " + labelled + " --methods model --limit 2 --no-roc -m " + cal +
+          " --out " + dir.file("eval"));
+  ASSERT_EQ(r.code, 0) << r.out;
+  const std::vector<uint8_t> bytes = file_bytes(dir.file("eval/results.json"));
+  const std::string json(bytes.begin(), bytes.end());
+  EXPECT_NE(json.find(fmt::format("\"threshold\": {}", chosen)), std::string::npos) << json;
+  // The checkpoint is not replaced by its calibrated copy.
+  r = run("calibrate -q --limit 1 " + labelled + " --model " + cal + " --out " + cal);
+  EXPECT_NE(r.code, 0);
 }

@@ -4,6 +4,8 @@
 
 #include <filesystem>
 
+#include <fmt/format.h>
+
 #include "premamba/evaluation.hpp"
 #include "test_support.hpp"
 
@@ -110,4 +112,59 @@ TEST(Evaluation, BadDataIsRefusedWithTheReason) {
   } catch (const std::invalid_argument& e) {
     EXPECT_NE(std::string(e.what()).find("no labels"), std::string::npos) << e.what();
   }
+}
+
+TEST(Evaluation, TheCalibrationRuleKeepsTheFloorAndPrefersTheHigherThresholdOnATie) {
+  auto row = [](double t, double sr, double da) {
+    ThresholdScores r;
+    r.threshold = t;
+    r.mean = Score{sr, 2 * da - sr, da};
+    return r;
+  };
+  const std::vector<ThresholdScores> rows = {row(0.2, 0.90, 0.86), row(0.3, 0.95, 0.84),
+                                             row(0.4, 0.97, 0.84), row(0.5, 0.99, 0.80)};
+  EXPECT_EQ(choose_threshold(rows, 0.0), std::optional<size_t>(0));   // the best DA
+  EXPECT_EQ(choose_threshold(rows, 0.95), std::optional<size_t>(2));  // a tie: the higher one
+  EXPECT_EQ(choose_threshold(rows, 0.98), std::optional<size_t>(3));
+  EXPECT_EQ(choose_threshold(rows, 0.995), std::nullopt);
+  EXPECT_EQ(choose_threshold({}, 0.0), std::nullopt);
+  EXPECT_EQ(calibration_thresholds().size(), 19u);
+  EXPECT_DOUBLE_EQ(calibration_thresholds().front(), 0.05);
+  EXPECT_DOUBLE_EQ(calibration_thresholds().back(), 0.95);
+}
+
+// Each set is one pass of the model at every threshold; the mean counts each set once.
+TEST(Evaluation, CalibrationAveragesTheSetsScoredByTheModelPass) {
+  EvalOptions o = sample_options({});
+  o.model = premamba::testing::source_dir() + "/models/premamba_sim.pth";
+  o.limit = 2;
+  o.thresholds = {0.3, 0.7};
+  const std::string street = o.data;
+  const Calibration c = calibrate_threshold(o, {street, street}, 0.0);
+  ASSERT_EQ(c.rows.size(), 2u);
+  o.data = street;
+  o.methods = {"model"};
+  const std::vector<MethodResult> direct = Evaluation(o).score_model();
+  for (size_t i = 0; i < 2; ++i) {
+    ASSERT_EQ(c.rows[i].per_set.size(), 2u);
+    const Score d = direct[i].all.result().mean;
+    EXPECT_DOUBLE_EQ(c.rows[i].per_set[0].da, d.da);
+    EXPECT_DOUBLE_EQ(c.rows[i].per_set[1].da, d.da);  // the same set again, the same seed
+    EXPECT_DOUBLE_EQ(c.rows[i].mean.sr, d.sr);
+  }
+  EXPECT_LT(c.rows[0].mean.sr, c.rows[1].mean.sr);  // 0.3 removes more background than 0.7
+  ASSERT_TRUE(c.chosen);
+  EXPECT_EQ(*c.chosen, choose_threshold(c.rows, 0.0).value());
+  const std::string table = calibration_table(c);
+  EXPECT_NE(table.find("| **" + fmt::format("{}", c.rows[*c.chosen].threshold) + "** |"),
+            std::string::npos)
+      << table;
+  EXPECT_THROW(calibrate_threshold(o, {}, 0.9), std::invalid_argument);
+  EXPECT_THROW(calibrate_threshold(o, {street}, 1.5), std::invalid_argument);
+  // No thresholds given: the model's calibrated one (none here: 0.5) is what eval scores.
+  o.thresholds.clear();
+  const std::vector<MethodResult> plain = Evaluation(o).score_model();
+  ASSERT_EQ(plain.size(), 1u);
+  EXPECT_EQ(plain[0].threshold, 0.5);
+  EXPECT_EQ(plain[0].method, "model");
 }

@@ -381,3 +381,76 @@ TEST(CheckpointWriter, BadValuesAndPathsGiveClearErrors) {
   EXPECT_THROW(pk::str("x")->at("k"), std::out_of_range);
   EXPECT_THROW(pk::str("x")->as_int(), std::invalid_argument);
 }
+
+// `premamba calibrate` stores the chosen threshold in a copy of the checkpoint: the model and
+// our data are kept (the optimizer is not: the copy is for inference), a bare state dict is
+// wrapped, an official file (whose scheduler refers to itself) works, bad values are refused.
+TEST(CheckpointWriter, ACalibratedThresholdIsStoredWithTheModel) {
+  TempDir dir;
+  const std::string in = dir.file("trained.pth"), out = dir.file("calibrated.pth");
+  TrainingCheckpoint ck = training_checkpoint();
+  ck.extra = pk::dict();
+  ck.extra->set("rng", pk::str("kept"));
+  save_checkpoint(in, ck);
+  EXPECT_FALSE(load_checkpoint(in).threshold);
+  auto record = pk::dict();
+  record->set("min_sr", pk::real(0.95));
+  write_calibrated_checkpoint(in, out, 0.35, record);
+  const Checkpoint cal = load_checkpoint(out);
+  ASSERT_TRUE(cal.threshold);
+  EXPECT_DOUBLE_EQ(*cal.threshold, 0.35);
+  const TrainingCheckpoint back = load_training_checkpoint(out);
+  ASSERT_EQ(back.state_dict.size(), ck.state_dict.size());
+  for (size_t k = 0; k < ck.state_dict.size(); ++k)
+    EXPECT_TRUE(back.state_dict[k].second.equal(ck.state_dict[k].second)) << ck.state_dict[k].first;
+  EXPECT_EQ(back.epoch, ck.epoch);
+  EXPECT_FALSE(back.optimizer);
+  EXPECT_FALSE(back.scheduler);
+  EXPECT_EQ(back.extra->at("rng")->as_str(), "kept");
+  EXPECT_DOUBLE_EQ(back.extra->at("calibration")->at("min_sr")->as_float(), 0.95);
+  // Calibrating again replaces the threshold.
+  write_calibrated_checkpoint(out, out, 0.6, nullptr);
+  EXPECT_DOUBLE_EQ(*load_checkpoint(out).threshold, 0.6);
+  // A bare state dict (torch.save(model.state_dict())) becomes {"state_dict", "premamba"}.
+  auto sd = pk::ordered_dict();
+  for (const auto& [k, t] : ck.state_dict) {
+    sd->items.push_back(pk::str(k));
+    sd->items.push_back(pk::tensor(t));
+  }
+  save_pickle(dir.file("bare.pth"), *sd, "bare");
+  write_calibrated_checkpoint(dir.file("bare.pth"), dir.file("bare_cal.pth"), 0.25, nullptr);
+  const Checkpoint bare = load_checkpoint(dir.file("bare_cal.pth"));
+  EXPECT_DOUBLE_EQ(*bare.threshold, 0.25);
+  EXPECT_EQ(bare.state_dict.size(), ck.state_dict.size());
+  const std::string official = shared_dir() + "/weights/premamba_synthetic_official.pth";
+  write_calibrated_checkpoint(official, dir.file("official_cal.pth"), 0.4, nullptr);
+  const Checkpoint off = load_checkpoint(dir.file("official_cal.pth"));
+  EXPECT_EQ(off.epoch, 44);
+  EXPECT_EQ(off.parameter_count(), synthetic_checkpoint().parameter_count());
+  EXPECT_DOUBLE_EQ(*off.threshold, 0.4);
+  if (have_python()) {  // what Python's pickle (torch.load's) reads
+    std::string out;
+    EXPECT_EQ(python_check(dir.file("official_cal.pth"),
+                           "--strict --expect-keys=epoch,state_dict,premamba", &out),
+              0)
+        << out;
+  }
+  // Out of range: refused when writing, and named when a file holds one.
+  EXPECT_THROW(write_calibrated_checkpoint(in, dir.file("x.pth"), 1.0, nullptr),
+               std::invalid_argument);
+  EXPECT_THROW(write_calibrated_checkpoint(in, dir.file("x.pth"), std::nan(""), nullptr),
+               std::invalid_argument);
+  EXPECT_FALSE(std::filesystem::exists(dir.file("x.pth")));
+  ck.extra->set("threshold", pk::real(1.5));
+  save_checkpoint(dir.file("bad.pth"), ck);
+  try {
+    load_checkpoint(dir.file("bad.pth"));
+    FAIL() << "a threshold of 1.5 was accepted";
+  } catch (const FormatError& e) {
+    EXPECT_NE(std::string(e.what()).find("premamba.threshold"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("1.5"), std::string::npos) << e.what();
+  }
+  ck.extra->set("threshold", pk::str("high"));
+  save_checkpoint(dir.file("bad.pth"), ck);
+  EXPECT_THROW(load_checkpoint(dir.file("bad.pth")), FormatError);
+}

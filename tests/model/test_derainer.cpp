@@ -9,6 +9,7 @@
 #include <filesystem>
 
 #include "golden_support.hpp"
+#include "premamba/checkpoint.hpp"
 #include "premamba/derainer.hpp"
 #include "premamba/io.hpp"
 #include "premamba/toy_scene.hpp"
@@ -238,4 +239,34 @@ TEST(Derainer, DefaultModelIsTheShippedOne) {
   const std::string path = default_model_path();
   EXPECT_TRUE(std::filesystem::exists(path)) << path;
   EXPECT_NE(path.find("premamba_sim.pth"), std::string::npos);
+}
+
+// A calibrated checkpoint's threshold is the Derainer's default; options override it.
+TEST(Derainer, TheModelsCalibratedThresholdIsTheDefault) {
+  TempDir dir;
+  const std::string official = shared_dir() + "/weights/premamba_synthetic_official.pth";
+  const std::string cal = dir.file("calibrated.pth");
+  write_calibrated_checkpoint(official, cal, 0.2, nullptr);
+  EXPECT_EQ(Derainer(official, {}).threshold(), kDefaultThreshold);
+  EXPECT_FALSE(Derainer(official, {}).model_threshold());
+  DerainerOptions o = options(ContextMode::Chunked);
+  Derainer from_file(cal, o);
+  EXPECT_DOUBLE_EQ(from_file.threshold(), 0.2);
+  ASSERT_TRUE(from_file.model_threshold());
+  EXPECT_DOUBLE_EQ(*from_file.model_threshold(), 0.2);
+  const auto calibrated = run(from_file, 4096);
+  o.threshold = 0.2;
+  Derainer explicit_02(model(), o);
+  const auto explicit_run = run(explicit_02, 4096);
+  EXPECT_EQ(calibrated.rain_probability, explicit_run.rain_probability);
+  EXPECT_EQ(calibrated.rain, explicit_run.rain);
+  o.threshold = 0.5;  // given in the options: the model's own is not used
+  Derainer given(cal, o);
+  EXPECT_EQ(given.threshold(), 0.5);
+  const auto at_half = run(given, 4096);
+  EXPECT_EQ(at_half.rain_probability, calibrated.rain_probability);
+  size_t rain_cal = 0, rain_half = 0;
+  for (size_t i = 0; i < at_half.size(); ++i)
+    rain_cal += calibrated.rain[i], rain_half += at_half.rain[i];
+  EXPECT_GT(rain_cal, rain_half);  // 0.2 removes more
 }

@@ -60,6 +60,20 @@ def test_threshold_moves_only_the_decision(street):
     assert low.is_rain(ev, size).sum() > high.is_rain(ev, size).sum()
 
 
+def test_a_calibrated_models_threshold_is_the_default(street, cli, samples, tmp_path):
+    ev, size = street
+    cal = tmp_path / "cal.pth"
+    cli("calibrate", "-q", "--limit", "1", "--threshold", "0.25", "--min-sr", "0",
+        samples / "rainy_street_labelled.npz", "--out", cal)
+    plain = premamba.Derainer()
+    assert plain.options["threshold"] == 0.5 and plain.options["model_threshold"] is None
+    d = premamba.Derainer(model=cal)
+    assert d.options["threshold"] == 0.25 and d.options["model_threshold"] == 0.25
+    prob = d.rain_probability(ev, size)
+    np.testing.assert_array_equal(d.is_rain(ev, size), prob > 0.25)
+    assert premamba.Derainer(model=cal, threshold=0.5).options["threshold"] == 0.5
+
+
 def test_options_are_checked_before_the_model_is_read(tmp_path):
     with pytest.raises(ValueError, match="threshold"):
         premamba.Derainer(threshold=1.5)

@@ -1,0 +1,102 @@
+// premamba calibrate DATA... --model M --out M2: the rain threshold of a model chosen on
+// validation data (the highest mean DA that keeps --min-sr of the background) and written into
+// a copy of the checkpoint, which derain, eval and the Python Derainer then use by default.
+#include <fmt/format.h>
+
+#include "cli/common.hpp"
+#include "premamba/atomic_file.hpp"
+#include "premamba/checkpoint.hpp"
+#include "premamba/evaluation.hpp"
+
+namespace premamba::cli {
+
+namespace {
+
+struct CalibrateFlags {
+  InputFlags in;
+  std::vector<std::string> data;
+  std::string split = "all", model, out, window = "100ms", thresholds, table;
+  double min_sr = 0.95;
+  int windows = 5, limit = 0;
+  uint64_t seed = 0;
+  bool quiet = false;
+};
+
+}  // namespace
+
+void register_calibrate(CLI::App& app, Command& run) {
+  auto* cmd = app.add_subcommand(
+      "calibrate",
+      "choose a model's rain threshold on labelled validation data and store it in the checkpoint");
+  auto f = std::make_shared<CalibrateFlags>();
+  cmd->add_option("DATA", f->data,
+                  "labelled validation data: EventRain-27K roots or labelled recordings (each "
+                  "set counts once in the mean); never the data you report on")
+      ->required();
+  cmd->add_option("--model,-m", f->model, "checkpoint to calibrate (default: the shipped model)");
+  cmd->add_option("--out,-o", f->out,
+                  "the calibrated checkpoint to write (.pth; without it the table is only "
+                  "printed)");
+  cmd->add_option("--min-sr", f->min_sr,
+                  "the share of background a threshold must keep (mean SR over the sets)")
+      ->capture_default_str();
+  cmd->add_option("--threshold", f->thresholds,
+                  "comma-separated thresholds to try (default 0.05, 0.10, ..., 0.95)");
+  cmd->add_option("--split", f->split,
+                  "dataset split: train, val, test, all, or groups (\"5mm,50mm\")")
+      ->capture_default_str();
+  cmd->add_option("--limit", f->limit, "score at most N windows per group, evenly spaced")
+      ->capture_default_str();
+  cmd->add_option("--window", f->window, "window length of a recording input")
+      ->capture_default_str();
+  cmd->add_option("--windows", f->windows, "windows per model sample")->capture_default_str();
+  cmd->add_option("--seed", f->seed, "seed of the model's voxel picks and order permutation")
+      ->capture_default_str();
+  cmd->add_option("--table", f->table, "also write the table (markdown) to this file");
+  f->in.add_to(*cmd);
+  cmd->add_flag("-q,--quiet", f->quiet, "no progress line");
+  cmd->callback([f, &run] {
+    run = [f] {
+      if (!(f->min_sr >= 0 && f->min_sr <= 1))
+        throw std::invalid_argument(
+            fmt::format("--min-sr {} (expected a share in [0, 1])", f->min_sr));
+      EvalOptions o;
+      o.thresholds = parse_thresholds(f->thresholds);
+      o.model = f->model.empty() ? default_model_path() : f->model;
+      o.split = f->split;
+      o.read = f->in.options();
+      o.window_us = parse_duration_us(f->window);
+      o.windows = f->windows;
+      o.limit = f->limit;
+      o.seed = f->seed;
+      if (!f->out.empty()) refuse_output_over_input(o.model, f->out);
+      Progress prog("calibrating", stderr_is_terminal() && !f->quiet);
+      uint64_t seen = 0;
+      const Calibration c = calibrate_threshold(o, f->data, f->min_sr,
+                                                [&](uint64_t n) { prog.update(seen = n, -1); });
+      prog.done(seen);
+      const std::string table = calibration_table(c);
+      fmt::print("{}", table);
+      if (!f->table.empty()) write_file_atomically(f->table, table);
+      if (!c.chosen) {
+        double best_sr = 0, at = 0;
+        for (const ThresholdScores& r : c.rows)
+          if (r.mean.sr > best_sr) best_sr = r.mean.sr, at = r.threshold;
+        throw std::invalid_argument(fmt::format(
+            "no threshold keeps a mean SR of {} (the highest is {:.4f}, at {}): lower --min-sr "
+            "or try higher thresholds",
+            f->min_sr, best_sr, at));
+      }
+      const ThresholdScores& r = c.rows[*c.chosen];
+      fmt::print("chosen threshold {}: mean SR {:.4f}, NR {:.4f}, DA {:.4f} (min SR {})\n",
+                 r.threshold, r.mean.sr, r.mean.nr, r.mean.da, f->min_sr);
+      if (!f->out.empty()) {
+        write_calibrated_checkpoint(o.model, f->out, r.threshold, calibration_record(c));
+        fmt::print("-> {}\n", f->out);
+      }
+      return 0;
+    };
+  });
+}
+
+}  // namespace premamba::cli
