@@ -49,7 +49,8 @@ def main():
 
     t0 = events["t"][0] + args.at * (events["t"][-1] - events["t"][0])
     part = events[(events["t"] >= t0) & (events["t"] < t0 + 33_000)]
-    frames = [premamba.render(part[mask], size, scale=2)
+    scale = 2 if size[0] <= 640 else 1  # a 1280x720 sensor is wide enough as it is
+    frames = [premamba.render(part[mask], size, scale=scale)
               for mask in (np.ones(len(part), bool), part["label"] == 0, part["label"] == 1)]
     gap = np.full((frames[0].shape[0], 8, 3), 128, np.uint8)
     premamba.write_png(args.picture, np.hstack([frames[0], gap, frames[1], gap, frames[2]]))

@@ -6,6 +6,11 @@
 # Usage: MODEL=exp/general_model/model/model_best.pth bash scripts/general_model_eval.sh
 # LIMIT=N scores at most N windows per intensity (evenly spaced) for a quick look at a run in
 # progress (write it to another OUT: its figures are a sample, not the held-out sets).
+# First the new model's threshold is chosen on the validation sets (premamba calibrate, mean SR
+# >= MIN_SR; CALIBRATE=0 keeps the model as it is): $OUT/model_calibrated.pth, $OUT/threshold.md.
+# The new model is scored at that threshold and at 0.1 ... 0.9 (its ROC curve); the last steps
+# draw before/after pictures of a held-out real recording with simulated rain ($OUT/pictures)
+# and write $OUT/summary.md (tools/general_model_summary.py: the comparison and the targets).
 set -euo pipefail
 S=${PREMAMBA:-build/premamba}
 D=${DATA:-data/general}
@@ -14,22 +19,42 @@ R=${OUT:-results/general}
 MODEL=${MODEL:-exp/general_model/model/model_best.pth}
 THREADS=${THREADS:-2}
 SETS=${SETS:-"test_drive test_slide test_street test_night test_fast test_snow test_real"}
-THRESHOLD=${THRESHOLD:-0.5}
 LIMIT=${LIMIT:-0}
 ROC=${ROC:-1}  # 0: skip the filters' parameter sweeps (roc.png), the slow part of a quick look
 roc=(); [ "$ROC" = 0 ] && roc=(--no-roc)
 declare -A MODELS=([new]=$MODEL [shipped]=models/premamba_sim.pth
   [official]=../shared/weights/premamba_synthetic_official.pth)
+CALIBRATE=${CALIBRATE:-1}
+MIN_SR=${MIN_SR:-0.95}
 mkdir -p "$R"
+T=""
+if [ "$CALIBRATE" = 1 ]; then
+  cal="$R/model_calibrated.pth"
+  [ -f "$cal" ] || $S --threads "$THREADS" calibrate "$D/val_drive" "$D/val_street" "$D/val_night" \
+    --model "$MODEL" --min-sr "$MIN_SR" --out "$cal" --table "$R/threshold.md" -q
+  MODEL=$cal
+  MODELS[new]=$cal
+  T=$($S model-info --no-flops "$cal" | awk '/^threshold/ {print $2}')
+  echo "calibrated threshold $T"
+fi
+# The new model: its own threshold first, then the ROC points.
+new_thresholds=${T:-0.5}
+for t in 0.1 0.2 0.3 0.4 0.5 0.6 0.7 0.8 0.9; do
+  [ "$t" = "$T" ] || new_thresholds="$new_thresholds,$t"
+done
 for set in $SETS; do
   for name in new shipped official; do
     out="$R/$set/$name"
     [ -f "$out/results.json" ] && continue
     methods=model
-    [ "$name" = new ] && methods=all  # the filters once, beside the new model
+    thresholds=()  # the shipped and official models: their own (0.5)
+    if [ "$name" = new ]; then
+      methods=all  # the filters once, beside the new model
+      thresholds=(--threshold "$new_thresholds")
+    fi
     echo "eval $set $name"
     $S --threads "$THREADS" eval "$D/$set" --split all --methods "$methods" \
-      --model "${MODELS[$name]}" --limit "$LIMIT" "${roc[@]}" --out "$out" -q
+      --model "${MODELS[$name]}" --limit "$LIMIT" "${roc[@]}" "${thresholds[@]}" --out "$out" -q
   done
 done
 # Dry recordings: nothing should be removed. SR = events kept / events.
@@ -42,8 +67,7 @@ count() { $S info "$1" | awk '/^events/ {print $2}'; }
     line="| $rec | $n"
     for name in new shipped official; do
       tmp=$(mktemp -d)
-      $S --threads "$THREADS" derain "$REAL/$rec" "$tmp/kept.npz" --model "${MODELS[$name]}" \
-        --threshold "$THRESHOLD" -q
+      $S --threads "$THREADS" derain "$REAL/$rec" "$tmp/kept.npz" --model "${MODELS[$name]}" -q
       line="$line | $(awk -v k="$(count "$tmp/kept.npz")" -v n="$n" 'BEGIN {printf "%.4f", k / n}')"
       rm -rf "$tmp"
     done
@@ -52,3 +76,21 @@ count() { $S info "$1" | awk '/^events/ {print $2}'; }
 } > "$R/dry.md.tmp"
 mv "$R/dry.md.tmp" "$R/dry.md"
 cat "$R/dry.md"
+# Before / after: rain at 50 mm/h over a held-out real recording (evt3_1280x720, not a training
+# background), derained by the new and the shipped models; input, kept and removed side by side.
+pics="$R/pictures"
+if [ ! -f "$pics/rainy_evt3_1280x720_shipped.png" ]; then
+  mkdir -p "$pics"
+  tmp=$(mktemp -d)
+  $S --threads "$THREADS" simulate --background "$REAL/evt3_1280x720.raw" --rain 50 --seed 11 \
+    --recordings npz --out "$tmp/sim" -q
+  for name in new shipped; do
+    PYTHONPATH=${PYTHONPATH:-build/python} /usr/bin/python3 examples/derain_recording.py \
+      "$tmp/sim/recordings/50mm.npz" "$tmp/$name.npz" "$pics/rainy_evt3_1280x720_$name.png" \
+      --model "${MODELS[$name]}"
+  done
+  rm -rf "$tmp"
+fi
+summary=(/usr/bin/python3 tools/general_model_summary.py "$R" --out "$R/summary.md")
+[ -n "$T" ] && summary+=(--threshold "$T")
+"${summary[@]}" || echo "the new model is not better on every held-out set (summary.md)"
