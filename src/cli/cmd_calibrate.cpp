@@ -13,12 +13,10 @@ namespace premamba::cli {
 namespace {
 
 struct CalibrateFlags {
-  InputFlags in;
+  EvalDataFlags data_flags{"all"};
   std::vector<std::string> data;
-  std::string split = "all", model, out, window = "100ms", thresholds, table;
+  std::string model, out, thresholds, table;
   double min_sr = 0.95;
-  int windows = 5, limit = 0;
-  uint64_t seed = 0;
   bool quiet = false;
 };
 
@@ -42,18 +40,8 @@ void register_calibrate(CLI::App& app, Command& run) {
       ->capture_default_str();
   cmd->add_option("--threshold", f->thresholds,
                   "comma-separated thresholds to try (default 0.05, 0.10, ..., 0.95)");
-  cmd->add_option("--split", f->split,
-                  "dataset split: train, val, test, all, or groups (\"5mm,50mm\")")
-      ->capture_default_str();
-  cmd->add_option("--limit", f->limit, "score at most N windows per group, evenly spaced")
-      ->capture_default_str();
-  cmd->add_option("--window", f->window, "window length of a recording input")
-      ->capture_default_str();
-  cmd->add_option("--windows", f->windows, "windows per model sample")->capture_default_str();
-  cmd->add_option("--seed", f->seed, "seed of the model's voxel picks and order permutation")
-      ->capture_default_str();
   cmd->add_option("--table", f->table, "also write the table (markdown) to this file");
-  f->in.add_to(*cmd);
+  f->data_flags.add_to(*cmd, "score at most N windows per group, evenly spaced");
   cmd->add_flag("-q,--quiet", f->quiet, "no progress line");
   cmd->callback([f, &run] {
     run = [f] {
@@ -63,12 +51,7 @@ void register_calibrate(CLI::App& app, Command& run) {
       EvalOptions o;
       o.thresholds = parse_thresholds(f->thresholds);
       o.model = f->model.empty() ? default_model_path() : f->model;
-      o.split = f->split;
-      o.read = f->in.options();
-      o.window_us = parse_duration_us(f->window);
-      o.windows = f->windows;
-      o.limit = f->limit;
-      o.seed = f->seed;
+      f->data_flags.fill(o);
       if (!f->out.empty()) refuse_output_over_input(o.model, f->out);
       Progress prog("calibrating", stderr_is_terminal() && !f->quiet);
       uint64_t seen = 0;

@@ -13,11 +13,9 @@ namespace premamba::cli {
 namespace {
 
 struct EvalFlags {
-  InputFlags in;
-  std::string data, split = "test", methods = "all", model, out, window = "100ms",
+  EvalDataFlags data_flags{"test"};
+  std::string data, methods = "all", model, out,
                     thresholds;  // empty: the model's calibrated threshold, else 0.5
-  int windows = 5, limit = 0;
-  uint64_t seed = 0;
   bool quiet = false, no_roc = false;
 };
 
@@ -31,28 +29,18 @@ void register_eval(CLI::App& app, Command& run) {
                   "EventRain-27K root (synthetic or EVK4 layout), or a labelled "
                   "recording")
       ->required();
-  cmd->add_option("--split", f->split,
-                  "dataset split: train, val, test, all, or groups (\"5mm,50mm\")")
-      ->capture_default_str();
   cmd->add_option("--methods", f->methods,
                   "comma-separated: model, filters (every filter), a filter name, or all")
       ->capture_default_str();
   cmd->add_option("--model,-m", f->model, "checkpoint for the method 'model'");
-  cmd->add_option("--limit", f->limit,
-                  "score at most N windows per group, evenly spaced (the filters still see "
-                  "every window before them)")
-      ->capture_default_str();
-  cmd->add_option("--window", f->window, "window length of a recording input")
-      ->capture_default_str();
-  cmd->add_option("--windows", f->windows, "windows per model sample")->capture_default_str();
-  cmd->add_option("--seed", f->seed, "seed of the model's voxel picks and order permutation")
-      ->capture_default_str();
   cmd->add_option("--threshold", f->thresholds,
                   "model: rain when the rain probability exceeds this; a comma-separated list "
                   "scores each from one pass (rows model@T, and the model's ROC curve); default: "
                   "the model's calibrated threshold (premamba calibrate), else 0.5");
   cmd->add_option("--out", f->out, "folder for table.md, results.csv and results.json");
-  f->in.add_to(*cmd);
+  f->data_flags.add_to(*cmd,
+                       "score at most N windows per group, evenly spaced (the filters still see "
+                       "every window before them)");
   cmd->add_flag("--no-roc", f->no_roc, "skip the filters' parameter sweeps (roc.png)");
   cmd->add_flag("-q,--quiet", f->quiet, "no progress line");
   cmd->callback([f, &run] {
@@ -68,12 +56,7 @@ void register_eval(CLI::App& app, Command& run) {
       }
       o.methods = parse_eval_methods(f->methods, o.model);
       o.data = f->data;
-      o.split = f->split;
-      o.read = f->in.options();
-      o.window_us = parse_duration_us(f->window);
-      o.windows = f->windows;
-      o.limit = f->limit;
-      o.seed = f->seed;
+      f->data_flags.fill(o);
       o.roc = !f->no_roc;
       const Evaluation evaluation(o);
       Progress prog("evaluating", stderr_is_terminal() && !f->quiet);

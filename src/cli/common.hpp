@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "premamba/derainer.hpp"  // default_model_path, load_model
+#include "premamba/evaluation.hpp"
 #include "premamba/io.hpp"
 #include "premamba/metrics.hpp"
 #include "premamba/profile.hpp"
@@ -24,6 +25,18 @@ struct InputFlags {
   std::string evt3_time = "openeb";
   void add_to(CLI::App& app);
   ReadOptions options() const;
+};
+
+/// The flags eval and calibrate share: the split, how a recording is cut into samples, the
+/// windows scored, the seed, and the input flags.
+struct EvalDataFlags {
+  InputFlags in;
+  std::string split, window = "100ms";
+  int windows = 5, limit = 0;
+  uint64_t seed = 0;
+  explicit EvalDataFlags(std::string default_split) : split(std::move(default_split)) {}
+  void add_to(CLI::App& app, const std::string& limit_help);
+  void fill(EvalOptions& o) const;  // split, read, window_us, windows, limit, seed
 };
 
 /// "100ms", "0.5s", "2500us", "3min"; a bare number is microseconds. Throws std::invalid_argument.

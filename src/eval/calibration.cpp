@@ -11,7 +11,7 @@ namespace premamba {
 
 std::vector<double> calibration_thresholds() {
   std::vector<double> t;
-  for (int k = 1; k <= 19; ++k) t.push_back(k * 0.05);
+  for (int k = 1; k <= 19; ++k) t.push_back(double(5 * k) / 100);  // 0.15, not 0.15000000000000002
   return t;
 }
 
