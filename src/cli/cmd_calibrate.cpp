@@ -38,18 +38,20 @@ void register_calibrate(CLI::App& app, Command& run) {
   cmd->add_option("--min-sr", f->min_sr,
                   "the share of background a threshold must keep (mean SR over the sets)")
       ->capture_default_str();
-  cmd->add_option("--threshold", f->thresholds,
-                  "comma-separated thresholds to try (default 0.05, 0.10, ..., 0.95)");
+  auto* threshold_opt =
+      cmd->add_option("--threshold", f->thresholds,
+                      "comma-separated thresholds to try (default 0.05, 0.10, ..., 0.95)");
   cmd->add_option("--table", f->table, "also write the table (markdown) to this file");
   f->data_flags.add_to(*cmd, "score at most N windows per group, evenly spaced");
   cmd->add_flag("-q,--quiet", f->quiet, "no progress line");
-  cmd->callback([f, &run] {
-    run = [f] {
+  cmd->callback([f, threshold_opt, &run] {
+    const bool threshold_given = threshold_opt->count() > 0;
+    run = [f, threshold_given] {
       if (!(f->min_sr >= 0 && f->min_sr <= 1))
         throw std::invalid_argument(
             fmt::format("--min-sr {} (expected a share in [0, 1])", f->min_sr));
       EvalOptions o;
-      o.thresholds = parse_thresholds(f->thresholds);
+      if (threshold_given) o.thresholds = parse_thresholds(f->thresholds);
       o.model = f->model.empty() ? default_model_path() : f->model;
       f->data_flags.fill(o);
       if (!f->out.empty()) refuse_output_over_input(o.model, f->out);

@@ -33,20 +33,22 @@ void register_eval(CLI::App& app, Command& run) {
                   "comma-separated: model, filters (every filter), a filter name, or all")
       ->capture_default_str();
   cmd->add_option("--model,-m", f->model, "checkpoint for the method 'model'");
-  cmd->add_option("--threshold", f->thresholds,
-                  "model: rain when the rain probability exceeds this; a comma-separated list "
-                  "scores each from one pass (rows model@T, and the model's ROC curve); default: "
-                  "the model's calibrated threshold (premamba calibrate), else 0.5");
+  auto* threshold_opt = cmd->add_option(
+      "--threshold", f->thresholds,
+      "model: rain when the rain probability exceeds this; a comma-separated list "
+      "scores each from one pass (rows model@T, and the model's ROC curve); default: "
+      "the model's calibrated threshold (premamba calibrate), else 0.5");
   cmd->add_option("--out", f->out, "folder for table.md, results.csv and results.json");
   f->data_flags.add_to(*cmd,
                        "score at most N windows per group, evenly spaced (the filters still see "
                        "every window before them)");
   cmd->add_flag("--no-roc", f->no_roc, "skip the filters' parameter sweeps (roc.png)");
   cmd->add_flag("-q,--quiet", f->quiet, "no progress line");
-  cmd->callback([f, &run] {
-    run = [f] {
+  cmd->callback([f, threshold_opt, &run] {
+    const bool threshold_given = threshold_opt->count() > 0;
+    run = [f, threshold_given] {
       EvalOptions o;
-      o.thresholds = parse_thresholds(f->thresholds);
+      if (threshold_given) o.thresholds = parse_thresholds(f->thresholds);
       o.model = f->model;
       if (o.model.empty()) {
         try {

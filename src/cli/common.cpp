@@ -189,7 +189,6 @@ void print_op_profile(const OpProfile& ops) {
 
 std::vector<double> parse_thresholds(const std::string& text, const std::string& flag) {
   std::vector<double> out;
-  if (text.empty()) return out;
   for (const std::string& item : split_commas(text)) {
     const std::optional<double> v = parse_number(item);
     if (!v) throw std::invalid_argument(flag + " '" + text + "': '" + item + "' is not a number");

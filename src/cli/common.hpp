@@ -46,7 +46,8 @@ Geometry parse_geometry(const std::string& s);  // "1280x720"
 std::vector<std::string> split_commas(const std::string& s);
 /// All of `item` as a number (std::stod), or nothing: empty, not a number, characters after it.
 std::optional<double> parse_number(const std::string& item);
-/// "0.3,0.5,0.7" -> thresholds, in the order given ("" -> none; the library checks the range).
+/// "0.3,0.5,0.7" -> thresholds, in the order given (the library checks the range). Throws
+/// std::invalid_argument naming `flag` for an item that is not a number ("" included).
 std::vector<double> parse_thresholds(const std::string& text,
                                      const std::string& flag = "--threshold");
 /// Throws std::invalid_argument when OUT names the same file as IN (also through links or
