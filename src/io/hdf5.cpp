@@ -147,6 +147,7 @@ struct Column {
   hsize_t length = 0;
   bool is_signed = false;
   size_t bytes = 0;            // size of the stored integer
+  size_t chunk_bytes = 0;      // one stored chunk, decompressed (0: not chunked)
   std::string missing_filter;  // non-empty: a filter of the pipeline cannot be loaded
 };
 
@@ -318,15 +319,17 @@ class Hdf5Reader final : public EventReader {
                         "a " + std::to_string(b) + "-byte integer type (expected 1 to 8 bytes)");
   }
   static constexpr uint64_t kMaxChunkBytes = uint64_t(256) << 20;
-  void check_chunk_size(hid_t dcpl, size_t element_bytes, const std::string& where) const {
-    if (H5Pget_layout(dcpl) != H5D_CHUNKED) return;
+  /// Returns the bytes of one chunk (0: not chunked).
+  size_t check_chunk_size(hid_t dcpl, size_t element_bytes, const std::string& where) const {
+    if (H5Pget_layout(dcpl) != H5D_CHUNKED) return 0;
     hsize_t dim = 0;
-    if (H5Pget_chunk(dcpl, 1, &dim) != 1) return;  // rank checked by the caller
+    if (H5Pget_chunk(dcpl, 1, &dim) != 1) return 0;  // rank checked by the caller
     if (dim == 0 || dim > kMaxChunkBytes / element_bytes)
       throw FormatError(path_, where,
                         "chunks of " + std::to_string(dim) + " elements (expected 1 to " +
                             std::to_string(kMaxChunkBytes / element_bytes) +
                             ", 256 MiB: a corrupt or hostile file)");
+    return size_t(dim) * element_bytes;
   }
 
   std::string element(const Column& c, size_t i) const {
@@ -381,7 +384,7 @@ class Hdf5Reader final : public EventReader {
 
     // Filters that cannot be loaded (Blosc in real DSEC files without its plugin).
     const H5Handle dcpl(H5Dget_create_plist(c.ds.get()), H5Pclose);
-    if (dcpl.valid()) check_chunk_size(dcpl.get(), c.bytes, where);
+    if (dcpl.valid()) c.chunk_bytes = check_chunk_size(dcpl.get(), c.bytes, where);
     const int nf = dcpl.valid() ? H5Pget_nfilters(dcpl.get()) : 0;
     for (int i = 0; i < nf; ++i) {
       unsigned flags = 0, config = 0;
@@ -436,6 +439,7 @@ class Hdf5Reader final : public EventReader {
       return false;
     const H5Handle mspace(H5Screate_simple(1, &k, nullptr), H5Sclose);
     if (!mspace.valid()) return false;
+    const ExpectedBloscChunkBytes chunk_bytes(c.chunk_bytes);
     return H5Dread(c.ds.get(), mem_type, mspace.get(), fspace.get(), H5P_DEFAULT, dst) >= 0;
   }
 

@@ -3,7 +3,8 @@
 // them: [0] filter version, [1] Blosc format version, [2] type size, [3] chunk size in bytes,
 // [4] compression level, [5] shuffle (0 none, 1 byte, 2 bit), [6] compressor code (0 blosclz,
 // 1 lz4, 2 lz4hc, 3 snappy, 4 zlib, 5 zstd). A Blosc buffer describes itself, so decompression
-// needs none of them; compression (tests, and files we may write later) needs [2], [4]-[6].
+// needs none of them but checks [3]; compression (tests, and files we may write later) needs
+// [2], [4]-[6]. Registered in place of Debian's plugin (io_internal.hpp says why).
 #include <blosc.h>
 #include <hdf5.h>
 
@@ -13,15 +14,30 @@ namespace premamba::io {
 namespace {
 
 constexpr H5Z_filter_t kBloscFilter = 32001;
+// 0: no expectation (then cd_values[3], the writer's chunk size, is checked where present).
+thread_local size_t expected_chunk_bytes = 0;
+
+/// The decompressed size a chunk must have, or 0 when nothing says.
+size_t required_chunk_bytes(size_t cd_nelmts, const unsigned cd_values[]) {
+  if (expected_chunk_bytes) return expected_chunk_bytes;
+  return cd_nelmts > 3 ? cd_values[3] : 0;
+}
 
 size_t blosc_filter(unsigned flags, size_t cd_nelmts, const unsigned cd_values[], size_t nbytes,
                     size_t* buf_size, void** buf) {
   void* out = nullptr;
   size_t out_size = 0;
   if (flags & H5Z_FLAG_REVERSE) {  // decompress
+    // The chunk comes from the file: refuse a header shorter than Blosc's, one that claims more
+    // compressed bytes than HDF5 read, and one whose decompressed size is not the chunk's
+    // (HDF5 would copy a whole chunk out of a shorter buffer).
+    if (nbytes < BLOSC_MIN_HEADER_LENGTH) return 0;
     size_t cbytes = 0, blocksize = 0;
     blosc_cbuffer_sizes(*buf, &out_size, &cbytes, &blocksize);
-    if (out_size == 0 || cbytes > nbytes) return 0;
+    if (cbytes < BLOSC_MIN_HEADER_LENGTH || cbytes > nbytes) return 0;
+    if (blosc_cbuffer_validate(*buf, cbytes, &out_size) < 0 || out_size == 0) return 0;
+    const size_t required = required_chunk_bytes(cd_nelmts, cd_values);
+    if (required && out_size != required) return 0;
     out = H5allocate_memory(out_size, false);
     if (!out) return 0;
     const int r = blosc_decompress_ctx(*buf, out, out_size, 1);
@@ -53,31 +69,21 @@ size_t blosc_filter(unsigned flags, size_t cd_nelmts, const unsigned cd_values[]
   return out_size;
 }
 
-BloscProvider provider = BloscProvider::None;
-
-BloscProvider register_builtin() {
-  static const H5Z_class2_t cls = {H5Z_CLASS_T_VERS,   kBloscFilter, 1,       1,
-                                   "blosc (premamba)", nullptr,      nullptr, blosc_filter};
-  provider = H5Zregister(&cls) >= 0 ? BloscProvider::BuiltIn : BloscProvider::None;
-  return provider;
-}
-
 }  // namespace
 
-BloscProvider register_blosc_filter() {
-  if (provider != BloscProvider::None) return provider;
-  // H5Zfilter_avail searches HDF5's plugin path (HDF5_PLUGIN_PATH, else the library's default,
-  // which on Debian is where the plugin package installs) before saying no.
-  if (H5Zfilter_avail(kBloscFilter) > 0) return provider = BloscProvider::Plugin;
-  H5Eclear2(H5E_DEFAULT);
-  return register_builtin();
+bool register_blosc_filter() {
+  static const H5Z_class2_t cls = {H5Z_CLASS_T_VERS,   kBloscFilter, 1,       1,
+                                   "blosc (premamba)", nullptr,      nullptr, blosc_filter};
+  // A registered filter takes precedence over HDF5's plugin path.
+  return H5Zregister(&cls) >= 0;
 }
 
-BloscProvider use_builtin_blosc_filter() {
-  if (provider == BloscProvider::BuiltIn) return provider;
-  if (H5Zfilter_avail(kBloscFilter) > 0) H5Zunregister(kBloscFilter);
-  H5Eclear2(H5E_DEFAULT);
-  return register_builtin();
+ExpectedBloscChunkBytes::ExpectedBloscChunkBytes(size_t bytes) : previous_(expected_chunk_bytes) {
+  expected_chunk_bytes = bytes;
+}
+
+ExpectedBloscChunkBytes::~ExpectedBloscChunkBytes() {
+  expected_chunk_bytes = previous_;
 }
 
 }  // namespace premamba::io

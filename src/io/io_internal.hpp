@@ -175,14 +175,25 @@ std::vector<uint8_t> slurp(const ByteSource& src);
 }  // namespace premamba::io
 
 namespace premamba::io {
-/// What decodes HDF5's Blosc filter (id 32001, used by DSEC) in this process.
-enum class BloscProvider { None, Plugin, BuiltIn };
-/// Makes the Blosc filter available, preferring a plugin that HDF5 finds on its plugin path
-/// (Debian's hdf5-filter-plugin-blosc-serial, the reference implementation) and registering
-/// premamba's built-in copy only when none loads. Idempotent.            // hdf5_blosc.cpp
-BloscProvider register_blosc_filter();
-/// Replaces whatever provides Blosc by the built-in copy (tests of the fallback).
-BloscProvider use_builtin_blosc_filter();
+/// Registers premamba's Blosc filter (id 32001, used by DSEC) with HDF5, in place of any plugin
+/// HDF5 would load: a chunk comes from the file, and HDF5 copies as many bytes out of a
+/// filter's output as the chunk should hold, so the filter must refuse a Blosc header whose
+/// sizes disagree with the chunk (the reference hdf5-blosc plugin trusts the header, and a
+/// corrupt file then reads past its buffer). True when registered; idempotent.   // hdf5_blosc.cpp
+bool register_blosc_filter();
+/// The decompressed size the Blosc filter requires of every chunk that the calling thread reads
+/// while this object lives (the dataset's chunk dimension times its element size); without
+/// one, the filter checks the chunk size the writer recorded in the filter's parameters.
+class ExpectedBloscChunkBytes {
+ public:
+  explicit ExpectedBloscChunkBytes(size_t bytes);
+  ~ExpectedBloscChunkBytes();
+  ExpectedBloscChunkBytes(const ExpectedBloscChunkBytes&) = delete;
+  ExpectedBloscChunkBytes& operator=(const ExpectedBloscChunkBytes&) = delete;
+
+ private:
+  size_t previous_;
+};
 EventBuffer parse_npz_events(const ByteSource& src);          // npz.cpp
 std::vector<int8_t> parse_label_file(const ByteSource& src);  // npz.cpp: .npy or .npz
 }  // namespace premamba::io

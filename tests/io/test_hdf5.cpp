@@ -430,40 +430,62 @@ size_t xor_filter(unsigned, size_t, const unsigned[], size_t nbytes, size_t*, vo
   for (size_t i = 0; i < nbytes; ++i) b[i] ^= 0x5A;
   return nbytes;
 }
-}  // namespace
 
-// Real DSEC files: every dataset chunked and Blosc-compressed (zstd, bit shuffle, level 1, as the
-// DSEC maintainers describe it). Written by the HDF5 C API through the filter in use (Debian's
-// plugin where it is installed, as setup.sh does), then read through it and through premamba's
-// built-in fallback.
-TEST(Hdf5, ReadsBloscCompressedDsecFile) {
-  TempDir dir;
-  const io::BloscProvider provider = io::register_blosc_filter();
-  ASSERT_NE(provider, io::BloscProvider::None);
-  if (std::filesystem::exists("/usr/lib/x86_64-linux-gnu/hdf5/serial/plugins/libH5Zblosc.so") &&
-      !std::getenv("HDF5_PLUGIN_PATH") && !std::getenv("HDF5_PLUGIN_PRELOAD"))
-    EXPECT_EQ(provider, io::BloscProvider::Plugin)
-        << "Debian's Blosc plugin is installed but unused";
-  const EventBuffer ev = random_events(50000, 640, 480, 21);
-  const int64_t t_offset = ev.t[0];
-  auto blosc = [](hid_t dcpl) {
-    const hsize_t chunk = 4096;
+constexpr H5Z_filter_t kBlosc = 32001;
+const char* const kDebianBloscPlugin =
+    "/usr/lib/x86_64-linux-gnu/hdf5/serial/plugins/libH5Zblosc.so";
+
+/// Chunks of `chunk` elements through Blosc (zstd, bit shuffle, level 1, as the DSEC maintainers
+/// describe their files; cd_values as hdf5-blosc's set_local fills them).
+std::function<void(hid_t)> blosc_chunks(hsize_t chunk, unsigned typesize) {
+  return [=](hid_t dcpl) {
     H5Pset_chunk(dcpl, 1, &chunk);
-    // version 2, format 2, typesize, chunk bytes (filled by the filter's set_local in hdf5-blosc;
-    // given explicitly here), clevel 1, shuffle 2 (bit), compressor 5 (zstd)
-    const unsigned cd[7] = {2, 2, 4, 4096 * 4, 1, 2, 5};
-    H5Pset_filter(dcpl, 32001, H5Z_FLAG_OPTIONAL, 7, cd);
+    const unsigned cd[7] = {2, 2, typesize, unsigned(chunk) * typesize, 1, 2, 5};
+    H5Pset_filter(dcpl, kBlosc, H5Z_FLAG_OPTIONAL, 7, cd);
   };
-  build_file(dir.file("dsec.h5"), [&](hid_t f) {
+}
+
+/// The stored (compressed) bytes of chunk 0 of `name`.
+std::vector<char> raw_chunk(const std::string& path, const char* name) {
+  Id f(H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose);
+  Id ds(H5Dopen2(f, name, H5P_DEFAULT), H5Dclose);
+  const hsize_t offset = 0;
+  hsize_t bytes = 0;
+  EXPECT_GE(H5Dget_chunk_storage_size(ds, &offset, &bytes), 0);
+  std::vector<char> raw(bytes);
+  uint32_t mask = 0;
+  EXPECT_GE(H5Dread_chunk(ds, H5P_DEFAULT, &offset, &mask, raw.data()), 0);
+  return raw;
+}
+
+/// `ev` in the DSEC layout, every dataset in Blosc chunks of `chunk` elements.
+void write_blosc_dsec(const std::string& path, const EventBuffer& ev, hsize_t chunk) {
+  const int64_t t_offset = ev.t[0];
+  build_file(path, [&](hid_t f) {
     std::vector<int64_t> t;
     for (int64_t v : ev.t) t.push_back(v - t_offset);
-    put_dataset(f, "events/x", H5T_STD_U16LE, as_i64(ev.x), blosc);
-    put_dataset(f, "events/y", H5T_STD_U16LE, as_i64(ev.y), blosc);
-    put_dataset(f, "events/t", H5T_STD_U32LE, t, blosc);
-    put_dataset(f, "events/p", H5T_STD_U8LE, as_i64(ev.p), blosc);
+    put_dataset(f, "events/x", H5T_STD_U16LE, as_i64(ev.x), blosc_chunks(chunk, 2));
+    put_dataset(f, "events/y", H5T_STD_U16LE, as_i64(ev.y), blosc_chunks(chunk, 2));
+    put_dataset(f, "events/t", H5T_STD_U32LE, t, blosc_chunks(chunk, 4));
+    put_dataset(f, "events/p", H5T_STD_U8LE, as_i64(ev.p), blosc_chunks(chunk, 1));
     put_scalar_i64(f, "t_offset", t_offset);
   });
-  {  // the datasets really carry filter 32001
+}
+}  // namespace
+
+// Real DSEC files: every dataset chunked and Blosc-compressed. Written by the HDF5 C API through
+// Debian's plugin (the reference hdf5-blosc filter) where it is installed, as setup.sh does, and
+// read through premamba's filter, which is registered in its place.
+TEST(Hdf5, ReadsBloscCompressedDsecFile) {
+  TempDir dir;
+  quiet_hdf5();
+  const bool plugin = std::filesystem::exists(kDebianBloscPlugin) &&
+                      !std::getenv("HDF5_PLUGIN_PATH") && !std::getenv("HDF5_PLUGIN_PRELOAD");
+  if (plugin && H5Zfilter_avail(kBlosc) > 0) H5Zunregister(kBlosc);  // write with the plugin
+  H5Eclear2(H5E_DEFAULT);
+  const EventBuffer ev = random_events(50000, 640, 480, 21);
+  write_blosc_dsec(dir.file("dsec.h5"), ev, 4096);
+  {  // the datasets really carry filter 32001, written by the plugin where there is one
     Id f(H5Fopen(dir.file("dsec.h5").c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose);
     Id ds(H5Dopen2(f, "events/t", H5P_DEFAULT), H5Dclose);
     Id dcpl(H5Dget_create_plist(ds), H5Pclose);
@@ -471,13 +493,68 @@ TEST(Hdf5, ReadsBloscCompressedDsecFile) {
     unsigned flags = 0, cd[8];
     size_t n = 8;
     char name[64];
-    EXPECT_EQ(H5Pget_filter2(dcpl, 0, &flags, &n, cd, sizeof name, name, nullptr), 32001);
+    EXPECT_EQ(H5Pget_filter2(dcpl, 0, &flags, &n, cd, sizeof name, name, nullptr), kBlosc);
+    if (plugin) EXPECT_STREQ(name, "blosc");
+    EXPECT_EQ(H5Dget_storage_size(ds) < ev.size() * 4, true) << "not compressed";
   }
+  ASSERT_TRUE(io::register_blosc_filter());
   const EventBuffer back = read_events(dir.file("dsec.h5"), {Format::Auto, {640, 480}});
   expect_same_events(back, ev);
-  // The built-in filter decodes what the plugin wrote (and itself, when it wrote the file).
-  ASSERT_EQ(io::use_builtin_blosc_filter(), io::BloscProvider::BuiltIn);
-  expect_same_events(read_events(dir.file("dsec.h5"), {Format::Auto, {640, 480}}), ev);
+  // premamba's filter also decodes what it wrote.
+  write_blosc_dsec(dir.file("own.h5"), ev, 1000);
+  expect_same_events(read_events(dir.file("own.h5"), {Format::Auto, {640, 480}}), ev);
+}
+
+// A chunk is data from the file: a Blosc header cut short, one claiming more bytes than the chunk
+// stores, or a valid Blosc buffer of the wrong decompressed size (HDF5 copies a whole chunk out of
+// whatever the filter returns, so Debian's plugin, which trusts the header, reads past its
+// buffer) is a FormatError naming the dataset; the same file with a good chunk reads.
+TEST(Hdf5, CorruptBloscChunksAreFormatErrors) {
+  TempDir dir;
+  quiet_hdf5();
+  ASSERT_TRUE(io::register_blosc_filter());
+  const hsize_t n = 4096;
+  std::vector<int64_t> t(n), small(10, 7);
+  for (hsize_t i = 0; i < n; ++i) t[i] = int64_t(i * 3);
+  // Compressed chunks to take apart: the whole t column, and a 10-element buffer.
+  build_file(dir.file("parts.h5"), [&](hid_t f) {
+    put_dataset(f, "events/t", H5T_STD_U32LE, t, blosc_chunks(n, 4));
+    put_dataset(f, "events/small", H5T_STD_U32LE, small, blosc_chunks(10, 4));
+  });
+  const std::vector<char> good = raw_chunk(dir.file("parts.h5"), "events/t");
+  const std::vector<char> ten = raw_chunk(dir.file("parts.h5"), "events/small");
+  ASSERT_GT(good.size(), 16u);
+  const std::vector<std::pair<std::string, std::vector<char>>> cases = {
+      {"good", good},
+      {"header cut short", std::vector<char>(good.begin(), good.begin() + 8)},
+      {"fewer bytes than the header says", std::vector<char>(good.begin(), good.end() - 4)},
+      {"40 bytes for a 16384-byte chunk", ten},
+  };
+  for (const auto& [what, chunk] : cases) {
+    SCOPED_TRACE(what);
+    const std::string path = dir.file("corrupt.h5");
+    build_file(path, [&](hid_t f) {
+      std::vector<int64_t> zeros(n, 0);
+      put_dataset(f, "events/x", H5T_STD_U16LE, zeros, blosc_chunks(n, 2));
+      put_dataset(f, "events/y", H5T_STD_U16LE, zeros, blosc_chunks(n, 2));
+      put_dataset(f, "events/p", H5T_STD_U8LE, zeros, blosc_chunks(n, 1));
+      Id space(H5Screate_simple(1, &n, nullptr), H5Sclose);
+      Id dcpl(H5Pcreate(H5P_DATASET_CREATE), H5Pclose);
+      blosc_chunks(n, 4)(dcpl);
+      Id ds(H5Dcreate2(f, "events/t", H5T_STD_U32LE, space, H5P_DEFAULT, dcpl, H5P_DEFAULT),
+            H5Dclose);
+      const hsize_t offset = 0;
+      ASSERT_GE(H5Dwrite_chunk(ds, H5P_DEFAULT, 0, &offset, chunk.size(), chunk.data()), 0);
+    });
+    if (what == "good") {
+      const EventBuffer ev = read_events(path, {Format::Auto, {640, 480}});
+      ASSERT_EQ(ev.size(), n);
+      EXPECT_EQ(ev.t[n - 1], t[n - 1]);
+      continue;
+    }
+    const std::string err = read_error(path);
+    EXPECT_TRUE(has(err, "dataset events/t") && has(err, "cannot read elements")) << err;
+  }
 }
 
 // OpenEB's HDF5 event files (one compound table CD/events, ECF-compressed) are named as such,
