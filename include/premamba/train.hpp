@@ -12,6 +12,7 @@
 #include <string>
 #include <vector>
 
+#include "premamba/evaluation.hpp"
 #include "premamba/pre_mamba.hpp"
 #include "premamba/windows.hpp"
 
@@ -182,6 +183,14 @@ struct TrainConfig {
   LossOptions loss;
   int64_t eval_every = 1;       // epochs between validations (0: never)
   int64_t max_val_samples = 0;  // 0: the whole val split
+  /// What makes a checkpoint model_best.pth: "da", the validation DA of the argmax (threshold
+  /// 0.5, the official choice); "calibrated_da", the best validation DA over
+  /// calibration_thresholds() among those keeping SR >= val_min_sr (the threshold `premamba
+  /// calibrate` would store, by its rule, on the val pipeline's points), for a model shipped
+  /// with a calibrated threshold. A --resume that changes it re-scores model_best.pth by the new
+  /// rule.
+  std::string best_by = "da";
+  double val_min_sr = 0.95;
   int64_t seed = 1024;
   std::string out_dir = "exp/premamba";
   std::string finetune;  // checkpoint to start from (weights only)
@@ -192,6 +201,9 @@ struct TrainConfig {
   std::string master = "127.0.0.1:29500";
 };
 
+/// The rule that scores model_best.pth, as checkpoints record it ("da"; "calibrated_da, SR >=
+/// 0.95, per-root means"): a --resume under a different rule re-scores model_best.pth.
+std::string best_rule(const TrainConfig& c);
 /// The config as JSON (every field; nested objects "augment" and "loss").
 std::string config_to_json(const TrainConfig& c);
 /// Reads JSON over the defaults; unknown keys throw std::invalid_argument naming the key.
@@ -232,10 +244,18 @@ struct EpochProgress {
   double events = 0, points = 0;
 };
 
-/// Validation scores of the argmax on the current window's points (tn = 0) of the val pipeline.
+/// Validation scores on the current window's points (tn = 0) of the val pipeline: of the argmax
+/// (threshold 0.5) pooled over the val samples, and of the rain probability at each of
+/// calibration_thresholds() as `premamba calibrate` scores them (official per-sample scores
+/// averaged per val root, then over the roots), with the one choose_threshold() picks for
+/// TrainConfig::val_min_sr.
 struct ValScores {
-  double sr = 0, nr = 0, da = 0;
+  double sr = 0, nr = 0, da = 0;  // pooled, argmax
   int64_t points = 0;
+  std::vector<ThresholdScores> thresholds;  // per_set: one per val root, in order
+  std::optional<size_t> chosen;             // none: no threshold keeps val_min_sr
+  /// The figure TrainConfig::best_by names (calibrated with none chosen: -1, never the best).
+  double metric(const std::string& best_by) const;
 };
 
 class Trainer {
@@ -264,11 +284,18 @@ class Trainer {
   std::function<bool()> should_stop;
   /// Writes the official checkpoint layout (+ our resume state) to `path` (temp + rename).
   /// `epoch` counts the finished epochs; `partial` (inside an epoch) where the next one stands.
-  void save(const std::string& path, int64_t epoch, double best_da,
+  /// `best` is model_best.pth's score by config().best_by (recorded as best_metric_value, with
+  /// best_rule() in the extra data's best_by).
+  void save(const std::string& path, int64_t epoch, double best,
             const EpochProgress& partial = {}) const;
   /// Restores a save(): model, optimiser, schedule position, and where an epoch stood
-  /// (resume_point()); returns (epoch, best_da).
+  /// (resume_point()); returns (epoch, best) with the rule that scored `best` in
+  /// loaded_best_by() (a best_rule(); "da" for checkpoints from before rules were recorded).
   std::pair<int64_t, double> load(const std::string& path);
+  const std::string& loaded_best_by() const { return loaded_best_by_; }
+  /// Validation scores of the weights in `checkpoint` (the model's own weights are restored
+  /// afterwards).
+  ValScores validate_checkpoint(const std::string& checkpoint);
   const EpochProgress& resume_point() const { return resume_point_; }
 
  private:
@@ -281,6 +308,7 @@ class Trainer {
   OneCycleSchedule schedule_;
   int64_t global_step_ = 0;
   EpochProgress resume_point_;
+  std::string loaded_best_by_ = "da";
 };
 
 }  // namespace premamba

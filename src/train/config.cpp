@@ -1,4 +1,5 @@
 // TrainConfig <-> JSON (the file given to `premamba train --config`, and `--set` overrides).
+#include <fmt/format.h>
 #include <nlohmann/json.hpp>
 
 #include <stdexcept>
@@ -62,6 +63,8 @@ json to_json(const TrainConfig& c) {
         {"lovasz_weight", l.lovasz_weight}}},
       {"eval_every", c.eval_every},
       {"max_val_samples", c.max_val_samples},
+      {"best_by", c.best_by},
+      {"val_min_sr", c.val_min_sr},
       {"seed", c.seed},
       {"out_dir", c.out_dir},
       {"finetune", c.finetune},
@@ -144,6 +147,8 @@ TrainConfig from_json_object(const json& j, const std::string& origin, TrainConf
   }
   take(j, "eval_every", c.eval_every, origin);
   take(j, "max_val_samples", c.max_val_samples, origin);
+  take(j, "best_by", c.best_by, origin);
+  take(j, "val_min_sr", c.val_min_sr, origin);
   take(j, "seed", c.seed, origin);
   take(j, "out_dir", c.out_dir, origin);
   take(j, "finetune", c.finetune, origin);
@@ -158,6 +163,12 @@ TrainConfig from_json_object(const json& j, const std::string& origin, TrainConf
   if (c.world_size < 1 || c.rank < 0 || c.rank >= c.world_size)
     throw std::invalid_argument(origin + ": rank " + std::to_string(c.rank) +
                                 " is outside world_size " + std::to_string(c.world_size));
+  if (c.best_by != "da" && c.best_by != "calibrated_da")
+    throw std::invalid_argument(origin + ": best_by '" + c.best_by +
+                                "' (expected da or calibrated_da)");
+  if (!(c.val_min_sr >= 0 && c.val_min_sr <= 1))
+    throw std::invalid_argument(origin + ": val_min_sr " + std::to_string(c.val_min_sr) +
+                                " is not a share in [0, 1]");
   if (c.accumulate < 1) throw std::invalid_argument(origin + ": accumulate must be >= 1");
   if (c.batch_size % (c.world_size * c.accumulate) != 0)
     throw std::invalid_argument(origin + ": batch_size " + std::to_string(c.batch_size) +
@@ -167,6 +178,11 @@ TrainConfig from_json_object(const json& j, const std::string& origin, TrainConf
 }
 
 }  // namespace
+
+std::string best_rule(const TrainConfig& c) {
+  if (c.best_by == "da") return "da";
+  return fmt::format("{}, SR >= {}, per-root means", c.best_by, c.val_min_sr);
+}
 
 std::string config_to_json(const TrainConfig& c) {
   return to_json(c).dump(2);

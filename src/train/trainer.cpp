@@ -192,6 +192,12 @@ ValScores Trainer::validate() {
   opt.crop_rate = 0;
   opt.point_max = 0;
   Confusion total;  // pooled over the val samples
+  // The calibrated figures follow `premamba calibrate`: per-sample official scores averaged per
+  // val root, the roots then averaged, each once.
+  const std::vector<double> thresholds = calibration_thresholds();
+  const size_t roots = impl_->val.size();
+  std::vector<double> sums(roots * thresholds.size() * 3, 0.0);  // [root, threshold, sr/nr/da]
+  std::vector<double> samples(roots, 0.0);                       // [root]
   size_t count = impl_->val_refs.size();
   if (cfg_.max_val_samples > 0) count = std::min(count, size_t(cfg_.max_val_samples));
   // Ranks split the val samples; counts are summed.
@@ -206,26 +212,71 @@ ValScores Trainer::validate() {
     std::mt19937_64 perm_rng(stream_seed(cfg_.seed, 0x7670, idx));
     OrderPermutation perm;
     perm.rng = &perm_rng;
-    const torch::Tensor pred =
-        model_->forward(b.feat, b.grid_coord, b.tn, b.offset, perm).argmax(1);
+    const torch::Tensor logits = model_->forward(b.feat, b.grid_coord, b.tn, b.offset, perm);
     // The current window's points (tn = 0), counted by eval's confusion() (-1 labels ignored).
     const torch::Tensor cur = b.tn == 0;
-    const torch::Tensor label = b.segment.index({cur}).to(torch::kInt8).contiguous();
-    const torch::Tensor removed = pred.index({cur}).to(torch::kUInt8).contiguous();
-    total += confusion(
-        std::vector<int8_t>(label.data_ptr<int8_t>(), label.data_ptr<int8_t>() + label.numel()),
-        std::vector<uint8_t>(removed.data_ptr<uint8_t>(),
-                             removed.data_ptr<uint8_t>() + removed.numel()));
+    const torch::Tensor label_t = b.segment.index({cur}).to(torch::kInt8).contiguous();
+    const std::vector<int8_t> label(label_t.data_ptr<int8_t>(),
+                                    label_t.data_ptr<int8_t>() + label_t.numel());
+    const auto count_removed = [&](const torch::Tensor& removed_t) {  // [n] bool
+      const torch::Tensor r = removed_t.to(torch::kUInt8).contiguous();
+      return confusion(
+          label, std::vector<uint8_t>(r.data_ptr<uint8_t>(), r.data_ptr<uint8_t>() + r.numel()));
+    };
+    total += count_removed(logits.argmax(1).index({cur}));
+    const torch::Tensor rain_probability = torch::softmax(logits, 1).select(1, 1).index({cur});
+    for (size_t k = 0; k < thresholds.size(); ++k) {
+      // As the Derainer decides: rain when the probability exceeds the threshold.
+      const Score at = official_score(count_removed(rain_probability > thresholds[k]));
+      double* sum = &sums[(r.dataset * thresholds.size() + k) * 3];
+      sum[0] += at.sr, sum[1] += at.nr, sum[2] += at.da;
+    }
+    samples[r.dataset] += 1;
   }
-  if (impl_->dp)
+  if (impl_->dp) {
     for (uint64_t* x : {&total.bg_kept, &total.bg_removed, &total.rain_kept, &total.rain_removed})
       *x = uint64_t(impl_->dp->all_reduce_sum(double(*x)));
+    for (std::vector<double>* part : {&sums, &samples})
+      for (double& x : *part) x = impl_->dp->all_reduce_sum(x);
+  }
   const Score score = official_score(total);
   v.sr = score.sr;
   v.nr = score.nr;
   v.da = score.da;
   v.points = int64_t(total.events());
+  for (size_t k = 0; k < thresholds.size(); ++k) {
+    ThresholdScores row;
+    row.threshold = thresholds[k];
+    for (size_t d = 0; d < roots; ++d) {
+      if (samples[d] == 0) continue;  // a root capped out by max_val_samples
+      const double* sum = &sums[(d * thresholds.size() + k) * 3];
+      row.per_set.push_back({sum[0] / samples[d], sum[1] / samples[d], sum[2] / samples[d]});
+      row.mean.sr += row.per_set.back().sr;
+      row.mean.nr += row.per_set.back().nr;
+      row.mean.da += row.per_set.back().da;
+    }
+    const double n = double(std::max<size_t>(row.per_set.size(), 1));
+    row.mean.sr /= n, row.mean.nr /= n, row.mean.da /= n;
+    v.thresholds.push_back(row);
+  }
+  v.chosen = choose_threshold(v.thresholds, cfg_.val_min_sr);
   model_->train();
+  return v;
+}
+
+double ValScores::metric(const std::string& best_by) const {
+  if (best_by == "calibrated_da") return chosen ? thresholds[*chosen].mean.da : -1;
+  return da;
+}
+
+ValScores Trainer::validate_checkpoint(const std::string& checkpoint) {
+  torch::NoGradGuard no_grad;
+  std::vector<torch::Tensor> saved;  // the model's own weights and buffers, restored below
+  for (const auto& kv : state_dict_of(*model_)) saved.push_back(kv.second.clone());
+  load_into(*model_, load_checkpoint(checkpoint));
+  const ValScores v = validate();
+  const auto now = state_dict_of(*model_);
+  for (size_t i = 0; i < now.size(); ++i) now[i].second.copy_(saved[i]);
   return v;
 }
 
@@ -235,7 +286,8 @@ void plot_curves(const fs::path& log_path, const fs::path& png) {
   std::ifstream f(log_path);
   std::string line;
   PlotSeries loss{"LOSS", series_colour(0), {}, {}}, ce{"CE", series_colour(1), {}, {}},
-      freq{"FREQUENCY", series_colour(2), {}, {}}, da{"VAL DA", series_colour(3), {}, {}};
+      freq{"FREQUENCY", series_colour(2), {}, {}}, da{"VAL DA", series_colour(3), {}, {}},
+      cal{"VAL DA CALIBRATED", series_colour(4), {}, {}};
   double xmax = 1, ymax = 1e-9;
   while (std::getline(f, line)) {
     const json j = json::parse(line, nullptr, false);
@@ -249,6 +301,8 @@ void plot_curves(const fs::path& log_path, const fs::path& png) {
       ymax = std::max({ymax, loss.y.back()});
     } else if (j.value("type", "") == "epoch" && j.contains("val_da")) {
       da.x.push_back(x), da.y.push_back(j["val_da"].get<double>());
+      if (j.contains("val_calibrated_da"))
+        cal.x.push_back(x), cal.y.push_back(j["val_calibrated_da"].get<double>());
     }
   }
   PlotOptions opt;
@@ -258,10 +312,11 @@ void plot_curves(const fs::path& log_path, const fs::path& png) {
   opt.xmax = xmax;
   opt.ymax = std::max(1.0, std::ceil(ymax * 10) / 10);
   std::vector<PlotSeries> series = {loss, ce, freq};
-  if (!da.x.empty()) {
-    da.line = da.x.size() > 1;
-    series.push_back(da);
-  }
+  for (PlotSeries* v : {&da, &cal})
+    if (!v->x.empty()) {
+      v->line = v->x.size() > 1;
+      series.push_back(*v);
+    }
   write_png(png.string(), line_plot(series, opt));
 }
 
@@ -290,15 +345,26 @@ void Trainer::run() {
   const bool main_rank = cfg_.rank == 0;
   fs::create_directories(out / "model");
   int64_t start_epoch = 0;
-  double best_da = -1;
+  double best_score = -1;
   const fs::path last = out / "model" / "model_last.pth";
   EpochProgress resumed;
   if (cfg_.resume) {
     if (!fs::exists(last))
       throw std::invalid_argument("--resume: no checkpoint at " + last.string());
-    std::tie(start_epoch, best_da) = load(last.string());
+    std::tie(start_epoch, best_score) = load(last.string());
     resumed = resume_point_;
     if (main_rank) drop_log_lines_after(out / "log.jsonl", global_step_);
+    const fs::path best = out / "model" / "model_best.pth";
+    if (loaded_best_by_ != best_rule(cfg_)) {
+      // The best so far, scored by the new rule (on every rank: validate() reduces over them).
+      const double was = best_score;
+      best_score = -1;
+      if (fs::exists(best) && !impl_->val_refs.empty())
+        best_score = validate_checkpoint(best.string()).metric(cfg_.best_by);
+      if (cfg_.progress && on_progress && main_rank)
+        on_progress(fmt::format("model_best.pth re-scored by {}: {:.4f} (by {}: {:.4f})\n",
+                                best_rule(cfg_), best_score, loaded_best_by_, was));
+    }
   }
   if (main_rank) {
     std::ofstream(out / "config.json") << config_to_json(cfg_) << "\n";
@@ -405,7 +471,7 @@ void Trainer::run() {
         p.sums.seconds = el;
         p.events = events;
         p.points = points;
-        save(last.string(), epoch, best_da, p);
+        save(last.string(), epoch, best_score, p);
       }
       if (should_stop && should_stop()) return;
     }
@@ -418,12 +484,13 @@ void Trainer::run() {
     const bool last_epoch =
         epoch + 1 == cfg_.epochs || (cfg_.max_steps > 0 && global_step_ >= cfg_.max_steps);
     bool is_best = false;
+    ValScores val;
     if (cfg_.eval_every > 0 && ((epoch + 1) % cfg_.eval_every == 0 || last_epoch) &&
         !impl_->val_refs.empty()) {
-      const ValScores v = validate();
-      rec.val_sr = v.sr, rec.val_nr = v.nr, rec.val_da = v.da;
-      if (v.da > best_da) {
-        best_da = v.da;
+      val = validate();
+      rec.val_sr = val.sr, rec.val_nr = val.nr, rec.val_da = val.da;
+      if (val.metric(cfg_.best_by) > best_score) {
+        best_score = val.metric(cfg_.best_by);
         is_best = true;
       }
     }
@@ -444,16 +511,27 @@ void Trainer::run() {
         j["val_sr"] = *rec.val_sr;
         j["val_nr"] = *rec.val_nr;
         j["val_da"] = *rec.val_da;
+        if (val.chosen) {  // the calibrated operating point (TrainConfig::best_by)
+          const ThresholdScores& c = val.thresholds[*val.chosen];
+          j["val_threshold"] = c.threshold;
+          j["val_calibrated_sr"] = c.mean.sr;
+          j["val_calibrated_nr"] = c.mean.nr;
+          j["val_calibrated_da"] = c.mean.da;
+        }
       }
       impl_->log << j.dump() << "\n";
       impl_->log.flush();
       if (cfg_.progress && on_progress)
-        on_progress(fmt::format("epoch {} done: loss {:.4f} {:.0f} ev/s{}\n", rec.epoch, rec.loss,
-                                rec.events_per_s,
-                                rec.val_da ? fmt::format(" val SR {:.3f} NR {:.3f} DA {:.3f}",
-                                                         *rec.val_sr, *rec.val_nr, *rec.val_da)
-                                           : ""));
-      save(last.string(), epoch + 1, best_da);
+        on_progress(fmt::format(
+            "epoch {} done: loss {:.4f} {:.0f} ev/s{}{}\n", rec.epoch, rec.loss, rec.events_per_s,
+            rec.val_da ? fmt::format(" val SR {:.3f} NR {:.3f} DA {:.3f}", *rec.val_sr, *rec.val_nr,
+                                     *rec.val_da)
+                       : "",
+            val.chosen
+                ? fmt::format("; at threshold {}: DA {:.3f}", val.thresholds[*val.chosen].threshold,
+                              val.thresholds[*val.chosen].mean.da)
+                : ""));
+      save(last.string(), epoch + 1, best_score);
       if (is_best)
         fs::copy_file(last, out / "model" / "model_best.pth", fs::copy_options::overwrite_existing);
       plot_curves(out / "log.jsonl", out / "curves.png");

@@ -20,12 +20,12 @@ std::string state_key(const torch::Tensor& p) {
 
 }  // namespace
 
-void Trainer::save(const std::string& path, int64_t epoch, double best_da,
+void Trainer::save(const std::string& path, int64_t epoch, double best,
                    const EpochProgress& partial) const {
   TrainingCheckpoint ck;
   ck.epoch = epoch;
   ck.state_dict = state_dict_of(*model_);
-  ck.best_metric_value = best_da;
+  ck.best_metric_value = best;
   // AdamW.state_dict(): parameters numbered across groups in order.
   const int64_t s = std::max<int64_t>(0, std::min(global_step_, schedule_.total_steps() - 1));
   auto state = pk::dict();
@@ -120,6 +120,7 @@ void Trainer::save(const std::string& path, int64_t epoch, double best_da,
     ck.extra->set("epoch_progress", p);
   }
   ck.extra->set("config", pk::str(config_to_json(cfg_)));
+  ck.extra->set("best_by", pk::str(best_rule(cfg_)));  // what best_metric_value measures
   save_checkpoint(path, ck);
 }
 
@@ -177,6 +178,8 @@ std::pair<int64_t, double> Trainer::load(const std::string& path) {
     resume_point_.events = p->at("events")->as_float();
     resume_point_.points = p->at("points")->as_float();
   }
+  loaded_best_by_ = "da";  // checkpoints from before the rule was recorded
+  if (ck.extra && ck.extra->get("best_by")) loaded_best_by_ = ck.extra->at("best_by")->as_str();
   if (ck.extra && ck.extra->get("global_step"))
     global_step_ = ck.extra->at("global_step")->as_int();
   else if (ck.scheduler && ck.scheduler->get("last_epoch"))

@@ -62,6 +62,20 @@ TEST(TrainConfig, JsonRoundTripAndOverrides) {
   EXPECT_THROW(config_set(o, "batch_size"), std::invalid_argument);
   EXPECT_THROW(config_from_json("{\"epochs\": \"many\"}", "f.json"), std::invalid_argument);
   EXPECT_THROW(config_from_json("{\"unknown\": 1}", "f.json"), std::invalid_argument);
+  EXPECT_EQ(config_from_json("{\"best_by\": \"calibrated_da\"}", "f.json").best_by,
+            "calibrated_da");
+  for (const char* bad : {"{\"best_by\": \"loss\"}", "{\"val_min_sr\": 1.5}"}) {
+    try {
+      config_from_json(bad, "f.json");
+      ADD_FAILURE() << bad << " accepted";
+    } catch (const std::invalid_argument& e) {
+      const std::string what = e.what();
+      EXPECT_TRUE(what.find("f.json") != std::string::npos &&
+                  (what.find("best_by 'loss'") != std::string::npos ||
+                   what.find("val_min_sr 1.5") != std::string::npos))
+          << what;
+    }
+  }
   EXPECT_THROW(config_from_json("{\"epochs\": ", "f.json"), std::invalid_argument);
   EXPECT_THROW(config_from_json("{\"world_size\": 4, \"batch_size\": 6}", "f.json"),
                std::invalid_argument);

@@ -283,6 +283,85 @@ TEST(Trainer, FinetuneStartsFromTheOfficialWeights) {
   EXPECT_EQ(checked, t.model()->parameters().size());
 }
 
+// Validation scores the rain probability at every calibration threshold from the same pass: the
+// 0.5 row is the argmax, SR rises and NR falls with the threshold, and the chosen row is the one
+// `premamba calibrate` would choose. best_by calibrated_da on a --resume re-scores model_best.pth
+// (from a run that kept the best by DA at 0.5) and the new rule is recorded.
+TEST(Trainer, CalibratedValidationAndBestByOnResume) {
+  TempDir dir;
+  write_dataset(dir.path() / "data", 6);
+  TrainConfig c = small_config(dir.path() / "data", dir.path() / "out");
+  c.max_val_samples = 6;
+  c.epochs = 2;
+  c.max_steps = 3;  // the first epoch
+  Trainer(c).run();
+  const fs::path best = dir.path() / "out" / "model" / "model_best.pth";
+  ASSERT_TRUE(fs::exists(best));
+  {
+    // Two val roots (the same data twice): one score per root, the roots averaged.
+    TrainConfig two = c;
+    two.val_roots = {c.val_roots[0], c.val_roots[0]};
+    two.max_val_samples = 0;
+    Trainer t(two);
+    const ValScores v = t.validate_checkpoint(best.string());
+    ASSERT_EQ(v.thresholds.size(), calibration_thresholds().size());
+    for (size_t k = 0; k < v.thresholds.size(); ++k) {
+      const ThresholdScores& r = v.thresholds[k];
+      ASSERT_EQ(r.per_set.size(), 2u);
+      // (The roots' samples draw their own val randomness, so the two differ a little.)
+      EXPECT_NEAR(r.per_set[0].da, r.per_set[1].da, 0.05);
+      EXPECT_NEAR(r.mean.da, (r.per_set[0].da + r.per_set[1].da) / 2, 1e-12);
+      EXPECT_NEAR(r.mean.sr, (r.per_set[0].sr + r.per_set[1].sr) / 2, 1e-12);
+      if (k == 0) continue;  // SR rises and NR falls with the threshold
+      EXPECT_GE(r.mean.sr, v.thresholds[k - 1].mean.sr);
+      EXPECT_LE(r.mean.nr, v.thresholds[k - 1].mean.nr);
+    }
+    EXPECT_EQ(v.chosen, choose_threshold(v.thresholds, two.val_min_sr));
+    EXPECT_EQ(v.metric("da"), v.da);
+    EXPECT_EQ(v.metric("calibrated_da"), v.chosen ? v.thresholds[*v.chosen].mean.da : -1.0);
+  }
+  {
+    // One sample: its own score is the pooled one, and the 0.5 row is the argmax.
+    TrainConfig one = c;
+    one.max_val_samples = 1;
+    Trainer t(one);
+    const ValScores v = t.validate_checkpoint(best.string());
+    const auto half = std::find_if(v.thresholds.begin(), v.thresholds.end(),
+                                   [](const ThresholdScores& r) { return r.threshold == 0.5; });
+    ASSERT_NE(half, v.thresholds.end());
+    EXPECT_NEAR(half->mean.sr, v.sr, 1e-9);
+    EXPECT_NEAR(half->mean.nr, v.nr, 1e-9);
+  }
+  c.best_by = "calibrated_da";
+  c.val_min_sr = 0;  // every threshold qualifies: a calibrated point always exists
+  double rescored = 0;
+  {
+    Trainer t(c);
+    rescored = t.validate_checkpoint(best.string()).metric("calibrated_da");
+  }
+  EXPECT_GE(rescored, 0);
+  EXPECT_EQ(load_training_checkpoint(best.string()).extra->at("best_by")->as_str(), "da");
+  c.max_steps = 0;
+  c.resume = true;
+  Trainer(c).run();
+  // The second epoch's record carries the calibrated point; model_last's best is the larger of
+  // the re-scored first epoch and the second, by the new rule, and says so.
+  std::ifstream log(dir.path() / "out" / "log.jsonl");
+  nlohmann::json second;
+  for (std::string line; std::getline(log, line);) {
+    const auto j = nlohmann::json::parse(line);
+    if (j["type"] == "epoch") second = j;
+  }
+  ASSERT_EQ(second["epoch"], 2);
+  ASSERT_TRUE(second.contains("val_calibrated_da")) << second.dump();
+  EXPECT_TRUE(second.contains("val_threshold"));
+  const TrainingCheckpoint last =
+      load_training_checkpoint((dir.path() / "out" / "model" / "model_last.pth").string());
+  EXPECT_EQ(last.extra->at("best_by")->as_str(), "calibrated_da, SR >= 0, per-root means");
+  EXPECT_NEAR(last.best_metric_value, std::max(rescored, second["val_calibrated_da"].get<double>()),
+              1e-12);
+}
+
 TEST(Trainer, BadDataGivesClearErrors) {
   TempDir dir;
   TrainConfig c = small_config(dir.path() / "nowhere", dir.path() / "out");
