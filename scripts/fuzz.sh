@@ -24,11 +24,12 @@ cmake -S . -B build-fuzz -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo \
   -DPREMAMBA_FUZZ=ON -DPREMAMBA_IO_ONLY=ON >/dev/null
 cmake --build build-fuzz --target $targets
 
-# The innermost frame of a stack in a sanitizer report, skipping the sanitizer runtime's own and
-# the C library calls it intercepts.
+# The innermost frame of a stack in a sanitizer report, skipping the sanitizer runtime's own: its
+# functions, and the C library calls it intercepts (strdup, memcpy, malloc, ...), which are frames
+# of the fuzz executable without a source line (our own code has one).
 innermost_frame() {
-  grep -E '^ *#[0-9]+ ' | grep -vE ' in (__interceptor_|__asan|__sanitizer|__ubsan|__lsan|malloc|calloc|realloc|free|mem(cpy|move|set)|operator (new|delete))' |
-    head -1
+  grep -E '^ *#[0-9]+ ' | grep -vE ' in (__interceptor_|__asan|__sanitizer|__ubsan|__lsan)' |
+    grep -vE '\(/[^ ]*/fuzz_[a-z0-9]+\+0x[0-9a-f]+\)' | head -1
 }
 # True when the crash of report $1 is libhdf5's own: it happens inside libhdf5, and the memory
 # involved (if the report names an allocation) was allocated by libhdf5 for itself, not handed
