@@ -520,14 +520,18 @@ void Trainer::run() {
       impl_->log.flush();
       if (cfg_.progress && on_progress)
         on_progress(fmt::format(
-            "epoch {} done: loss {:.4f} {:.0f} ev/s{}{}\n", rec.epoch, rec.loss, rec.events_per_s,
-            rec.val_da ? fmt::format(" val SR {:.3f} NR {:.3f} DA {:.3f}", *rec.val_sr, *rec.val_nr,
-                                     *rec.val_da)
+            "epoch {} done: loss {:.4f} {:.0f} ev/s{}{}{}\n", rec.epoch, rec.loss, rec.events_per_s,
+            rec.val_da ? fmt::format(" val (pooled, argmax) SR {:.3f} NR {:.3f} DA {:.3f}",
+                                     *rec.val_sr, *rec.val_nr, *rec.val_da)
                        : "",
-            val.chosen
-                ? fmt::format("; at threshold {}: DA {:.3f}", val.thresholds[*val.chosen].threshold,
-                              val.thresholds[*val.chosen].mean.da)
-                : ""));
+            // The figure best_by "calibrated_da" keeps the best checkpoint by.
+            val.chosen ? fmt::format("; calibrated (mean of {} val roots, SR >= {}): DA {:.3f} at "
+                                     "threshold {}",
+                                     val.thresholds[*val.chosen].per_set.size(), cfg_.val_min_sr,
+                                     val.thresholds[*val.chosen].mean.da,
+                                     val.thresholds[*val.chosen].threshold)
+                       : "",
+            is_best ? " (best so far: model_best.pth)" : ""));
       save(last.string(), epoch + 1, best_score);
       if (is_best)
         fs::copy_file(last, out / "model" / "model_best.pth", fs::copy_options::overwrite_existing);
