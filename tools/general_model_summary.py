@@ -5,8 +5,9 @@ For every held-out set in RESULTS/<set>/{new,shipped,official}/results.json (and
 roc.json beside the new model's) it prints one markdown row: the new model at its calibrated
 threshold (and at 0.5 where that was scored too), the shipped and the official models, the best
 classic filter at its default parameters (per-sample means, as the table) and over its ROC sweep
-(pooled DA), the new model's margin over the better of the two, and whether the new model beats
-the shipped one. Then the issue's targets, each with the figure it is judged on, and the dry
+(pooled DA, the best parameter picked on the set itself), the new model's pooled DA at its
+threshold (from the same roc.json), its margins like for like (per-sample means against the
+filters' defaults, pooled against the sweeps), and whether the new model beats the shipped one. Then the issue's targets, each with the figure it is judged on, and the dry
 recordings (RESULTS/dry.md). Standard library only.
 
 Usage: tools/general_model_summary.py RESULTS [--out FILE]
@@ -60,6 +61,14 @@ def best_filter(doc, roc):
     return default, swept
 
 
+def pooled_da(roc, threshold):
+    """The new model's pooled DA at the threshold, from its point in roc.json (None without)."""
+    for p in (roc or {}).get("model", []):
+        if abs(p["threshold"] - threshold) < 1e-9:
+            return (1 - p["removed_background"] + p["removed_rain"]) / 2
+    return None
+
+
 def fmt(s):
     return f"{s['SR']:.3f} / {s['NR']:.3f} / {s['DA']:.3f}"
 
@@ -76,8 +85,8 @@ def main():
     lines = [
         "| held-out set | new @T SR / NR / DA | new @0.5 DA | shipped SR / NR / DA | "
         "official SR / NR / DA | best filter DA (default) | best filter DA (swept, pooled) | "
-        "new - best filter | new beats shipped |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "new pooled DA @T | new - best filter (default; swept) | new beats shipped |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     verdict = {}
     for name in sets:
@@ -90,16 +99,23 @@ def main():
         s_off = calibrated(official, None)[1] if official else None
         (fd_name, fd), (fs_name, fs_param, fs) = best_filter(
             new, load(a.results / name / "new" / "roc.json"))
-        best = max(v for v in (fd, fs) if v == v)
-        margin = s_new["DA"] - best
+        pooled = pooled_da(load(a.results / name / "new" / "roc.json"), t)
+        # Like for like: per-sample means against the defaults, pooled against the sweeps.
+        margins = [s_new["DA"] - fd]
+        if fs == fs and pooled is not None:
+            margins.append(pooled - fs)
+        margin = min(margins)
         beats = s_ship is not None and s_new["DA"] > s_ship["DA"]
         verdict[name] = (s_new, margin, beats)
         half = f"{at_half['DA']:.3f}" if at_half else "-"
         swept = f"{fs:.3f} ({fs_name} {fs_param})" if fs_name else "-"
+        pooled_txt = f"{pooled:.3f}" if pooled is not None else "-"
+        margin_txt = "; ".join(f"{m:+.3f}" for m in margins)
         lines.append(
             f"| {name} | {fmt(s_new)} (T = {t:g}) | {half} | "
             f"{fmt(s_ship) if s_ship else '-'} | {fmt(s_off) if s_off else '-'} | "
-            f"{fd:.3f} ({fd_name}) | {swept} | {margin:+.3f} | {'yes' if beats else 'NO'} |")
+            f"{fd:.3f} ({fd_name}) | {swept} | {pooled_txt} | {margin_txt} | "
+            f"{'yes' if beats else 'NO'} |")
     out = lines + ["", "Targets (issue 12):", ""]
     for name in sets:
         s_new, margin, _ = verdict[name]
@@ -110,7 +126,7 @@ def main():
         elif name in PROCEDURAL:
             ok = s_new["DA"] >= 0.90
             out.append(f"- {name}: DA >= 0.90: {s_new['DA']:.3f}: {'met' if ok else 'NOT met'}")
-        out.append(f"- {name}: >= 0.2 DA over the best filter: {margin:+.3f}: "
+        out.append(f"- {name}: >= 0.2 DA over the best filter (the smaller margin): {margin:+.3f}: "
                    f"{'met' if margin >= 0.2 else 'NOT met'}")
     ship = all(b for _, _, b in verdict.values())
     out += ["", f"Better than the shipped model on every held-out set: {'yes' if ship else 'NO'} "
