@@ -7,8 +7,9 @@ threshold (and at 0.5 where that was scored too), the shipped and the official m
 classic filter at its default parameters (per-sample means, as the table) and over its ROC sweep
 (pooled DA, the best parameter picked on the set itself), the new model's pooled DA at its
 threshold (from the same roc.json), its margins like for like (per-sample means against the
-filters' defaults, pooled against the sweeps), and whether the new model beats the shipped one. Then the issue's targets, each with the figure it is judged on, and the dry
-recordings (RESULTS/dry.md). Standard library only.
+filters' defaults, pooled against the sweeps), and whether the new model beats the shipped one.
+Then the issue's targets, each with the figure it is judged on, and the dry recordings
+(RESULTS/dry.md). Standard library only.
 
 Usage: tools/general_model_summary.py RESULTS [--out FILE]
 """
@@ -45,6 +46,11 @@ def calibrated(doc, threshold):
     raise SystemExit(f"no model row at threshold {threshold} among {sorted(rows)}")
 
 
+def point_da(p):
+    """Pooled DA of one ROC point of roc.json."""
+    return (1 - p["removed_background"] + p["removed_rain"]) / 2
+
+
 def best_filter(doc, roc):
     """(name, DA) of the best filter at its defaults, and (name, param, DA) over the sweeps."""
     default = max(((m["method"], m["groups"]["all"]["DA"]) for m in doc["methods"]
@@ -54,7 +60,7 @@ def best_filter(doc, roc):
         if name == "model":
             continue
         for p in points:
-            da = (1 - p["removed_background"] + p["removed_rain"]) / 2
+            da = point_da(p)
             if not da <= swept[2]:
                 param = next(k for k in p if k not in ("removed_background", "removed_rain"))
                 swept = (name, f"{param}={p[param]:g}", da)
@@ -65,7 +71,7 @@ def pooled_da(roc, threshold):
     """The new model's pooled DA at the threshold, from its point in roc.json (None without)."""
     for p in (roc or {}).get("model", []):
         if abs(p["threshold"] - threshold) < 1e-9:
-            return (1 - p["removed_background"] + p["removed_rain"]) / 2
+            return point_da(p)
     return None
 
 
@@ -97,9 +103,9 @@ def main():
         official = load(a.results / name / "official" / "results.json")
         s_ship = calibrated(shipped, None)[1] if shipped else None
         s_off = calibrated(official, None)[1] if official else None
-        (fd_name, fd), (fs_name, fs_param, fs) = best_filter(
-            new, load(a.results / name / "new" / "roc.json"))
-        pooled = pooled_da(load(a.results / name / "new" / "roc.json"), t)
+        roc = load(a.results / name / "new" / "roc.json")
+        (fd_name, fd), (fs_name, fs_param, fs) = best_filter(new, roc)
+        pooled = pooled_da(roc, t)
         # Like for like: per-sample means against the defaults, pooled against the sweeps.
         margins = [s_new["DA"] - fd]
         if fs == fs and pooled is not None:
