@@ -12,6 +12,9 @@
 # The new model is scored at that threshold and at 0.1 ... 0.9 (its ROC curve); the last steps
 # draw before/after pictures of a held-out real recording with simulated rain ($OUT/pictures)
 # and write $OUT/summary.md (tools/general_model_summary.py: the comparison and the targets).
+# FILTERS=DIR (an earlier run's OUT on the same data) scores a later model alone where DIR has
+# the set: the filters, shipped and official results are taken from DIR (they do not depend on
+# the new model).
 set -euo pipefail
 S=${PREMAMBA:-build/premamba}
 D=${DATA:-data/general}
@@ -19,7 +22,9 @@ REAL=${REAL:-../shared/data/real}
 R=${OUT:-results/general}
 MODEL=${MODEL:-exp/general_model_phase2/model/model_best.pth}
 THREADS=${THREADS:-2}
+EXTRA=${EXTRA:-data/real_extra}  # phase 3's recordings (general_model_data.sh), when present
 SETS=${SETS:-"test_drive test_slide test_street test_night test_fast test_snow test_real"}
+[ -d "$D/test_real_extra" ] && [[ " $SETS " != *" test_real_extra "* ]] && SETS="$SETS test_real_extra"
 LIMIT=${LIMIT:-0}
 ROC=${ROC:-1}  # 0: skip the filters' parameter sweeps (roc.png), the slow part of a quick look
 roc=(); [ "$ROC" = 0 ] && roc=(--no-roc)
@@ -51,10 +56,12 @@ for set in $SETS; do
   for name in new shipped official; do
     out="$R/$set/$name"
     [ -f "$out/results.json" ] && continue
+    [ "$name" != new ] && [ -f "${FILTERS:-/nonexistent}/$set/$name/results.json" ] && continue
     methods=model
     thresholds=()  # the shipped and official models: their own (0.5)
     if [ "$name" = new ]; then
       methods=all  # the filters once, beside the new model
+      [ -f "${FILTERS:-/nonexistent}/$set/new/results.json" ] && methods=model
       thresholds=(--threshold "$new_thresholds")
     fi
     echo "eval $set $name"
@@ -67,12 +74,17 @@ count() { $S info "$1" | awk '/^events/ {print $2}'; }
 {
   echo "| recording | events | new SR | shipped SR | official SR |"
   echo "|---|---|---|---|---|"
-  for rec in dvxplorer_320x240.aedat4 evt3_1280x720.raw evt3_pedestrians.raw ncars_sample.dat; do
-    n=$(count "$REAL/$rec")
+  dry=("$REAL"/{dvxplorer_320x240.aedat4,evt3_1280x720.raw,evt3_pedestrians.raw,ncars_sample.dat})
+  for rec in "$EXTRA"/{dvs128_building.npy,atis_rotating.aedat4}; do  # held out of phase 3
+    [ -f "$rec" ] && dry+=("$rec")
+  done
+  for path in "${dry[@]}"; do
+    rec=$(basename "$path")
+    n=$(count "$path")
     line="| $rec | $n"
     for name in new shipped official; do
       tmp=$(mktemp -d)
-      $S --threads "$THREADS" derain "$REAL/$rec" "$tmp/kept.npz" --model "${MODELS[$name]}" -q
+      $S --threads "$THREADS" derain "$path" "$tmp/kept.npz" --model "${MODELS[$name]}" -q
       line="$line | $(awk -v k="$(count "$tmp/kept.npz")" -v n="$n" 'BEGIN {printf "%.4f", k / n}')"
       rm -rf "$tmp"
     done
@@ -97,5 +109,6 @@ if [ ! -f "$pics/rainy_evt3_1280x720_shipped.png" ]; then
   rm -rf "$tmp"
 fi
 summary=(/usr/bin/python3 tools/general_model_summary.py "$R" --out "$R/summary.md")
+[ -n "${FILTERS:-}" ] && summary+=(--filters "$FILTERS")
 [ -n "$T" ] && summary+=(--threshold "$T")
 "${summary[@]}" || echo "the new model is not better on every held-out set (summary.md)"

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Trains (or continues training) the general default model of issue 12 with configs/$RUN.json
 # (RUN: general_model_phase2 by default, the fine-tune with fast motion and the slide val set;
+# general_model_phase3 adds rain over six more real recordings, see general_model_data.sh;
 # general_model is phase 1): simulates the data sets that data/general lacks
 # (scripts/general_model_data.sh), restores the run's last checkpoint from results/$RUN/ when
 # exp/$RUN has none (a fresh machine), trains with --resume when a checkpoint exists, and copies

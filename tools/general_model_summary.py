@@ -11,7 +11,11 @@ filters' defaults, pooled against the sweeps), and whether the new model beats t
 Then the issue's targets, each with the figure it is judged on, and the dry recordings
 (RESULTS/dry.md). Standard library only.
 
-Usage: tools/general_model_summary.py RESULTS [--out FILE]
+--filters DIR takes the filters' rows and sweeps, and the shipped and official models' results,
+from DIR/<set>/ where RESULTS/<set>/ lacks them: the filters do not depend on the model, so a
+later model is scored alone (`eval --methods model`) on the same sets.
+
+Usage: tools/general_model_summary.py RESULTS [--filters DIR] [--out FILE]
 """
 import argparse
 import json
@@ -19,7 +23,7 @@ import pathlib
 import sys
 
 PROCEDURAL = ("test_drive", "test_slide", "test_street", "test_night", "test_fast")
-REAL = ("test_real",)
+REAL = ("test_real", "test_real_extra")
 
 
 def load(path):
@@ -75,6 +79,25 @@ def pooled_da(roc, threshold):
     return None
 
 
+def with_filters(new, roc, base):
+    """The new model's results.json and roc.json completed by the filters' of `base` (the
+    same set's <set>/new/ of another run) where the new ones have none."""
+    if base is None:
+        return new, roc
+    has_filters = any("threshold" not in m for m in new["methods"])
+    if not has_filters:
+        base_doc = load(base / "results.json")
+        if base_doc:
+            new = dict(new, methods=new["methods"] +
+                       [m for m in base_doc["methods"] if "threshold" not in m])
+    base_roc = load(base / "roc.json") or {}
+    roc = dict(roc or {})
+    for name, points in base_roc.items():
+        if name != "model":
+            roc.setdefault(name, points)
+    return new, roc
+
+
 def fmt(s):
     return f"{s['SR']:.3f} / {s['NR']:.3f} / {s['DA']:.3f}"
 
@@ -83,6 +106,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("results", type=pathlib.Path)
     ap.add_argument("--threshold", type=float, help="the new model's calibrated threshold")
+    ap.add_argument("--filters", type=pathlib.Path,
+                    help="results root supplying the filters, shipped and official results")
     ap.add_argument("--out", type=pathlib.Path)
     a = ap.parse_args()
     sets = sorted(p.name for p in a.results.iterdir() if (p / "new" / "results.json").is_file())
@@ -99,11 +124,13 @@ def main():
         new = load(a.results / name / "new" / "results.json")
         t, s_new = calibrated(new, a.threshold)
         at_half = model_rows(new).get(0.5)
-        shipped = load(a.results / name / "shipped" / "results.json")
-        official = load(a.results / name / "official" / "results.json")
+        other = [a.results / name] + ([a.filters / name] if a.filters else [])
+        shipped = next(filter(None, (load(d / "shipped" / "results.json") for d in other)), None)
+        official = next(filter(None, (load(d / "official" / "results.json") for d in other)), None)
         s_ship = calibrated(shipped, None)[1] if shipped else None
         s_off = calibrated(official, None)[1] if official else None
         roc = load(a.results / name / "new" / "roc.json")
+        new, roc = with_filters(new, roc, a.filters / name / "new" if a.filters else None)
         (fd_name, fd), (fs_name, fs_param, fs) = best_filter(new, roc)
         pooled = pooled_da(roc, t)
         # Like for like: per-sample means against the defaults, pooled against the sweeps.

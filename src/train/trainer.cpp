@@ -504,16 +504,17 @@ void Trainer::run() {
              {"events_per_s", rec.events_per_s},
              {"points_per_s", rec.points_per_s},
              {"peak_rss_mib", peak_rss_mib()}};
+      // The calibrated operating point (TrainConfig::best_by), null without one.
+      const ThresholdScores* calibrated = val.chosen ? &val.thresholds[*val.chosen] : nullptr;
       if (rec.val_da) {
         j["val_sr"] = *rec.val_sr;
         j["val_nr"] = *rec.val_nr;
         j["val_da"] = *rec.val_da;
-        if (val.chosen) {  // the calibrated operating point (TrainConfig::best_by)
-          const ThresholdScores& c = val.thresholds[*val.chosen];
-          j["val_threshold"] = c.threshold;
-          j["val_calibrated_sr"] = c.mean.sr;
-          j["val_calibrated_nr"] = c.mean.nr;
-          j["val_calibrated_da"] = c.mean.da;
+        if (calibrated) {
+          j["val_threshold"] = calibrated->threshold;
+          j["val_calibrated_sr"] = calibrated->mean.sr;
+          j["val_calibrated_nr"] = calibrated->mean.nr;
+          j["val_calibrated_da"] = calibrated->mean.da;
         }
       }
       impl_->log << j.dump() << "\n";
@@ -525,11 +526,10 @@ void Trainer::run() {
                                      *rec.val_sr, *rec.val_nr, *rec.val_da)
                        : "",
             // The figure best_by "calibrated_da" keeps the best checkpoint by.
-            val.chosen ? fmt::format("; calibrated (mean of {} val roots, SR >= {}): DA {:.3f} at "
+            calibrated ? fmt::format("; calibrated (mean of {} val roots, SR >= {}): DA {:.3f} at "
                                      "threshold {}",
-                                     val.thresholds[*val.chosen].per_set.size(), cfg_.val_min_sr,
-                                     val.thresholds[*val.chosen].mean.da,
-                                     val.thresholds[*val.chosen].threshold)
+                                     calibrated->per_set.size(), cfg_.val_min_sr,
+                                     calibrated->mean.da, calibrated->threshold)
                        : "",
             is_best ? " (best so far: model_best.pth)" : ""));
       save(last.string(), epoch + 1, best_score);
