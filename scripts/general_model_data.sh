@@ -39,13 +39,9 @@ add train_slide_fast --scene slide --seed 122 --size 346x260 --duration 1.5 --ra
 add train_drive_fast --scene drive --seed 123 --size 346x260 --duration 1 --rain $TRAIN_RATES --speed 2 --shake 3
 add train_street_fast_vga --scene street --seed 124 --size 640x480 --duration 1 --rain 10,40,100,175 --speed 10 --wind 2
 # Phase 3 (configs/general_model_phase3.json): rain over eight more real recordings (five sensors),
-# when they are in $EXTRA (see docs/results.md, "Real backgrounds of phase 3", for their sources;
-# they are public test files of event-camera libraries, not committed here). Six train, two are
-# held out (test_real_extra: a DVS128 and an ATIS, sensors no training recording comes from).
-EXTRA=${EXTRA:-data/real_extra}
-extra_train=(prophesee_vga_person_evt3.raw prophesee_gen3_blob_evt2.raw
-  prophesee_gen3_sparklers_evt2.raw dvs128_stripes.npy dvs128_garfield.npy dvs128_flip.npy)
-extra_test=(dvs128_building.npy atis_rotating.aedat4)
+# when they are in $EXTRA (scripts/real_extra.sh). The two held out (test_real_extra: a DVS128
+# and an ATIS) come from sensors no training recording comes from.
+source "$(dirname "$0")/real_extra.sh"
 have_extra=1
 for f in "${extra_train[@]}" "${extra_test[@]}"; do [ -f "$EXTRA/$f" ] || have_extra=0; done
 if [ "$have_extra" = 1 ]; then

@@ -22,7 +22,9 @@ REAL=${REAL:-../shared/data/real}
 R=${OUT:-results/general}
 MODEL=${MODEL:-exp/general_model_phase2/model/model_best.pth}
 THREADS=${THREADS:-2}
-EXTRA=${EXTRA:-data/real_extra}  # phase 3's recordings (general_model_data.sh), when present
+source "$(dirname "$0")/real_extra.sh"  # phase 3's recordings, when present
+# An earlier run's results for the set and model (FILTERS=DIR), which this run then need not score.
+in_filters() { [ -n "${FILTERS:-}" ] && [ -f "$FILTERS/$1/$2/results.json" ]; }
 SETS=${SETS:-"test_drive test_slide test_street test_night test_fast test_snow test_real"}
 [ -d "$D/test_real_extra" ] && [[ " $SETS " != *" test_real_extra "* ]] && SETS="$SETS test_real_extra"
 LIMIT=${LIMIT:-0}
@@ -56,12 +58,12 @@ for set in $SETS; do
   for name in new shipped official; do
     out="$R/$set/$name"
     [ -f "$out/results.json" ] && continue
-    [ "$name" != new ] && [ -f "${FILTERS:-/nonexistent}/$set/$name/results.json" ] && continue
+    [ "$name" != new ] && in_filters "$set" "$name" && continue
     methods=model
     thresholds=()  # the shipped and official models: their own (0.5)
     if [ "$name" = new ]; then
       methods=all  # the filters once, beside the new model
-      [ -f "${FILTERS:-/nonexistent}/$set/new/results.json" ] && methods=model
+      in_filters "$set" new && methods=model
       thresholds=(--threshold "$new_thresholds")
     fi
     echo "eval $set $name"
@@ -75,7 +77,7 @@ count() { $S info "$1" | awk '/^events/ {print $2}'; }
   echo "| recording | events | new SR | shipped SR | official SR |"
   echo "|---|---|---|---|---|"
   dry=("$REAL"/{dvxplorer_320x240.aedat4,evt3_1280x720.raw,evt3_pedestrians.raw,ncars_sample.dat})
-  for rec in "$EXTRA"/{dvs128_building.npy,atis_rotating.aedat4}; do  # held out of phase 3
+  for rec in "${extra_test[@]/#/$EXTRA/}"; do  # held out of phase 3
     [ -f "$rec" ] && dry+=("$rec")
   done
   for path in "${dry[@]}"; do
