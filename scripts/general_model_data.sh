@@ -49,6 +49,9 @@ if [ "$have_extra" = 1 ]; then
   add train_real_extra_snow --background "$EXTRA/prophesee_vga_person_evt3.raw" \
     "$EXTRA/dvs128_stripes.npy" --seed 132 --rain 10,60,175 --snow --background-level 0.4
   add test_real_extra --background "${extra_test[@]/#/$EXTRA/}" --seed 308 --rain $TEST_RATES
+  # Phase 3b: rain at a new seed over the first 0.8 s of the training recordings, for the
+  # checkpoint and threshold choices on the sensors of phase 3 (as val_real is for phase 1's).
+  add val_real_extra --background "${extra_train[@]/#/$EXTRA/}" --seed 209 --rain 50 --duration 0.8
 else
   echo "note: $EXTRA lacks the phase-3 recordings; train_real_extra and test_real_extra skipped" >&2
 fi

@@ -7,6 +7,7 @@
 #include <torch/torch.h>
 
 #include "premamba/pickle_value.hpp"
+#include "premamba/threshold.hpp"
 
 #include <optional>
 #include <string>
@@ -23,6 +24,8 @@ struct Checkpoint {
   /// The rain threshold the model was calibrated for (`premamba calibrate`: "premamba" ->
   /// "threshold" in data.pkl); none when the file has none (then 0.5, the official argmax).
   std::optional<double> threshold;
+  /// How the threshold is applied ("premamba" -> "threshold_rule"; fixed when absent).
+  ThresholdRule threshold_rule = ThresholdRule::Fixed;
 
   const torch::Tensor* find(const std::string& key) const;
   int64_t parameter_count() const;  // elements of all floating tensors except BatchNorm stats
@@ -48,12 +51,14 @@ inline bool is_rain_threshold(double t) {
 
 /// Writes the model of checkpoint `in` as `out` with its calibrated threshold: epoch,
 /// state_dict, best_metric_value and our "premamba" data are kept, with "premamba" ->
-/// {"threshold": T, "calibration": what it was chosen on} set (a bare state dict becomes
+/// {"threshold": T, "threshold_rule": "fixed" | "adaptive", "calibration": what it was chosen
+/// on} set (a bare state dict becomes
 /// {"state_dict": it, "premamba": ...}). The optimizer and scheduler state are left out: the copy
 /// is for inference; training resumes from the original. Throws std::invalid_argument for T
 /// outside [0, 1), and what load_checkpoint / save_pickle throw.
 void write_calibrated_checkpoint(const std::string& in, const std::string& out, double threshold,
-                                 pickle::ValuePtr calibration);
+                                 pickle::ValuePtr calibration,
+                                 ThresholdRule rule = ThresholdRule::Fixed);
 
 /// Everything a training run saves and resumes from. The layout is the official one
 /// ({"epoch", "state_dict", "optimizer", "scheduler", "scaler", "best_metric_value"}) plus

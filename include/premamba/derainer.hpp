@@ -17,6 +17,7 @@
 #include "premamba/events.hpp"
 #include "premamba/pre_mamba.hpp"
 #include "premamba/test_protocol.hpp"
+#include "premamba/threshold.hpp"
 #include "premamba/windows.hpp"
 
 namespace premamba {
@@ -34,10 +35,11 @@ PreMamba load_model(const std::string& path = "");
 /// The official argmax of the summed softmax: the threshold of a model that was not calibrated.
 constexpr double kDefaultThreshold = 0.5;
 
-/// A model and the rain threshold it was calibrated for (none: not calibrated).
+/// A model and the rain threshold it was calibrated for (none: not calibrated), with its rule.
 struct CalibratedModel {
   PreMamba model;
   std::optional<double> threshold;
+  ThresholdRule threshold_rule = ThresholdRule::Fixed;
 };
 CalibratedModel load_calibrated_model(const std::string& path = "");
 
@@ -65,6 +67,10 @@ struct DerainerOptions {
   /// Rain when the rain probability exceeds this, in [0, 1); none: the threshold the model was
   /// calibrated for (Checkpoint::threshold, `premamba calibrate`), else 0.5.
   std::optional<double> threshold;
+  /// How the threshold applies to each window (threshold.hpp); none: the model's calibrated
+  /// rule (fixed for a model without one). With `threshold` given and no rule: the model's rule
+  /// at that threshold.
+  std::optional<ThresholdRule> threshold_rule;
   uint64_t seed = 0;  // the test protocol's voxel picks and order permutations
   /// Sensor size; unknown: each chunk's geometry, else the first chunk's events' extent.
   Geometry geometry;
@@ -80,7 +86,7 @@ struct DerainerOptions {
 struct DerainedEvents {
   EventBuffer events;
   std::vector<float> rain_probability;  // [events.size()] in [0, 1]
-  std::vector<uint8_t> rain;            // [events.size()] rain_probability > threshold
+  std::vector<uint8_t> rain;            // [events.size()] rain_probability > its window's threshold
   size_t size() const { return events.size(); }
   /// The events predicted rain (as_rain) or background, input labels dropped.
   EventBuffer predicted_as(bool as_rain) const;
@@ -118,6 +124,8 @@ class Derainer {
   double threshold() const { return threshold_; }
   /// The threshold the model was calibrated for (none: not calibrated).
   std::optional<double> model_threshold() const { return model_threshold_; }
+  /// The rule in use: the options', else the model's calibrated one (fixed when it has none).
+  ThresholdRule threshold_rule() const { return rule_; }
   PreMamba& model() { return model_; }
   /// Events pushed and events handed back since construction (over every stream).
   uint64_t events_in() const { return events_in_; }
@@ -135,6 +143,7 @@ class Derainer {
   DerainerOptions opt_;
   double threshold_ = kDefaultThreshold;
   std::optional<double> model_threshold_;
+  ThresholdRule rule_ = ThresholdRule::Fixed;
   Geometry geometry_;
   std::mt19937_64 rng_;
   OrderPermutation perm_;

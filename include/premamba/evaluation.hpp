@@ -17,6 +17,7 @@
 #include "premamba/io.hpp"
 #include "premamba/metrics.hpp"
 #include "premamba/pickle_value.hpp"
+#include "premamba/threshold.hpp"
 
 namespace premamba {
 
@@ -37,6 +38,8 @@ struct EvalOptions {
   /// official argmax of the summed softmax). Rows "model" (one threshold) or "model@T". Empty:
   /// the model's calibrated threshold (Checkpoint::threshold), else 0.5, as derain uses it.
   std::vector<double> thresholds;
+  /// How each threshold applies to a window (threshold.hpp); none: the model's calibrated rule.
+  std::optional<ThresholdRule> threshold_rule;
   bool roc = true;  // sweep each filter's parameter (MethodInfo::sweep) for the ROC curves
 };
 
@@ -50,6 +53,7 @@ struct MethodResult {
   std::string method, title;
   bool model = false;    // the network (one result per threshold), else a filter
   double threshold = 0;  // model: rain when the rain probability exceeds this
+  ThresholdRule threshold_rule = ThresholdRule::Fixed;  // model: how the threshold applies
   std::map<std::string, ScoreAccumulator> by_group;
   ScoreAccumulator all;
   double seconds = 0;      // the method's own compute time on the scored windows
@@ -95,6 +99,11 @@ class Evaluation {
                             const EvalProgress& progress = {}) const;
   /// The model at every threshold of the options, from one pass: one result per threshold.
   std::vector<MethodResult> score_model(const EvalProgress& progress = {}) const;
+  /// The same pass scored under each rule (empty: the options' rule, else the model's): rows
+  /// rule-major, thresholds in the options' order; with several rules the adaptive rows are
+  /// named "model@T adaptive".
+  std::vector<MethodResult> score_model(const std::vector<ThresholdRule>& rules,
+                                        const EvalProgress& progress = {}) const;
   /// Every method of the options, in order, and the ROC curves when asked for.
   EvalReport run(const EvalProgress& progress = {}) const;
 
@@ -112,12 +121,28 @@ struct ThresholdScores {
   Score mean;
 };
 
+/// Which threshold rules a calibration may choose.
+enum class RuleChoice {
+  Fixed,     // the fixed rule only (rows)
+  Adaptive,  // the adaptive rule only (rows): the threshold is its floor
+  /// Both from one pass: the fixed rule's threshold, then the adaptive rule at that threshold
+  /// when its mean DA there is higher (its SR is not lower: the rule only raises thresholds).
+  Auto,
+};
+RuleChoice parse_rule_choice(const std::string& name);  // fixed | adaptive | auto
+
 /// What `premamba calibrate` measures and chooses (calibration.cpp).
 struct Calibration {
   std::vector<std::string> sets;      // the data sets, in order
-  std::vector<ThresholdScores> rows;  // in the order of the thresholds
+  std::vector<ThresholdScores> rows;  // in the order of the thresholds (RuleChoice::Adaptive:
+                                      // under the adaptive rule, else the fixed one)
+  std::vector<ThresholdScores> adaptive_rows;  // RuleChoice::Auto: the adaptive rule's rows
   double min_sr = 0;
-  std::optional<size_t> chosen;  // index into rows; none: no threshold keeps min_sr
+  RuleChoice choice = RuleChoice::Fixed;
+  std::optional<size_t> chosen;               // index into rows; none: no threshold keeps min_sr
+  ThresholdRule rule = ThresholdRule::Fixed;  // the rule chosen with it
+  /// The chosen threshold's scores under the chosen rule (chosen must be set).
+  const ThresholdScores& chosen_scores() const;
 };
 
 /// The thresholds a calibration tries when none are given: 0.05, 0.10, ..., 0.95.
@@ -132,7 +157,8 @@ std::optional<size_t> choose_threshold(const std::vector<ThresholdScores>& rows,
 /// Throws std::invalid_argument for no data sets or min_sr outside [0, 1], and what Evaluation
 /// throws.
 Calibration calibrate_threshold(const EvalOptions& base, const std::vector<std::string>& data,
-                                double min_sr, const EvalProgress& progress = {});
+                                double min_sr, const EvalProgress& progress = {},
+                                RuleChoice choice = RuleChoice::Fixed);
 
 /// The calibration as a markdown table (a row per threshold, the chosen one marked) and as the
 /// value stored with the threshold in the checkpoint ("calibration": sets, rule, scores).

@@ -17,7 +17,8 @@ class PyDerainer {
  public:
   PyDerainer(const py::object& model, int64_t window_us, int windows, const std::string& mode,
              int stride, const py::object& threshold, uint64_t seed, const py::object& sensor_size,
-             const py::object& origin_us, const py::object& threads, const std::string& precision) {
+             const py::object& origin_us, const py::object& threads, const std::string& precision,
+             const py::object& threshold_rule) {
     if (precision != "float32")
       throw py::value_error("precision '" + precision +
                             "': this build runs the network in float32 only");
@@ -27,6 +28,8 @@ class PyDerainer {
     o.mode = parse_context_mode(mode);
     o.stride = stride;
     if (!threshold.is_none()) o.threshold = threshold.cast<double>();
+    if (!threshold_rule.is_none())
+      o.threshold_rule = parse_threshold_rule(threshold_rule.cast<std::string>());
     o.seed = seed;
     o.geometry = geometry_from_python(sensor_size);
     if (!origin_us.is_none()) o.origin_us = origin_us.cast<int64_t>();
@@ -118,6 +121,7 @@ class PyDerainer {
     d["threshold"] = d_->threshold();  // the options', else the model's calibrated one, else 0.5
     d["model_threshold"] =
         d_->model_threshold() ? py::object(py::float_(*d_->model_threshold())) : py::none();
+    d["threshold_rule"] = to_string(d_->threshold_rule());  // the options', else the model's
     d["seed"] = o.seed;
     d["sensor_size"] = geometry_to_python(o.geometry);
     d["origin_us"] = o.origin_us ? py::object(py::int_(*o.origin_us)) : py::none();
@@ -164,12 +168,13 @@ void bind_derainer(py::module_& m) {
   py::class_<PyDerainer>(m, "Derainer")
       .def(py::init<const py::object&, int64_t, int, const std::string&, int, const py::object&,
                     uint64_t, const py::object&, const py::object&, const py::object&,
-                    const std::string&>(),
+                    const std::string&, const py::object&>(),
            py::arg("model") = py::none(), py::arg("window_us") = 100000, py::arg("windows") = 5,
            py::arg("mode") = "sliding", py::arg("stride") = kDefaultStride,
            py::arg("threshold") = py::none(), py::arg("seed") = 0,
            py::arg("sensor_size") = py::none(), py::arg("origin_us") = py::none(),
-           py::arg("threads") = py::none(), py::arg("precision") = "float32")
+           py::arg("threads") = py::none(), py::arg("precision") = "float32",
+           py::arg("threshold_rule") = py::none())
       .def("push", &PyDerainer::push, py::arg("chunk"), py::arg("sensor_size") = py::none())
       .def("finish", &PyDerainer::finish)
       .def("rain_probability", &PyDerainer::rain_probability, py::arg("events"),

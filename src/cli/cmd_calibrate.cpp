@@ -15,7 +15,7 @@ namespace {
 struct CalibrateFlags {
   EvalDataFlags data_flags{"all"};
   std::vector<std::string> data;
-  std::string model, out, thresholds, table;
+  std::string model, out, thresholds, table, rule = "auto";
   double min_sr = 0.95;
   bool quiet = false;
 };
@@ -42,6 +42,13 @@ void register_calibrate(CLI::App& app, Command& run) {
       cmd->add_option("--threshold", f->thresholds,
                       "comma-separated thresholds to try (default 0.05, 0.10, ..., 0.95)");
   cmd->add_option("--table", f->table, "also write the table (markdown) to this file");
+  cmd->add_option("--rule", f->rule,
+                  "threshold rule: fixed; adaptive (per window, the threshold rises to the "
+                  "window's mean rain probability, capped at 0.9; the calibrated value is its "
+                  "floor); auto: the fixed rule's threshold, then adaptive if that scores a "
+                  "higher mean DA at it")
+      ->check(CLI::IsMember({"fixed", "adaptive", "auto"}))
+      ->capture_default_str();
   f->data_flags.add_to(*cmd, "score at most N windows per group, evenly spaced");
   cmd->add_flag("-q,--quiet", f->quiet, "no progress line");
   cmd->callback([f, threshold_opt, &run] {
@@ -57,8 +64,9 @@ void register_calibrate(CLI::App& app, Command& run) {
       if (!f->out.empty()) refuse_output_over_input(o.model, f->out);
       Progress prog("calibrating", stderr_is_terminal() && !f->quiet);
       uint64_t seen = 0;
-      const Calibration c = calibrate_threshold(o, f->data, f->min_sr,
-                                                [&](uint64_t n) { prog.update(seen = n, -1); });
+      const Calibration c = calibrate_threshold(
+          o, f->data, f->min_sr, [&](uint64_t n) { prog.update(seen = n, -1); },
+          parse_rule_choice(f->rule));
       prog.done(seen);
       const std::string table = calibration_table(c);
       fmt::print("{}", table);
@@ -72,11 +80,12 @@ void register_calibrate(CLI::App& app, Command& run) {
             "or try higher thresholds",
             f->min_sr, best_sr, at));
       }
-      const ThresholdScores& r = c.rows[*c.chosen];
-      fmt::print("chosen threshold {}: mean SR {:.4f}, NR {:.4f}, DA {:.4f} (min SR {})\n",
-                 r.threshold, r.mean.sr, r.mean.nr, r.mean.da, f->min_sr);
+      const ThresholdScores& r = c.chosen_scores();
+      fmt::print(
+          "chosen threshold {} ({} rule): mean SR {:.4f}, NR {:.4f}, DA {:.4f} (min SR {})\n",
+          r.threshold, to_string(c.rule), r.mean.sr, r.mean.nr, r.mean.da, f->min_sr);
       if (!f->out.empty()) {
-        write_calibrated_checkpoint(o.model, f->out, r.threshold, calibration_record(c));
+        write_calibrated_checkpoint(o.model, f->out, r.threshold, calibration_record(c), c.rule);
         fmt::print("-> {}\n", f->out);
       }
       return 0;

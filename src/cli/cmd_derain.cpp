@@ -23,6 +23,7 @@ struct DerainFlags {
   int windows = 5;
   int stride = kDefaultStride;           // sliding: one pass every `stride` windows, for the newest
   double threshold = kDefaultThreshold;  // used when --threshold is given
+  std::string threshold_rule;            // empty: the model's
   uint64_t seed = 0;
   bool quiet = false, profile = false;
 };
@@ -85,6 +86,12 @@ void register_derain(CLI::App& app, Command& run) {
       "--threshold", f->threshold,
       "rain when the rain probability exceeds this; default: the model's calibrated threshold "
       "(premamba calibrate, shown by model-info), else 0.5");
+  cmd->add_option(
+         "--threshold-rule", f->threshold_rule,
+         "how the threshold applies to each window: fixed, or adaptive (it rises to the window's "
+         "mean rain probability, capped at 0.9: rarely rain, a lower cut); default: the model's "
+         "calibrated rule, else fixed")
+      ->check(CLI::IsMember({"fixed", "adaptive"}));
   cmd->add_option("--emit", f->emit,
                   "background (derained stream), rain, or all (with predicted labels)")
       ->capture_default_str();
@@ -116,6 +123,7 @@ void register_derain(CLI::App& app, Command& run) {
       dopt.window_us = parse_duration_us(f->window);
       if (f->origin != "first") dopt.origin_us = parse_duration_us(f->origin);
       if (threshold_given) dopt.threshold = f->threshold;
+      if (!f->threshold_rule.empty()) dopt.threshold_rule = parse_threshold_rule(f->threshold_rule);
       dopt.seed = f->seed;
       dopt.validate();  // the ranges, before the input is opened
       stage_profile() = StageProfile{};
@@ -178,8 +186,10 @@ void register_derain(CLI::App& app, Command& run) {
         const char* whose = threshold_given              ? ""
                             : derainer.model_threshold() ? ", the model's calibrated one"
                                                          : ", the default";
-        fmt::print("{} events in, {} events out ({} emitted; threshold {}{}) -> {}\n", sink.seen,
-                   sink.written, f->emit, derainer.threshold(), whose, f->dst);
+        fmt::print("{} events in, {} events out ({} emitted; threshold {}{}{}) -> {}\n", sink.seen,
+                   sink.written, f->emit, derainer.threshold(), whose,
+                   derainer.threshold_rule() == ThresholdRule::Adaptive ? ", adaptive" : "",
+                   f->dst);
         print_label_scores(sink.scores);
       }
       return 0;

@@ -77,7 +77,10 @@ void register_model_info(CLI::App& app, Command& run) {
       fmt::print("parameters  {} ({:.2f} K; the paper: 264.63 K)\n", ck.parameter_count(),
                  double(ck.parameter_count()) / 1e3);
       if (ck.threshold)
-        fmt::print("threshold   {} (calibrated: derain's default for this model)\n", *ck.threshold);
+        fmt::print(
+            "threshold   {} (calibrated: derain's default for this model)\n"
+            "rule        {}\n",
+            *ck.threshold, to_string(ck.threshold_rule));
       else
         fmt::print("threshold   none calibrated (derain uses 0.5)\n");
       PreMamba model;

@@ -47,6 +47,7 @@ CalibratedModel load_calibrated_model(const std::string& path) {
   load_into(*m.model, ck);
   m.model->eval();
   m.threshold = ck.threshold;
+  m.threshold_rule = ck.threshold_rule;
   return m;
 }
 
@@ -117,6 +118,7 @@ Derainer::Derainer(PreMamba model, const DerainerOptions& opt)
 Derainer::Derainer(CalibratedModel model, const DerainerOptions& opt)
     : model_(std::move(model.model)), opt_(checked(opt)), model_threshold_(model.threshold) {
   threshold_ = opt_.threshold.value_or(model_threshold_.value_or(kDefaultThreshold));
+  rule_ = opt_.threshold_rule.value_or(model.threshold_rule);
   model_->eval();
   perm_.rng = &rng_;
   reset();
@@ -145,10 +147,11 @@ void Derainer::emit(const EventBuffer& events, const std::vector<float>& prob, i
                     DerainedEvents& out) {
   assert(begin >= 0 && size_t(begin) + events.size() <= prob.size());
   out.events.append(events);
+  const float* window = prob.data() + begin;  // [events.size()] this window's probabilities
+  const double threshold = window_threshold(rule_, threshold_, window, events.size());
   for (size_t i = 0; i < events.size(); ++i) {
-    const float pr = prob[size_t(begin) + i];
-    out.rain_probability.push_back(pr);
-    out.rain.push_back(pr > threshold_);
+    out.rain_probability.push_back(window[i]);
+    out.rain.push_back(window[i] > threshold);
   }
   events_out_ += events.size();
 }

@@ -2,9 +2,11 @@
 // each from one pass, and the threshold of the best mean DA that keeps a share of the background.
 #include <fmt/format.h>
 
+#include <cassert>
 #include <cmath>
 #include <stdexcept>
 
+#include "premamba/error.hpp"
 #include "premamba/evaluation.hpp"
 
 namespace premamba {
@@ -30,70 +32,115 @@ std::optional<size_t> choose_threshold(const std::vector<ThresholdScores>& rows,
   return best;
 }
 
+RuleChoice parse_rule_choice(const std::string& name) {
+  if (name == "fixed") return RuleChoice::Fixed;
+  if (name == "adaptive") return RuleChoice::Adaptive;
+  if (name == "auto") return RuleChoice::Auto;
+  throw OptionError("rule", "'" + name + "' (expected fixed, adaptive or auto)");
+}
+
+const ThresholdScores& Calibration::chosen_scores() const {
+  assert(chosen);
+  return rule == ThresholdRule::Adaptive && choice == RuleChoice::Auto ? adaptive_rows[*chosen]
+                                                                       : rows[*chosen];
+}
+
 Calibration calibrate_threshold(const EvalOptions& base, const std::vector<std::string>& data,
-                                double min_sr, const EvalProgress& progress) {
+                                double min_sr, const EvalProgress& progress, RuleChoice choice) {
   if (data.empty()) throw std::invalid_argument("calibrate: no data sets");
   if (!(min_sr >= 0 && min_sr <= 1))
     throw std::invalid_argument(fmt::format("min SR {} is not a share in [0, 1]", min_sr));
   Calibration c;
   c.sets = data;
   c.min_sr = min_sr;
+  c.choice = choice;
+  const std::vector<ThresholdRule> rules =
+      choice == RuleChoice::Fixed ? std::vector<ThresholdRule>{ThresholdRule::Fixed}
+      : choice == RuleChoice::Adaptive
+          ? std::vector<ThresholdRule>{ThresholdRule::Adaptive}
+          : std::vector<ThresholdRule>{ThresholdRule::Fixed, ThresholdRule::Adaptive};
   EvalOptions o = base;
   o.methods = {"model"};
   o.roc = false;
   if (o.thresholds.empty()) o.thresholds = calibration_thresholds();
-  c.rows.resize(o.thresholds.size());
+  const size_t nt = o.thresholds.size();
+  c.rows.resize(nt);
+  if (choice == RuleChoice::Auto) c.adaptive_rows.resize(nt);
   uint64_t before = 0;
   for (const std::string& set : data) {
     o.data = set;
     const Evaluation ev(o);
-    const std::vector<MethodResult> rows =
-        ev.score_model([&](uint64_t n) { progress ? progress(before + n) : void(); });
+    const std::vector<MethodResult> rows =  // [rule, threshold]
+        ev.score_model(rules, [&](uint64_t n) { progress ? progress(before + n) : void(); });
     for (size_t i = 0; i < rows.size(); ++i) {
-      c.rows[i].threshold = rows[i].threshold;
-      c.rows[i].per_set.push_back(rows[i].all.result().mean);
+      ThresholdScores& to = i < nt ? c.rows[i] : c.adaptive_rows[i - nt];
+      to.threshold = rows[i].threshold;
+      to.per_set.push_back(rows[i].all.result().mean);
     }
     before += rows.empty() ? 0 : rows[0].events;
   }
   for (ThresholdScores& r : c.rows) r.mean = mean_score(r.per_set);
+  for (ThresholdScores& r : c.adaptive_rows) r.mean = mean_score(r.per_set);
   c.chosen = choose_threshold(c.rows, min_sr);
+  if (choice == RuleChoice::Adaptive) c.rule = ThresholdRule::Adaptive;
+  if (choice == RuleChoice::Auto && c.chosen &&
+      c.adaptive_rows[*c.chosen].mean.da > c.rows[*c.chosen].mean.da)
+    c.rule = ThresholdRule::Adaptive;
   return c;
 }
 
 std::string calibration_table(const Calibration& c) {
+  const bool both = c.choice == RuleChoice::Auto;
   std::string head = "| threshold |", rule = "|---|";
   for (const std::string& s : c.sets) head += " " + s + " SR / NR / DA |", rule += "---|";
-  std::string out = head + " mean SR / NR / DA |\n" + rule + "---|\n";
+  std::string out = head + " mean SR / NR / DA |" + (both ? " adaptive: mean SR / NR / DA |" : "") +
+                    "\n" + rule + "---|" + (both ? "---|" : "") + "\n";
   for (size_t i = 0; i < c.rows.size(); ++i) {
     const ThresholdScores& r = c.rows[i];
     const bool chosen = c.chosen && *c.chosen == i;
     out += fmt::format("| {}{}{} |", chosen ? "**" : "", r.threshold, chosen ? "**" : "");
     for (const Score& s : r.per_set)
       out += fmt::format(" {:.3f} / {:.3f} / {:.3f} |", s.sr, s.nr, s.da);
-    out += fmt::format(" {:.3f} / {:.3f} / {:.3f}{} |\n", r.mean.sr, r.mean.nr, r.mean.da,
+    out += fmt::format(" {:.3f} / {:.3f} / {:.3f}{} |", r.mean.sr, r.mean.nr, r.mean.da,
                        r.mean.sr >= c.min_sr ? "" : " (SR below the floor)");
+    if (both) {
+      const Score& a = c.adaptive_rows[i].mean;
+      const bool marked = chosen && c.rule == ThresholdRule::Adaptive;
+      out += fmt::format(" {}{:.3f} / {:.3f} / {:.3f}{} |", marked ? "**" : "", a.sr, a.nr, a.da,
+                         marked ? "**" : "");
+    }
+    out += "\n";
   }
   return out;
 }
 
 pickle::ValuePtr calibration_record(const Calibration& c) {
   using namespace pickle;
+  const auto scores = [](const std::vector<ThresholdScores>& rows) {
+    auto out = list();
+    for (const ThresholdScores& r : rows) {
+      auto row = dict();
+      row->set("threshold", real(r.threshold));
+      row->set("SR", real(r.mean.sr));
+      row->set("NR", real(r.mean.nr));
+      row->set("DA", real(r.mean.da));
+      out->push_back(row);
+    }
+    return out;
+  };
   auto rec = dict();
   auto sets = list();
   for (const std::string& s : c.sets) sets->push_back(str(s));
   rec->set("sets", sets);
-  rec->set("rule", str("highest mean DA (per-sample means, each set once) with mean SR >= min_sr"));
+  rec->set("rule", str(std::string("highest mean DA (per-sample means, each set once) with mean "
+                                   "SR >= min_sr") +
+                       (c.choice == RuleChoice::Auto
+                            ? "; then the adaptive rule at that threshold if its mean DA is higher"
+                            : "")));
+  rec->set("threshold_rule", str(to_string(c.rule)));
   rec->set("min_sr", real(c.min_sr));
-  auto rows = list();
-  for (const ThresholdScores& r : c.rows) {
-    auto row = dict();
-    row->set("threshold", real(r.threshold));
-    row->set("SR", real(r.mean.sr));
-    row->set("NR", real(r.mean.nr));
-    row->set("DA", real(r.mean.da));
-    rows->push_back(row);
-  }
-  rec->set("scores", rows);
+  rec->set("scores", scores(c.rows));
+  if (c.choice == RuleChoice::Auto) rec->set("adaptive_scores", scores(c.adaptive_rows));
   return rec;
 }
 

@@ -5,6 +5,7 @@
 
 #include <fmt/format.h>
 
+#include <algorithm>
 #include <chrono>
 #include <filesystem>
 
@@ -149,6 +150,11 @@ MethodResult Evaluation::score_filter(const std::string& m, const filters::Filte
 }
 
 std::vector<MethodResult> Evaluation::score_model(const EvalProgress& progress) const {
+  return score_model({}, progress);
+}
+
+std::vector<MethodResult> Evaluation::score_model(const std::vector<ThresholdRule>& rule_list,
+                                                  const EvalProgress& progress) const {
   const Data& d = *data_;
   // The samples are built here (dataset windows, or the official sliding samples of a
   // recording); the Derainer runs the test protocol on each with its seeded state.
@@ -156,11 +162,16 @@ std::vector<MethodResult> Evaluation::score_model(const EvalProgress& progress) 
   dopt.seed = opt_.seed;
   dopt.windows = opt_.windows;
   dopt.stride = 1;
+  dopt.threshold_rule = opt_.threshold_rule;
   Derainer derainer(opt_.model, dopt);
-  // No thresholds given: the model's calibrated one (else 0.5), as derain uses it.
+  // No thresholds given: the model's calibrated one (else 0.5), as derain uses it; likewise the
+  // rule.
   const std::vector<double> thresholds =
       opt_.thresholds.empty() ? std::vector<double>{derainer.threshold()} : opt_.thresholds;
-  std::vector<MethodResult> rows(thresholds.size());
+  const std::vector<ThresholdRule> rules =
+      rule_list.empty() ? std::vector<ThresholdRule>{derainer.threshold_rule()} : rule_list;
+  const size_t nt = thresholds.size();
+  std::vector<MethodResult> rows(rules.size() * nt);  // [rule, threshold]
   MethodResult& r = rows[0];  // the pass's cost and sizes, copied to the other rows at the end
   r.title = "PRE-Mamba (" + fs::path(opt_.model).filename().string() + ")";
   for (const auto& p : derainer.model()->parameters()) r.parameters += p.numel();
@@ -188,16 +199,19 @@ std::vector<MethodResult> Evaluation::score_model(const EvalProgress& progress) 
       const size_t cur = s.current_size();
       label.assign(s.label.begin(), s.label.begin() + long(cur));
       removed.assign(cur, 0);
-      for (size_t ti = 0; ti < thresholds.size(); ++ti) {
-        // 0.5 is the official argmax of the two summed softmax scores.
-        const double th = thresholds[ti];
-        for (size_t i = 0; i < cur; ++i)
-          removed[i] = th == 0.5 ? pr.predicted.size() > i && pr.predicted[i] == 1
-                                 : pr.rain_probability.size() > i && pr.rain_probability[i] > th;
-        const Confusion c = confusion(label, removed);
-        rows[ti].by_group[g.name].add(c);
-        rows[ti].all.add(c);
-      }
+      const size_t scored = std::min(cur, pr.rain_probability.size());  // all, in practice
+      for (size_t ri = 0; ri < rules.size(); ++ri)
+        for (size_t ti = 0; ti < nt; ++ti) {
+          // 0.5 is the official argmax of the two summed softmax scores.
+          const double th =
+              window_threshold(rules[ri], thresholds[ti], pr.rain_probability.data(), scored);
+          for (size_t i = 0; i < cur; ++i)
+            removed[i] = th == 0.5 ? pr.predicted.size() > i && pr.predicted[i] == 1
+                                   : i < scored && pr.rain_probability[i] > th;
+          const Confusion c = confusion(label, removed);
+          rows[ri * nt + ti].by_group[g.name].add(c);
+          rows[ri * nt + ti].all.add(c);
+        }
       r.events += cur;
       r.processed += s.size();
       if (progress) progress(r.events);
@@ -211,8 +225,13 @@ std::vector<MethodResult> Evaluation::score_model(const EvalProgress& progress) 
       row.seconds = r.seconds, row.events = r.events, row.processed = r.processed;
     }
     row.model = true;
-    row.threshold = thresholds[ti];
-    row.method = thresholds.size() == 1 ? "model" : fmt::format("model@{}", thresholds[ti]);
+    row.threshold = thresholds[ti % nt];
+    row.threshold_rule = rules[ti / nt];
+    if (row.threshold_rule == ThresholdRule::Adaptive)
+      row.title = "PRE-Mamba (" + fs::path(opt_.model).filename().string() + ", adaptive)";
+    row.method = nt == 1 ? std::string("model") : fmt::format("model@{}", thresholds[ti % nt]);
+    if (rules.size() > 1 && row.threshold_rule == ThresholdRule::Adaptive)
+      row.method = fmt::format("model@{} adaptive", thresholds[ti % nt]);
   }
   return rows;
 }

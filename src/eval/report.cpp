@@ -95,7 +95,10 @@ std::string eval_results_json(const EvalReport& rep) {
   for (const auto& r : rep.results) {
     nlohmann::json jm = {{"method", r.method}, {"title", r.title},           {"seconds", r.seconds},
                          {"events", r.events}, {"parameters", r.parameters}, {"flops", r.flops}};
-    if (r.model) jm["threshold"] = r.threshold;
+    if (r.model) {
+      jm["threshold"] = r.threshold;
+      jm["threshold_rule"] = to_string(r.threshold_rule);
+    }
     auto add = [&](const std::string& g, const Scores& s) {
       jm["groups"][g] = {
           {"samples", s.samples},      {"SR", s.mean.sr},          {"NR", s.mean.nr},

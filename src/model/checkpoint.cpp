@@ -161,6 +161,14 @@ Checkpoint checkpoint_from_root(const std::string& path, const pickle::ValuePtr&
                               (t->kind == pickle::Value::Kind::Float ? " " + std::to_string(t->f)
                                                                      : std::string()));
       ck.threshold = v;
+      if (const auto r = ours->get("threshold_rule"); r && r->kind != pickle::Value::Kind::None) {
+        const std::string name = r->kind == pickle::Value::Kind::String ? r->as_str() : "";
+        if (name != "fixed" && name != "adaptive")
+          throw FormatError(path, "premamba.threshold_rule",
+                            "expected 'fixed' or 'adaptive', found " + r->describe() +
+                                (name.empty() ? std::string() : " '" + name + "'"));
+        ck.threshold_rule = parse_threshold_rule(name);
+      }
     }
   return ck;
 }
@@ -176,7 +184,7 @@ Checkpoint load_checkpoint(const std::string& path) {
 }
 
 void write_calibrated_checkpoint(const std::string& in, const std::string& out, double threshold,
-                                 pickle::ValuePtr calibration) {
+                                 pickle::ValuePtr calibration, ThresholdRule rule) {
   if (!is_rain_threshold(threshold))
     throw std::invalid_argument(out + ": threshold " + std::to_string(threshold) +
                                 " is not a probability in [0, 1)");
@@ -193,6 +201,7 @@ void write_calibrated_checkpoint(const std::string& in, const std::string& out, 
   if (!ours || ours->kind != pickle::Value::Kind::Dict) ours = pickle::dict();
   root->set("premamba", ours);
   ours->set("threshold", pickle::real(threshold));
+  ours->set("threshold_rule", pickle::str(to_string(rule)));
   ours->set("calibration", calibration ? calibration : pickle::none());
   save_pickle(out, *root, archive_name(out));
 }

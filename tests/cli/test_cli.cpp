@@ -327,7 +327,7 @@ TEST(Cli, CalibrateStoresAThresholdThatDerainAndEvalUse) {
   const std::string shipped = source_dir() + "/models/premamba_sim.pth";
   const std::string cal = dir.file("cal.pth");
   const std::string common = "--threads 2 calibrate -q --limit 2 --threshold 0.3,0.7 " + labelled +
-                             " --model " + shipped + " --out " + cal;
+                             " --model " + shipped + " --rule fixed --out " + cal;
   CmdResult r = run(common + " --min-sr 0.999");
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.out.find("no threshold keeps a mean SR of 0.999"), std::string::npos) << r.out;
@@ -371,4 +371,21 @@ TEST(Cli, CalibrateStoresAThresholdThatDerainAndEvalUse) {
   // The checkpoint is not replaced by its calibrated copy.
   r = run("calibrate -q --limit 1 " + labelled + " --model " + cal + " --out " + cal);
   EXPECT_NE(r.code, 0);
+  // The adaptive rule travels too: model-info names it, derain applies it by default.
+  const std::string adaptive = dir.file("adaptive.pth");
+  r = run("--threads 2 calibrate -q --limit 2 --threshold 0.1 --min-sr 0 --rule adaptive " +
+          labelled + " --model " + shipped + " --out " + adaptive);
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("chosen threshold 0.1 (adaptive rule)"), std::string::npos) << r.out;
+  r = run("model-info --no-flops " + adaptive);
+  EXPECT_NE(r.out.find("rule        adaptive"), std::string::npos) << r.out;
+  EXPECT_NE(derain(adaptive, "", "ad.npz").find(", adaptive)"), std::string::npos);
+  derain(shipped, "--threshold 0.1 --threshold-rule adaptive", "ad_given.npz");
+  derain(shipped, "--threshold 0.1", "fixed_01.npz");
+  const EventBuffer ad = read_events(dir.file("ad.npz"));
+  EXPECT_EQ(ad.t, read_events(dir.file("ad_given.npz")).t);
+  EXPECT_GT(ad.size(), read_events(dir.file("fixed_01.npz")).size());  // it keeps more
+  r = run("derain " + in + " " + dir.file("x.npz") + " --threshold-rule sometimes");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.out.find("sometimes"), std::string::npos) << r.out;
 }

@@ -84,6 +84,32 @@ TEST(Evaluation, ModelThresholdsComeFromOnePass) {
   EXPECT_DOUBLE_EQ(rep.roc[0].removed_rain[1], low.nr);
 }
 
+// Both rules from one pass: the adaptive rows keep at least the fixed rows' background, equal
+// them at a threshold of the cap (0.9) and differ where windows hold more rain probability.
+TEST(Evaluation, TheAdaptiveRuleIsScoredFromTheSamePass) {
+  EvalOptions o = sample_options({"model"});
+  o.model = premamba::testing::source_dir() + "/models/premamba_sim.pth";
+  o.limit = 2;
+  o.thresholds = {0.05, 0.9};
+  const std::vector<MethodResult> rows =
+      Evaluation(o).score_model({ThresholdRule::Fixed, ThresholdRule::Adaptive});
+  ASSERT_EQ(rows.size(), 4u);
+  EXPECT_EQ(rows[0].method, "model@0.05");
+  EXPECT_EQ(rows[2].method, "model@0.05 adaptive");
+  EXPECT_EQ(rows[2].threshold_rule, ThresholdRule::Adaptive);
+  EXPECT_EQ(rows[3].threshold, 0.9);
+  const Scores f05 = rows[0].all.result(), a05 = rows[2].all.result();
+  EXPECT_GT(a05.pooled.sr, f05.pooled.sr);  // the toy street's windows average above 5 %
+  EXPECT_EQ(rows[3].all.result().total.bg_removed, rows[1].all.result().total.bg_removed);
+  EXPECT_EQ(rows[3].all.result().total.rain_removed, rows[1].all.result().total.rain_removed);
+  // The options' rule, alone: rows named as with the fixed one.
+  o.threshold_rule = ThresholdRule::Adaptive;
+  const std::vector<MethodResult> alone = Evaluation(o).score_model();
+  ASSERT_EQ(alone.size(), 2u);
+  EXPECT_EQ(alone[0].method, "model@0.05");
+  EXPECT_EQ(alone[0].all.result().total.bg_removed, a05.total.bg_removed);
+}
+
 TEST(Evaluation, ReportFilesAreWrittenWithOneRowPerMethodAndGroup) {
   EvalOptions o = sample_options({"baf", "ts"});
   o.roc = false;
@@ -161,6 +187,24 @@ TEST(Evaluation, CalibrationAveragesTheSetsScoredByTheModelPass) {
       << table;
   EXPECT_THROW(calibrate_threshold(o, {}, 0.9), std::invalid_argument);
   EXPECT_THROW(calibrate_threshold(o, {street}, 1.5), std::invalid_argument);
+  // Auto: the fixed rule's threshold, and the adaptive rule from the same pass where it scores
+  // higher there; it only raises cuts, so its SR is never lower.
+  const Calibration both = calibrate_threshold(o, {street}, 0.0, {}, RuleChoice::Auto);
+  ASSERT_EQ(both.adaptive_rows.size(), 2u);
+  ASSERT_TRUE(both.chosen);
+  EXPECT_EQ(*both.chosen, choose_threshold(both.rows, 0.0).value());
+  EXPECT_DOUBLE_EQ(both.rows[0].mean.da, c.rows[0].per_set[0].da);
+  for (size_t i = 0; i < 2; ++i) EXPECT_GE(both.adaptive_rows[i].mean.sr, both.rows[i].mean.sr);
+  const bool adaptive_wins =
+      both.adaptive_rows[*both.chosen].mean.da > both.rows[*both.chosen].mean.da;
+  EXPECT_EQ(both.rule, adaptive_wins ? ThresholdRule::Adaptive : ThresholdRule::Fixed);
+  EXPECT_EQ(&both.chosen_scores(),
+            adaptive_wins ? &both.adaptive_rows[*both.chosen] : &both.rows[*both.chosen]);
+  EXPECT_NE(calibration_table(both).find("adaptive: mean SR / NR / DA"), std::string::npos);
+  EXPECT_EQ(calibration_record(both)->at("threshold_rule")->as_str(), to_string(both.rule));
+  EXPECT_EQ(calibrate_threshold(o, {street}, 0.0, {}, RuleChoice::Adaptive).rule,
+            ThresholdRule::Adaptive);
+  EXPECT_THROW(parse_rule_choice("best"), std::invalid_argument);
   // No thresholds given: the model's calibrated one (none here: 0.5) is what eval scores.
   o.thresholds.clear();
   const std::vector<MethodResult> plain = Evaluation(o).score_model();

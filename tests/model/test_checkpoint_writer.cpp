@@ -453,4 +453,21 @@ TEST(CheckpointWriter, ACalibratedThresholdIsStoredWithTheModel) {
   ck.extra->set("threshold", pk::str("high"));
   save_checkpoint(dir.file("bad.pth"), ck);
   EXPECT_THROW(load_checkpoint(dir.file("bad.pth")), FormatError);
+  // The rule travels with the threshold (fixed when a file has none); a bad one is named.
+  EXPECT_EQ(load_checkpoint(out).threshold_rule, ThresholdRule::Fixed);
+  write_calibrated_checkpoint(out, out, 0.3, nullptr, ThresholdRule::Adaptive);
+  EXPECT_EQ(load_checkpoint(out).threshold_rule, ThresholdRule::Adaptive);
+  EXPECT_DOUBLE_EQ(*load_checkpoint(out).threshold, 0.3);
+  write_calibrated_checkpoint(out, out, 0.3, nullptr);
+  EXPECT_EQ(load_checkpoint(out).threshold_rule, ThresholdRule::Fixed);
+  ck.extra->set("threshold", pk::real(0.3));
+  ck.extra->set("threshold_rule", pk::str("sometimes"));
+  save_checkpoint(dir.file("bad.pth"), ck);
+  try {
+    load_checkpoint(dir.file("bad.pth"));
+    FAIL() << "a rule 'sometimes' was accepted";
+  } catch (const FormatError& e) {
+    EXPECT_NE(std::string(e.what()).find("premamba.threshold_rule"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("'sometimes'"), std::string::npos) << e.what();
+  }
 }

@@ -270,3 +270,48 @@ TEST(Derainer, TheModelsCalibratedThresholdIsTheDefault) {
     rain_cal += calibrated.rain[i], rain_half += at_half.rain[i];
   EXPECT_GT(rain_cal, rain_half);  // 0.2 removes more
 }
+
+// The adaptive rule cuts each window at max(T, its mean rain probability, capped at 0.9), on
+// the probabilities the fixed rule sees; windows are those of the stream (100 ms from the first
+// event), in every mode. A checkpoint's rule is the default; the options override it.
+TEST(Derainer, TheAdaptiveRuleCutsEachWindowAtItsMeanProbability) {
+  for (const int stride : {1, 2}) {
+    DerainerOptions o = options(ContextMode::Sliding, stride);
+    o.threshold = 0.05;
+    Derainer fixed(model(), o);
+    o.threshold_rule = ThresholdRule::Adaptive;
+    Derainer adaptive(model(), o);
+    EXPECT_EQ(fixed.threshold_rule(), ThresholdRule::Fixed);
+    EXPECT_EQ(adaptive.threshold_rule(), ThresholdRule::Adaptive);
+    const auto f = run(fixed, 1000), a = run(adaptive, 1000);
+    ASSERT_EQ(a.rain_probability, f.rain_probability);
+    const EventBuffer& ev = a.events;
+    size_t raised = 0, rain_f = 0, rain_a = 0;
+    for (size_t begin = 0; begin < ev.size();) {
+      const int64_t w = (ev.t[begin] - ev.t.front()) / o.window_us;
+      size_t end = begin;
+      while (end < ev.size() && (ev.t[end] - ev.t.front()) / o.window_us == w) ++end;
+      double sum = 0;
+      for (size_t i = begin; i < end; ++i) sum += a.rain_probability[i];
+      const double cut = std::max(0.05, std::min(sum / double(end - begin), 0.9));
+      raised += cut > 0.05;
+      for (size_t i = begin; i < end; ++i) {
+        ASSERT_EQ(a.rain[i], a.rain_probability[i] > cut) << "event " << i << " window " << w;
+        rain_f += f.rain[i], rain_a += a.rain[i];
+      }
+      begin = end;
+    }
+    EXPECT_GT(raised, 0u);      // the toy scene's windows hold more than 5 % rain probability
+    EXPECT_LT(rain_a, rain_f);  // raising a window's cut removes less
+  }
+  TempDir dir;
+  const std::string official = shared_dir() + "/weights/premamba_synthetic_official.pth";
+  const std::string cal = dir.file("adaptive.pth");
+  write_calibrated_checkpoint(official, cal, 0.3, nullptr, ThresholdRule::Adaptive);
+  EXPECT_EQ(Derainer(cal, {}).threshold_rule(), ThresholdRule::Adaptive);
+  EXPECT_DOUBLE_EQ(Derainer(cal, {}).threshold(), 0.3);
+  DerainerOptions o;
+  o.threshold_rule = ThresholdRule::Fixed;
+  EXPECT_EQ(Derainer(cal, o).threshold_rule(), ThresholdRule::Fixed);
+  EXPECT_EQ(Derainer(official, {}).threshold_rule(), ThresholdRule::Fixed);
+}

@@ -63,8 +63,8 @@ def test_threshold_moves_only_the_decision(street):
 def test_a_calibrated_models_threshold_is_the_default(street, cli, samples, tmp_path):
     ev, size = street
     cal = tmp_path / "cal.pth"
-    cli("calibrate", "-q", "--limit", "1", "--threshold", "0.25", "--min-sr", "0",
-        samples / "rainy_street_labelled.npz", "--out", cal)
+    cli("calibrate", "-q", "--limit", "1", "--threshold", "0.25", "--min-sr", "0", "--rule",
+        "fixed", samples / "rainy_street_labelled.npz", "--out", cal)
     plain = premamba.Derainer()
     assert plain.options["threshold"] == 0.5 and plain.options["model_threshold"] is None
     d = premamba.Derainer(model=cal)
@@ -72,6 +72,14 @@ def test_a_calibrated_models_threshold_is_the_default(street, cli, samples, tmp_
     prob = d.rain_probability(ev, size)
     np.testing.assert_array_equal(d.is_rain(ev, size), prob > 0.25)
     assert premamba.Derainer(model=cal, threshold=0.5).options["threshold"] == 0.5
+    # The adaptive rule: each window's cut rises to its mean probability (one window here).
+    assert d.options["threshold_rule"] == "fixed"
+    a = premamba.Derainer(model=cal, threshold=0.05, threshold_rule="adaptive")
+    assert a.options["threshold_rule"] == "adaptive"
+    prob = a.rain_probability(ev[ev["t"] < ev["t"][0] + 100000], size)
+    cut = max(0.05, min(float(prob.astype(np.float64).mean()), 0.9))
+    np.testing.assert_array_equal(a.is_rain(ev[ev["t"] < ev["t"][0] + 100000], size), prob > cut)
+    assert cut > 0.05
 
 
 def test_options_are_checked_before_the_model_is_read(tmp_path):
@@ -81,6 +89,8 @@ def test_options_are_checked_before_the_model_is_read(tmp_path):
         premamba.Derainer(windows=0)
     with pytest.raises(ValueError, match="mode"):
         premamba.Derainer(mode="sideways")
+    with pytest.raises(ValueError, match="threshold_rule"):
+        premamba.Derainer(threshold_rule="sometimes")
     with pytest.raises(ValueError, match="precision"):
         premamba.Derainer(precision="float16")
     bad = tmp_path / "bad.pth"
