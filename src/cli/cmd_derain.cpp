@@ -86,12 +86,7 @@ void register_derain(CLI::App& app, Command& run) {
       "--threshold", f->threshold,
       "rain when the rain probability exceeds this; default: the model's calibrated threshold "
       "(premamba calibrate, shown by model-info), else 0.5");
-  cmd->add_option(
-         "--threshold-rule", f->threshold_rule,
-         "how the threshold applies to each window: fixed, or adaptive (it rises to the window's "
-         "mean rain probability, capped at 0.9: rarely rain, a lower cut); default: the model's "
-         "calibrated rule, else fixed")
-      ->check(CLI::IsMember({"fixed", "adaptive"}));
+  add_threshold_rule_option(*cmd, f->threshold_rule);
   cmd->add_option("--emit", f->emit,
                   "background (derained stream), rain, or all (with predicted labels)")
       ->capture_default_str();
@@ -123,7 +118,7 @@ void register_derain(CLI::App& app, Command& run) {
       dopt.window_us = parse_duration_us(f->window);
       if (f->origin != "first") dopt.origin_us = parse_duration_us(f->origin);
       if (threshold_given) dopt.threshold = f->threshold;
-      if (!f->threshold_rule.empty()) dopt.threshold_rule = parse_threshold_rule(f->threshold_rule);
+      dopt.threshold_rule = threshold_rule_flag(f->threshold_rule);
       dopt.seed = f->seed;
       dopt.validate();  // the ranges, before the input is opened
       stage_profile() = StageProfile{};

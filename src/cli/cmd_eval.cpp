@@ -39,12 +39,7 @@ void register_eval(CLI::App& app, Command& run) {
       "model: rain when the rain probability exceeds this; a comma-separated list "
       "scores each from one pass (rows model@T, and the model's ROC curve); default: "
       "the model's calibrated threshold (premamba calibrate), else 0.5");
-  cmd->add_option(
-         "--threshold-rule", f->threshold_rule,
-         "how the threshold applies to each window: fixed, or adaptive (it rises to the window's "
-         "mean rain probability, capped at 0.9: rarely rain, a lower cut); default: the model's "
-         "calibrated rule, else fixed")
-      ->check(CLI::IsMember({"fixed", "adaptive"}));
+  add_threshold_rule_option(*cmd, f->threshold_rule);
   cmd->add_option("--out", f->out, "folder for table.md, results.csv and results.json");
   f->data_flags.add_to(*cmd,
                        "score at most N windows per group, evenly spaced (the filters still see "
@@ -56,7 +51,7 @@ void register_eval(CLI::App& app, Command& run) {
     run = [f, threshold_given] {
       EvalOptions o;
       if (threshold_given) o.thresholds = parse_thresholds(f->thresholds);
-      if (!f->threshold_rule.empty()) o.threshold_rule = parse_threshold_rule(f->threshold_rule);
+      o.threshold_rule = threshold_rule_flag(f->threshold_rule);
       o.model = f->model;
       if (o.model.empty()) {
         try {

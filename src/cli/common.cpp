@@ -187,6 +187,19 @@ void print_op_profile(const OpProfile& ops) {
   }
 }
 
+void add_threshold_rule_option(CLI::App& cmd, std::string& rule) {
+  cmd.add_option("--threshold-rule", rule,
+                 "how the threshold applies to each window: fixed, or adaptive (it rises to the "
+                 "window's mean rain probability, capped at 0.9: rarely rain, a lower cut); "
+                 "default: the model's calibrated rule, else fixed")
+      ->check(CLI::IsMember({"fixed", "adaptive"}));
+}
+
+std::optional<ThresholdRule> threshold_rule_flag(const std::string& rule) {
+  if (rule.empty()) return std::nullopt;
+  return parse_threshold_rule(rule);
+}
+
 std::vector<double> parse_thresholds(const std::string& text, const std::string& flag) {
   std::vector<double> out;
   for (const std::string& item : split_commas(text)) {

@@ -50,6 +50,10 @@ std::optional<double> parse_number(const std::string& item);
 /// std::invalid_argument naming `flag` for an item that is not a number ("" included).
 std::vector<double> parse_thresholds(const std::string& text,
                                      const std::string& flag = "--threshold");
+/// --threshold-rule fixed|adaptive (derain, eval) into `rule`, "" when not given; the flag's
+/// value as the library's option (none: the model's rule).
+void add_threshold_rule_option(CLI::App& cmd, std::string& rule);
+std::optional<ThresholdRule> threshold_rule_flag(const std::string& rule);
 /// Throws std::invalid_argument when OUT names the same file as IN (also through links or
 /// another spelling of the path): the output would replace the user's recording.
 void refuse_output_over_input(const std::string& in, const std::string& out);
