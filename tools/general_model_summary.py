@@ -140,12 +140,15 @@ def main():
         margin = min(margins)
         beats = s_ship is not None and s_new["DA"] > s_ship["DA"]
         verdict[name] = (s_new, margin, beats)
+        rule = next((m.get("threshold_rule") for m in new["methods"]
+                     if "threshold" in m and abs(m["threshold"] - t) < 1e-9), None)
+        at_t = f"T = {t:g}" + (", adaptive" if rule == "adaptive" else "")
         half = f"{at_half['DA']:.3f}" if at_half else "-"
         swept = f"{fs:.3f} ({fs_name} {fs_param})" if fs_name else "-"
         pooled_txt = f"{pooled:.3f}" if pooled is not None else "-"
         margin_txt = "; ".join(f"{m:+.3f}" for m in margins)
         lines.append(
-            f"| {name} | {fmt(s_new)} (T = {t:g}) | {half} | "
+            f"| {name} | {fmt(s_new)} ({at_t}) | {half} | "
             f"{fmt(s_ship) if s_ship else '-'} | {fmt(s_off) if s_off else '-'} | "
             f"{fd:.3f} ({fd_name}) | {swept} | {pooled_txt} | {margin_txt} | "
             f"{'yes' if beats else 'NO'} |")
