@@ -34,6 +34,7 @@ declare -A MODELS=([new]=$MODEL [shipped]=models/premamba_sim.pth
   [official]=../shared/weights/premamba_synthetic_official.pth)
 CALIBRATE=${CALIBRATE:-1}
 MIN_SR=${MIN_SR:-0.95}
+RULE=${RULE:-auto}  # calibrate --rule: fixed, adaptive (the threshold is the rule's floor) or auto
 # The validation sets of the threshold: those of the phase-2 run (configs/general_model_phase2.json).
 VAL=${VAL:-"val_drive val_street val_night val_real val_slide val_street_fast"}
 val=()
@@ -43,7 +44,7 @@ T=""
 if [ "$CALIBRATE" = 1 ]; then
   cal="$R/model_calibrated.pth"
   [ -f "$cal" ] || $S --threads "$THREADS" calibrate "${val[@]}" --model "$MODEL" \
-    --min-sr "$MIN_SR" --out "$cal" --table "$R/threshold.md" -q
+    --min-sr "$MIN_SR" --rule "$RULE" --out "$cal" --table "$R/threshold.md" -q
   MODEL=$cal
   MODELS[new]=$cal
   T=$($S model-info --no-flops "$cal" | awk '/^threshold/ {print $2}')
