@@ -7,7 +7,8 @@
 # LIMIT=N scores at most N windows per intensity (evenly spaced) for a quick look at a run in
 # progress (write it to another OUT: its figures are a sample, not the held-out sets).
 # First the new model's threshold is chosen on the validation sets, val_real among them
-# (premamba calibrate, mean SR >= MIN_SR; CALIBRATE=0 keeps the model as it is):
+# (premamba calibrate, mean SR >= MIN_SR, and DRY_MIN_SR of each rain-free training recording
+# kept; CALIBRATE=0 keeps the model as it is):
 # $OUT/model_calibrated.pth, $OUT/threshold.md.
 # The new model is scored at that threshold and at 0.1 ... 0.9 (its ROC curve); the last steps
 # draw before/after pictures of a held-out real recording with simulated rain ($OUT/pictures)
@@ -39,12 +40,22 @@ RULE=${RULE:-auto}  # calibrate --rule: fixed, adaptive (the threshold is the ru
 VAL=${VAL:-"val_drive val_street val_night val_real val_slide val_street_fast"}
 val=()
 for v in $VAL; do val+=("$D/$v"); done
+# Dry validation: phase 3's training recordings without rain (never the held-out dry ones below);
+# the threshold must keep DRY_MIN_SR of each one's events. DRY_VAL="" turns it off.
+DRY_MIN_SR=${DRY_MIN_SR:-0.98}
+if [ -z "${DRY_VAL+set}" ]; then
+  DRY_VAL=""
+  for rec in "${extra_train[@]}"; do [ -f "$EXTRA/$rec" ] && DRY_VAL="$DRY_VAL $EXTRA/$rec"; done
+fi
+dry_val=()
+for rec in $DRY_VAL; do dry_val+=(--dry "$rec"); done
+[ ${#dry_val[@]} -gt 0 ] && dry_val+=(--dry-min-sr "$DRY_MIN_SR")
 mkdir -p "$R"
 T=""
 if [ "$CALIBRATE" = 1 ]; then
   cal="$R/model_calibrated.pth"
   [ -f "$cal" ] || $S --threads "$THREADS" calibrate "${val[@]}" --model "$MODEL" \
-    --min-sr "$MIN_SR" --rule "$RULE" --out "$cal" --table "$R/threshold.md" -q
+    --min-sr "$MIN_SR" --rule "$RULE" "${dry_val[@]}" --out "$cal" --table "$R/threshold.md" -q
   MODEL=$cal
   MODELS[new]=$cal
   T=$($S model-info --no-flops "$cal" | awk '/^threshold/ {print $2}')

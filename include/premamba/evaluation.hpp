@@ -41,6 +41,9 @@ struct EvalOptions {
   /// How each threshold applies to a window (threshold.hpp); none: the model's calibrated rule.
   std::optional<ThresholdRule> threshold_rule;
   bool roc = true;  // sweep each filter's parameter (MethodInfo::sweep) for the ROC curves
+  /// A recording without rain: without labels every event is background, so only SR means
+  /// anything (the dry-scene check of issue 12). A recording labelled with rain is refused.
+  bool dry = false;
 };
 
 /// "model,stcf", "filters" (every filter), "all" (the model, when a checkpoint is known, and
@@ -77,6 +80,7 @@ struct EvalReport {
   std::vector<std::string> groups;  // in data order
   std::vector<MethodResult> results;
   std::vector<RocCurve> roc;  // the model's (when scored) first, then each filter's
+  bool dry = false;  // EvalOptions::dry: no rain, so the tables show SR and the share kept only
 };
 
 /// Progress: events scored so far.
@@ -114,11 +118,13 @@ class Evaluation {
 };
 
 /// One threshold of a calibration: the model's official scores (per-sample means) on each data
-/// set, and their mean over the sets (each set counts once, whatever its size).
+/// set, and their mean over the sets (each set counts once, whatever its size); and the share of
+/// each dry recording's events it keeps (pooled SR).
 struct ThresholdScores {
   double threshold = 0;
   std::vector<Score> per_set;
   Score mean;
+  std::vector<double> dry_sr;  // [dry recording]
 };
 
 /// Which threshold rules a calibration may choose.
@@ -131,13 +137,25 @@ enum class RuleChoice {
 };
 RuleChoice parse_rule_choice(const std::string& name);  // fixed | adaptive | auto
 
+/// What a calibration scores and the constraints of its choice.
+struct CalibrationOptions {
+  std::vector<std::string> sets;  // labelled validation data (EvalOptions::data), in order
+  double min_sr = 0.95;           // the mean SR over `sets` a threshold must keep
+  /// Recordings without rain (EvalOptions::dry): each must keep dry_min_sr of its events. They
+  /// let a calibration lower the cut only as far as rain-free scenes allow.
+  std::vector<std::string> dry;
+  double dry_min_sr = 0.98;
+  RuleChoice choice = RuleChoice::Fixed;
+};
+
 /// What `premamba calibrate` measures and chooses (calibration.cpp).
 struct Calibration {
   std::vector<std::string> sets;      // the data sets, in order
+  std::vector<std::string> dry;       // the dry recordings, in order
   std::vector<ThresholdScores> rows;  // in the order of the thresholds (RuleChoice::Adaptive:
                                       // under the adaptive rule, else the fixed one)
   std::vector<ThresholdScores> adaptive_rows;  // RuleChoice::Auto: the adaptive rule's rows
-  double min_sr = 0;
+  double min_sr = 0, dry_min_sr = 0;
   RuleChoice choice = RuleChoice::Fixed;
   std::optional<size_t> chosen;               // index into rows; none: no threshold keeps min_sr
   ThresholdRule rule = ThresholdRule::Fixed;  // the rule chosen with it
@@ -148,17 +166,18 @@ struct Calibration {
 /// The thresholds a calibration tries when none are given: 0.05, 0.10, ..., 0.95.
 std::vector<double> calibration_thresholds();
 
-/// The rule: the highest mean DA among the thresholds whose mean SR >= min_sr; a tie goes to the
-/// higher threshold (it keeps more background). None when no threshold reaches min_sr.
-std::optional<size_t> choose_threshold(const std::vector<ThresholdScores>& rows, double min_sr);
+/// The rule: the highest mean DA among the thresholds whose mean SR >= min_sr and whose SR on
+/// every dry recording >= dry_min_sr; a tie goes to the higher threshold (it keeps more
+/// background). None when no threshold meets both.
+std::optional<size_t> choose_threshold(const std::vector<ThresholdScores>& rows, double min_sr,
+                                       double dry_min_sr = 0);
 
-/// Scores base.model on each data set (`base.data` is ignored; base.methods too: the model
-/// only; base.thresholds empty: calibration_thresholds()), one pass per set, and chooses.
-/// Throws std::invalid_argument for no data sets or min_sr outside [0, 1], and what Evaluation
-/// throws.
-Calibration calibrate_threshold(const EvalOptions& base, const std::vector<std::string>& data,
-                                double min_sr, const EvalProgress& progress = {},
-                                RuleChoice choice = RuleChoice::Fixed);
+/// Scores base.model on each data set and dry recording (`base.data` is ignored; base.methods
+/// too: the model only; base.thresholds empty: calibration_thresholds()), one pass per set, and
+/// chooses. Throws std::invalid_argument for no data sets or a floor outside [0, 1], and what
+/// Evaluation throws.
+Calibration calibrate_threshold(const EvalOptions& base, const CalibrationOptions& co,
+                                const EvalProgress& progress = {});
 
 /// The calibration as a markdown table (a row per threshold, the chosen one marked) and as the
 /// value stored with the threshold in the checkpoint ("calibration": sets, rule, scores).

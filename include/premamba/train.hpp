@@ -191,6 +191,10 @@ struct TrainConfig {
   /// rule.
   std::string best_by = "da";
   double val_min_sr = 0.95;
+  /// How the calibrated figures apply each threshold to a window (threshold.hpp): the rule the
+  /// model will be calibrated and shipped with, so that best_by "calibrated_da" keeps the
+  /// checkpoint that is best under it.
+  ThresholdRule val_threshold_rule = ThresholdRule::Fixed;
   int64_t seed = 1024;
   std::string out_dir = "exp/premamba";
   std::string finetune;  // checkpoint to start from (weights only)

@@ -14,9 +14,9 @@ namespace {
 
 struct CalibrateFlags {
   EvalDataFlags data_flags{"all"};
-  std::vector<std::string> data;
+  std::vector<std::string> data, dry;
   std::string model, out, thresholds, table, rule = "auto";
-  double min_sr = 0.95;
+  double min_sr = 0.95, dry_min_sr = 0.98;
   bool quiet = false;
 };
 
@@ -38,6 +38,12 @@ void register_calibrate(CLI::App& app, Command& run) {
   cmd->add_option("--min-sr", f->min_sr,
                   "the share of background a threshold must keep (mean SR over the sets)")
       ->capture_default_str();
+  cmd->add_option("--dry", f->dry,
+                  "recordings without rain (every event background): a threshold must keep "
+                  "--dry-min-sr of each one's events; never the recordings you report on");
+  cmd->add_option("--dry-min-sr", f->dry_min_sr,
+                  "the share of each dry recording's events a threshold must keep")
+      ->capture_default_str();
   auto* threshold_opt =
       cmd->add_option("--threshold", f->thresholds,
                       "comma-separated thresholds to try (default 0.05, 0.10, ..., 0.95)");
@@ -54,9 +60,11 @@ void register_calibrate(CLI::App& app, Command& run) {
   cmd->callback([f, threshold_opt, &run] {
     const bool threshold_given = threshold_opt->count() > 0;
     run = [f, threshold_given] {
-      if (!(f->min_sr >= 0 && f->min_sr <= 1))
-        throw std::invalid_argument(
-            fmt::format("--min-sr {} (expected a share in [0, 1])", f->min_sr));
+      for (const auto& [flag, floor] :
+           {std::pair{"--min-sr", f->min_sr}, std::pair{"--dry-min-sr", f->dry_min_sr}})
+        if (!(floor >= 0 && floor <= 1))
+          throw std::invalid_argument(
+              fmt::format("{} {} (expected a share in [0, 1])", flag, floor));
       EvalOptions o;
       if (threshold_given) o.thresholds = parse_thresholds(f->thresholds);
       o.model = f->model.empty() ? default_model_path() : f->model;
@@ -64,9 +72,14 @@ void register_calibrate(CLI::App& app, Command& run) {
       if (!f->out.empty()) refuse_output_over_input(o.model, f->out);
       Progress prog("calibrating", stderr_is_terminal() && !f->quiet);
       uint64_t seen = 0;
-      const Calibration c = calibrate_threshold(
-          o, f->data, f->min_sr, [&](uint64_t n) { prog.update(seen = n, -1); },
-          parse_rule_choice(f->rule));
+      CalibrationOptions co;
+      co.sets = f->data;
+      co.min_sr = f->min_sr;
+      co.dry = f->dry;
+      co.dry_min_sr = f->dry_min_sr;
+      co.choice = parse_rule_choice(f->rule);
+      const Calibration c =
+          calibrate_threshold(o, co, [&](uint64_t n) { prog.update(seen = n, -1); });
       prog.done(seen);
       const std::string table = calibration_table(c);
       fmt::print("{}", table);
@@ -75,6 +88,11 @@ void register_calibrate(CLI::App& app, Command& run) {
         double best_sr = 0, at = 0;
         for (const ThresholdScores& r : c.rows)
           if (r.mean.sr > best_sr) best_sr = r.mean.sr, at = r.threshold;
+        if (best_sr >= f->min_sr)  // the labelled floor is reachable: a dry recording is not
+          throw std::invalid_argument(fmt::format(
+              "no threshold keeps a mean SR of {} and {} of each dry recording's events (the "
+              "table shows each one's SR): lower --dry-min-sr or try higher thresholds",
+              f->min_sr, f->dry_min_sr));
         throw std::invalid_argument(fmt::format(
             "no threshold keeps a mean SR of {} (the highest is {:.4f}, at {}): lower --min-sr "
             "or try higher thresholds",
@@ -84,6 +102,8 @@ void register_calibrate(CLI::App& app, Command& run) {
       fmt::print(
           "chosen threshold {} ({} rule): mean SR {:.4f}, NR {:.4f}, DA {:.4f} (min SR {})\n",
           r.threshold, to_string(c.rule), r.mean.sr, r.mean.nr, r.mean.da, f->min_sr);
+      for (size_t i = 0; i < c.dry.size(); ++i)
+        fmt::print("  dry {}: SR {:.4f} (min {})\n", c.dry[i], r.dry_sr[i], f->dry_min_sr);
       if (!f->out.empty()) {
         write_calibrated_checkpoint(o.model, f->out, r.threshold, calibration_record(c), c.rule);
         fmt::print("-> {}\n", f->out);

@@ -17,7 +17,7 @@ struct EvalFlags {
   std::string data, methods = "all", model, out,
                     thresholds,  // empty: the model's calibrated threshold, else 0.5
       threshold_rule;            // empty: the model's
-  bool quiet = false, no_roc = false;
+  bool quiet = false, no_roc = false, dry = false;
 };
 
 }  // namespace
@@ -44,6 +44,9 @@ void register_eval(CLI::App& app, Command& run) {
   f->data_flags.add_to(*cmd,
                        "score at most N windows per group, evenly spaced (the filters still see "
                        "every window before them)");
+  cmd->add_flag("--dry", f->dry,
+                "DATA is a recording without rain: every event is background (only SR, the "
+                "share kept, means anything)");
   cmd->add_flag("--no-roc", f->no_roc, "skip the filters' parameter sweeps (roc.png)");
   cmd->add_flag("-q,--quiet", f->quiet, "no progress line");
   cmd->callback([f, threshold_opt, &run] {
@@ -52,6 +55,7 @@ void register_eval(CLI::App& app, Command& run) {
       EvalOptions o;
       if (threshold_given) o.thresholds = parse_thresholds(f->thresholds);
       o.threshold_rule = threshold_rule_flag(f->threshold_rule);
+      o.dry = f->dry;
       o.model = f->model;
       if (o.model.empty()) {
         try {

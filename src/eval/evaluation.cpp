@@ -86,6 +86,9 @@ Evaluation::Evaluation(EvalOptions opt) : opt_(std::move(opt)), data_(std::make_
       throw OptionError("threshold", fmt::format("{} is not a probability in [0, 1)", t));
   Data& d = *data_;
   if (fs::is_directory(opt_.data)) {
+    if (opt_.dry)
+      throw std::invalid_argument(opt_.data +
+                                  ": a dataset is labelled; 'dry' applies to a recording");
     d.ds = std::make_unique<EventRainDataset>(opt_.data, opt_.split);
     std::map<std::string, size_t> at;
     for (size_t i = 0; i < d.ds->size(); ++i) {
@@ -96,8 +99,17 @@ Evaluation::Evaluation(EvalOptions opt) : opt_(std::move(opt)), data_(std::make_
     for (auto& g : d.groups) g.scored = pick(g.refs.size(), opt_.limit);
   } else {
     EventBuffer ev = read_events(opt_.data, opt_.read);
+    if (opt_.dry) {
+      const auto rain = std::find(ev.label.begin(), ev.label.end(), int8_t(1));
+      if (rain != ev.label.end())
+        throw std::invalid_argument(
+            fmt::format("{}: event {} is labelled rain; a dry recording has none", opt_.data,
+                        rain - ev.label.begin()));
+      ev.label.assign(ev.size(), 0);  // every event background (kLabelUnknown ones too)
+    }
     if (!ev.has_labels())
-      throw std::invalid_argument(opt_.data + ": no labels (eval needs labelled events)");
+      throw std::invalid_argument(opt_.data +
+                                  ": no labels (eval needs labelled events, or a dry recording)");
     d.geometry = ev.geometry_or_extent();
     Data::Group g{fs::path(opt_.data).filename().string(), {}, {}, {}};
     g.stream = split_windows(ev, opt_.window_us);
@@ -239,6 +251,7 @@ std::vector<MethodResult> Evaluation::score_model(const std::vector<ThresholdRul
 EvalReport Evaluation::run(const EvalProgress& progress) const {
   EvalReport rep;
   rep.groups = groups();
+  rep.dry = opt_.dry;
   uint64_t before = 0;  // events of the methods already scored, for one running total
   const EvalProgress running = [&](uint64_t n) {
     if (progress) progress(before + n);
@@ -251,7 +264,7 @@ EvalReport Evaluation::run(const EvalProgress& progress) const {
     }
     before += rep.results.back().events;
   }
-  if (!opt_.roc) return rep;
+  if (!opt_.roc || opt_.dry) return rep;  // no rain: no curve of rain removed
   RocCurve model{"model", "threshold", {}, {}, {}};
   for (const MethodResult& r : rep.results) {
     if (r.model) {

@@ -39,18 +39,20 @@ void put(const fs::path& dir, const std::string& name, const std::string& text) 
 }  // namespace
 
 std::string eval_table_scores(const EvalReport& rep) {
-  // Per group SR / NR / DA (the official per-sample means), and all groups.
+  // Per group SR / NR / DA (the official per-sample means), and all groups. Dry data has no
+  // rain: SR (per-sample mean) and the share of all events kept (pooled SR).
+  const std::string cols = rep.dry ? " SR / kept |" : " SR / NR / DA |";
+  const auto cell = [&](const Scores& s) {
+    return rep.dry ? fmt::format(" {:.3f} / {:.4f} |", s.mean.sr, s.pooled.sr)
+                   : fmt::format(" {:.3f} / {:.3f} / {:.3f} |", s.mean.sr, s.mean.nr, s.mean.da);
+  };
   std::string t = "| method |", sep = "|---|";
-  for (const auto& g : rep.groups) t += " " + g + " SR / NR / DA |", sep += "---|";
-  t += " all SR / NR / DA |\n" + sep + "---|\n";
+  for (const auto& g : rep.groups) t += " " + g + cols, sep += "---|";
+  t += " all" + cols + "\n" + sep + "---|\n";
   for (const auto& r : rep.results) {
     t += "| " + r.method + " |";
-    for (const auto& g : rep.groups) {
-      const Scores s = group_scores(r, g);
-      t += fmt::format(" {:.3f} / {:.3f} / {:.3f} |", s.mean.sr, s.mean.nr, s.mean.da);
-    }
-    const Scores a = r.all.result();
-    t += fmt::format(" {:.3f} / {:.3f} / {:.3f} |\n", a.mean.sr, a.mean.nr, a.mean.da);
+    for (const auto& g : rep.groups) t += cell(group_scores(r, g));
+    t += cell(r.all.result()) + "\n";
   }
   return t;
 }
@@ -92,6 +94,7 @@ std::string eval_results_csv(const EvalReport& rep) {
 
 std::string eval_results_json(const EvalReport& rep) {
   nlohmann::json js;
+  js["dry"] = rep.dry;
   for (const auto& r : rep.results) {
     nlohmann::json jm = {{"method", r.method}, {"title", r.title},           {"seconds", r.seconds},
                          {"events", r.events}, {"parameters", r.parameters}, {"flops", r.flops}};
@@ -125,12 +128,15 @@ void write_eval_report(const EvalReport& rep, const std::string& out_dir) {
   std::vector<BarGroup> bars;
   for (const auto& g : rep.groups) {
     BarGroup b{g, {}};
-    for (const auto& r : rep.results) b.values.push_back(group_scores(r, g).mean.da);
+    for (const auto& r : rep.results) {
+      const Scores s = group_scores(r, g);
+      b.values.push_back(rep.dry ? s.pooled.sr : s.mean.da);
+    }
     bars.push_back(b);
   }
   PlotOptions po;
-  po.title = "DA per rain intensity";
-  po.ylabel = "DA";
+  po.title = rep.dry ? "share of a rain-free recording kept" : "DA per rain intensity";
+  po.ylabel = rep.dry ? "kept" : "DA";
   write_png((dir / "da_by_intensity.png").string(), bar_chart(names, bars, po));
   if (rep.roc.empty()) return;
   // The ROC curves: the model's thresholds (colour 0), each filter's sweep.

@@ -65,6 +65,7 @@ json to_json(const TrainConfig& c) {
       {"max_val_samples", c.max_val_samples},
       {"best_by", c.best_by},
       {"val_min_sr", c.val_min_sr},
+      {"val_threshold_rule", to_string(c.val_threshold_rule)},
       {"seed", c.seed},
       {"out_dir", c.out_dir},
       {"finetune", c.finetune},
@@ -149,6 +150,12 @@ TrainConfig from_json_object(const json& j, const std::string& origin, TrainConf
   take(j, "max_val_samples", c.max_val_samples, origin);
   take(j, "best_by", c.best_by, origin);
   take(j, "val_min_sr", c.val_min_sr, origin);
+  std::string rule = to_string(c.val_threshold_rule);
+  take(j, "val_threshold_rule", rule, origin);
+  if (rule != "fixed" && rule != "adaptive")
+    throw std::invalid_argument(origin + ": val_threshold_rule '" + rule +
+                                "' (expected fixed or adaptive)");
+  c.val_threshold_rule = parse_threshold_rule(rule);
   take(j, "seed", c.seed, origin);
   take(j, "out_dir", c.out_dir, origin);
   take(j, "finetune", c.finetune, origin);
@@ -184,7 +191,10 @@ std::string best_rule(const TrainConfig& c) {
   const std::string val = fmt::format("; val {} (split {}, max_val_samples {})",
                                       fmt::join(c.val_roots, ", "), c.val_split, c.max_val_samples);
   if (c.best_by == "da") return "da" + val;
-  return fmt::format("{}, SR >= {}, per-root means{}", c.best_by, c.val_min_sr, val);
+  // (The fixed rule's text is that of the runs from before the rule was a setting.)
+  const std::string rule =
+      c.val_threshold_rule == ThresholdRule::Fixed ? "" : ", adaptive threshold rule";
+  return fmt::format("{}, SR >= {}{}, per-root means{}", c.best_by, c.val_min_sr, rule, val);
 }
 
 std::string config_to_json(const TrainConfig& c) {

@@ -225,10 +225,14 @@ ValScores Trainer::validate() {
           label, std::vector<uint8_t>(r.data_ptr<uint8_t>(), r.data_ptr<uint8_t>() + r.numel()));
     };
     total += count_removed(logits.argmax(1).index({cur}));
-    const torch::Tensor rain_probability = torch::softmax(logits, 1).select(1, 1).index({cur});
+    const torch::Tensor rain_probability =  // [n] float
+        torch::softmax(logits, 1).select(1, 1).index({cur}).to(torch::kFloat).contiguous();
     for (size_t k = 0; k < thresholds.size(); ++k) {
-      // As the Derainer decides: rain when the probability exceeds the threshold.
-      const Score at = official_score(count_removed(rain_probability > thresholds[k]));
+      // As the Derainer decides: rain when the probability exceeds the window's threshold.
+      const double th =
+          window_threshold(cfg_.val_threshold_rule, thresholds[k],
+                           rain_probability.data_ptr<float>(), size_t(rain_probability.numel()));
+      const Score at = official_score(count_removed(rain_probability > th));
       double* sum = &sums[(r.dataset * thresholds.size() + k) * 3];
       sum[0] += at.sr, sum[1] += at.nr, sum[2] += at.da;
     }
@@ -512,6 +516,7 @@ void Trainer::run() {
         j["val_da"] = *rec.val_da;
         if (calibrated) {
           j["val_threshold"] = calibrated->threshold;
+          j["val_threshold_rule"] = to_string(cfg_.val_threshold_rule);
           j["val_calibrated_sr"] = calibrated->mean.sr;
           j["val_calibrated_nr"] = calibrated->mean.nr;
           j["val_calibrated_da"] = calibrated->mean.da;
@@ -526,11 +531,14 @@ void Trainer::run() {
                                      *rec.val_sr, *rec.val_nr, *rec.val_da)
                        : "",
             // The figure best_by "calibrated_da" keeps the best checkpoint by.
-            calibrated ? fmt::format("; calibrated (mean of {} val roots, SR >= {}): DA {:.3f} at "
-                                     "threshold {}",
-                                     calibrated->per_set.size(), cfg_.val_min_sr,
-                                     calibrated->mean.da, calibrated->threshold)
-                       : "",
+            calibrated
+                ? fmt::format(
+                      "; calibrated (mean of {} val roots, SR >= {}): DA {:.3f} at "
+                      "threshold {}{}",
+                      calibrated->per_set.size(), cfg_.val_min_sr, calibrated->mean.da,
+                      calibrated->threshold,
+                      cfg_.val_threshold_rule == ThresholdRule::Adaptive ? " (adaptive)" : "")
+                : "",
             is_best ? " (best so far: model_best.pth)" : ""));
       save(last.string(), epoch + 1, best_score);
       if (is_best)

@@ -388,4 +388,24 @@ TEST(Cli, CalibrateStoresAThresholdThatDerainAndEvalUse) {
   r = run("derain " + in + " " + dir.file("x.npz") + " --threshold-rule sometimes");
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.out.find("sometimes"), std::string::npos) << r.out;
+  // A dry recording (here the unlabelled sample, called rain-free) bounds the choice: no
+  // threshold keeps all of its events, so the floor 1 is refused and nothing is written.
+  const std::string dry_cal = dir.file("dry.pth");
+  r = run("--threads 2 calibrate -q --limit 2 --threshold 0.3,0.7 " + labelled + " --model " +
+          shipped + " --min-sr 0 --dry " + in + " --dry-min-sr 1 --out " + dry_cal);
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.out.find("--dry-min-sr"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("(dry) SR"), std::string::npos) << r.out;  // the table came first
+  EXPECT_FALSE(std::filesystem::exists(dry_cal));
+  r = run("--threads 2 eval " + in + " --dry --methods model,stcf --limit 2 --no-roc -m " +
+          shipped + " --out " + dir.file("dry_eval"));
+  ASSERT_EQ(r.code, 0) << r.out;
+  const std::vector<uint8_t> dry_md = file_bytes(dir.file("dry_eval/table.md"));
+  EXPECT_NE(std::string(dry_md.begin(), dry_md.end()).find(" all SR / kept |"), std::string::npos);
+  const std::vector<uint8_t> dry_js = file_bytes(dir.file("dry_eval/results.json"));
+  EXPECT_NE(std::string(dry_js.begin(), dry_js.end()).find("\"dry\": true"), std::string::npos);
+  EXPECT_FALSE(std::filesystem::exists(dir.file("dry_eval/roc.png")));  // no rain, no curve
+  r = run("--threads 2 eval " + in + " --methods stcf --limit 2 --no-roc");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.out.find("a dry recording"), std::string::npos) << r.out;
 }

@@ -21,6 +21,15 @@ EvalOptions sample_options(std::vector<std::string> methods) {
   return o;
 }
 
+CalibrationOptions calibration(std::vector<std::string> sets, double min_sr,
+                               RuleChoice choice = RuleChoice::Fixed) {
+  CalibrationOptions co;
+  co.sets = std::move(sets);
+  co.min_sr = min_sr;
+  co.choice = choice;
+  return co;
+}
+
 }  // namespace
 
 TEST(Evaluation, MethodListsExpandAndRefuseWhatCannotRun) {
@@ -154,6 +163,13 @@ TEST(Evaluation, TheCalibrationRuleKeepsTheFloorAndPrefersTheHigherThresholdOnAT
   EXPECT_EQ(choose_threshold(rows, 0.98), std::optional<size_t>(3));
   EXPECT_EQ(choose_threshold(rows, 0.995), std::nullopt);
   EXPECT_EQ(choose_threshold({}, 0.0), std::nullopt);
+  // A dry recording's floor rules out the thresholds that remove too much of a rain-free scene.
+  std::vector<ThresholdScores> dry = rows;
+  for (size_t i = 0; i < dry.size(); ++i) dry[i].dry_sr = {0.99, 0.95 + 0.01 * double(i)};
+  EXPECT_EQ(choose_threshold(dry, 0.0, 0.0), std::optional<size_t>(0));
+  EXPECT_EQ(choose_threshold(dry, 0.0, 0.97), std::optional<size_t>(2));  // 0.2 and 0.3 fail
+  EXPECT_EQ(choose_threshold(dry, 0.0, 0.98), std::optional<size_t>(3));
+  EXPECT_EQ(choose_threshold(dry, 0.0, 0.999), std::nullopt);  // the first recording's 0.99
   EXPECT_EQ(calibration_thresholds().size(), 19u);
   EXPECT_DOUBLE_EQ(calibration_thresholds().front(), 0.05);
   EXPECT_DOUBLE_EQ(calibration_thresholds().back(), 0.95);
@@ -166,7 +182,7 @@ TEST(Evaluation, CalibrationAveragesTheSetsScoredByTheModelPass) {
   o.limit = 2;
   o.thresholds = {0.3, 0.7};
   const std::string street = o.data;
-  const Calibration c = calibrate_threshold(o, {street, street}, 0.0);
+  const Calibration c = calibrate_threshold(o, calibration({street, street}, 0.0));
   ASSERT_EQ(c.rows.size(), 2u);
   o.data = street;
   o.methods = {"model"};
@@ -185,11 +201,11 @@ TEST(Evaluation, CalibrationAveragesTheSetsScoredByTheModelPass) {
   EXPECT_NE(table.find("| **" + fmt::format("{}", c.rows[*c.chosen].threshold) + "** |"),
             std::string::npos)
       << table;
-  EXPECT_THROW(calibrate_threshold(o, {}, 0.9), std::invalid_argument);
-  EXPECT_THROW(calibrate_threshold(o, {street}, 1.5), std::invalid_argument);
+  EXPECT_THROW(calibrate_threshold(o, calibration({}, 0.9)), std::invalid_argument);
+  EXPECT_THROW(calibrate_threshold(o, calibration({street}, 1.5)), std::invalid_argument);
   // Auto: the fixed rule's threshold, and the adaptive rule from the same pass where it scores
   // higher there; it only raises cuts, so its SR is never lower.
-  const Calibration both = calibrate_threshold(o, {street}, 0.0, {}, RuleChoice::Auto);
+  const Calibration both = calibrate_threshold(o, calibration({street}, 0.0, RuleChoice::Auto));
   ASSERT_EQ(both.adaptive_rows.size(), 2u);
   ASSERT_TRUE(both.chosen);
   EXPECT_EQ(*both.chosen, choose_threshold(both.rows, 0.0).value());
@@ -202,7 +218,7 @@ TEST(Evaluation, CalibrationAveragesTheSetsScoredByTheModelPass) {
             adaptive_wins ? &both.adaptive_rows[*both.chosen] : &both.rows[*both.chosen]);
   EXPECT_NE(calibration_table(both).find("adaptive: mean SR / NR / DA"), std::string::npos);
   EXPECT_EQ(calibration_record(both)->at("threshold_rule")->as_str(), to_string(both.rule));
-  EXPECT_EQ(calibrate_threshold(o, {street}, 0.0, {}, RuleChoice::Adaptive).rule,
+  EXPECT_EQ(calibrate_threshold(o, calibration({street}, 0.0, RuleChoice::Adaptive)).rule,
             ThresholdRule::Adaptive);
   EXPECT_THROW(parse_rule_choice("best"), std::invalid_argument);
   // No thresholds given: the model's calibrated one (none here: 0.5) is what eval scores.
@@ -211,4 +227,67 @@ TEST(Evaluation, CalibrationAveragesTheSetsScoredByTheModelPass) {
   ASSERT_EQ(plain.size(), 1u);
   EXPECT_EQ(plain[0].threshold, 0.5);
   EXPECT_EQ(plain[0].method, "model");
+}
+
+// A recording without rain scored as all background (--dry): its confusion is what the same
+// events labelled background give, only SR means anything, and a calibration keeps its floor.
+TEST(Evaluation, DryRecordingsAreAllBackgroundAndBoundTheCalibration) {
+  const std::string raw = premamba::testing::source_dir() + "/samples/rainy_street.raw";
+  premamba::testing::TempDir dir;
+  EventBuffer ev = read_events(raw);
+  ASSERT_FALSE(ev.has_labels());
+  ev.label.assign(ev.size(), 0);
+  const std::string labelled_bg = dir.file("background.npz");
+  write_events(labelled_bg, ev);
+  EvalOptions o = sample_options({"model"});
+  o.model = premamba::testing::source_dir() + "/models/premamba_sim.pth";
+  o.limit = 2;
+  o.thresholds = {0.3, 0.7};
+  const std::string labelled = o.data;
+  o.data = raw;
+  o.dry = true;
+  const std::vector<MethodResult> dry = Evaluation(o).score_model();
+  o.data = labelled_bg;
+  o.dry = false;
+  const std::vector<MethodResult> as_bg = Evaluation(o).score_model();
+  ASSERT_EQ(dry.size(), 2u);
+  for (size_t i = 0; i < 2; ++i) {
+    const Confusion a = dry[i].all.result().total, b = as_bg[i].all.result().total;
+    EXPECT_EQ(a.rain_kept + a.rain_removed, 0u);
+    EXPECT_EQ(a.bg_kept + a.bg_removed, dry[i].events);
+    EXPECT_EQ(a.bg_kept, b.bg_kept);
+    EXPECT_EQ(a.bg_removed, b.bg_removed);
+  }
+  const double sr03 = dry[0].all.result().pooled.sr, sr07 = dry[1].all.result().pooled.sr;
+  EXPECT_LT(sr03, sr07);  // the rain of this recording, called background, goes at 0.3
+  // A dataset is labelled, and a recording labelled with rain is not dry.
+  o.dry = true;
+  o.data = labelled;
+  try {
+    Evaluation e(o);
+    FAIL() << "a recording with rain labels was scored as dry";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("labelled rain"), std::string::npos) << e.what();
+  }
+  o.data = dir.path().string();
+  EXPECT_THROW(Evaluation{o}, std::invalid_argument);
+  // Calibration: each row carries the dry recording's SR, and the floor binds the choice.
+  o.dry = false;
+  CalibrationOptions co = calibration({labelled}, 0.0);
+  co.dry = {raw};
+  co.dry_min_sr = sr07;
+  const Calibration c = calibrate_threshold(o, co);
+  ASSERT_EQ(c.rows.size(), 2u);
+  EXPECT_DOUBLE_EQ(c.rows[0].dry_sr.at(0), sr03);
+  EXPECT_DOUBLE_EQ(c.rows[1].dry_sr.at(0), sr07);
+  EXPECT_EQ(c.chosen, std::optional<size_t>(1));  // 0.3 keeps less of the dry scene
+  EXPECT_EQ(c.chosen, choose_threshold(c.rows, 0.0, sr07));
+  EXPECT_NE(calibration_table(c).find(raw + " (dry) SR"), std::string::npos);
+  EXPECT_NE(calibration_table(c).find(fmt::format("{:.4f} (below the floor)", sr03)),
+            std::string::npos);
+  const auto rec = calibration_record(c);
+  EXPECT_EQ(rec->at("dry")->items.at(0)->as_str(), raw);
+  EXPECT_DOUBLE_EQ(rec->at("dry_min_sr")->as_float(), sr07);
+  co.dry_min_sr = 1.5;
+  EXPECT_THROW(calibrate_threshold(o, co), std::invalid_argument);
 }

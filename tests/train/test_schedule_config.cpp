@@ -64,7 +64,13 @@ TEST(TrainConfig, JsonRoundTripAndOverrides) {
   EXPECT_THROW(config_from_json("{\"unknown\": 1}", "f.json"), std::invalid_argument);
   EXPECT_EQ(config_from_json("{\"best_by\": \"calibrated_da\"}", "f.json").best_by,
             "calibrated_da");
-  for (const char* bad : {"{\"best_by\": \"loss\"}", "{\"val_min_sr\": 1.5}"}) {
+  const TrainConfig adaptive = config_from_json("{\"val_threshold_rule\": \"adaptive\"}", "f.json");
+  EXPECT_EQ(adaptive.val_threshold_rule, ThresholdRule::Adaptive);
+  EXPECT_EQ(config_from_json(config_to_json(adaptive), "g.json").val_threshold_rule,
+            ThresholdRule::Adaptive);
+  EXPECT_EQ(TrainConfig{}.val_threshold_rule, ThresholdRule::Fixed);
+  for (const char* bad : {"{\"best_by\": \"loss\"}", "{\"val_min_sr\": 1.5}",
+                          "{\"val_threshold_rule\": \"sometimes\"}"}) {
     try {
       config_from_json(bad, "f.json");
       ADD_FAILURE() << bad << " accepted";
@@ -72,7 +78,8 @@ TEST(TrainConfig, JsonRoundTripAndOverrides) {
       const std::string what = e.what();
       EXPECT_TRUE(what.find("f.json") != std::string::npos &&
                   (what.find("best_by 'loss'") != std::string::npos ||
-                   what.find("val_min_sr 1.5") != std::string::npos))
+                   what.find("val_min_sr 1.5") != std::string::npos ||
+                   what.find("val_threshold_rule 'sometimes'") != std::string::npos))
           << what;
     }
   }

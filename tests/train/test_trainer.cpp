@@ -320,6 +320,30 @@ TEST(Trainer, CalibratedValidationAndBestByOnResume) {
     EXPECT_EQ(v.chosen, choose_threshold(v.thresholds, two.val_min_sr));
     EXPECT_EQ(v.metric("da"), v.da);
     EXPECT_EQ(v.metric("calibrated_da"), v.chosen ? v.thresholds[*v.chosen].mean.da : -1.0);
+    // The adaptive rule on the same samples only raises each window's cut: SR never lower, NR
+    // never higher, and the same scores from 0.9 up (its cap); the argmax figures unchanged.
+    TrainConfig adaptive = two;
+    adaptive.val_threshold_rule = ThresholdRule::Adaptive;
+    EXPECT_EQ(best_rule(adaptive), best_rule(two));  // best by DA at 0.5: the rule plays no part
+    TrainConfig calibrated = two;
+    calibrated.best_by = "calibrated_da";
+    adaptive.best_by = "calibrated_da";
+    EXPECT_NE(best_rule(adaptive), best_rule(calibrated));  // a resume re-scores model_best.pth
+    const ValScores a = Trainer(adaptive).validate_checkpoint(best.string());
+    ASSERT_EQ(a.thresholds.size(), v.thresholds.size());
+    EXPECT_EQ(a.da, v.da);
+    bool raised = false;
+    for (size_t k = 0; k < a.thresholds.size(); ++k) {
+      const Score &fa = a.thresholds[k].mean, &fv = v.thresholds[k].mean;
+      EXPECT_GE(fa.sr, fv.sr - 1e-12);
+      EXPECT_LE(fa.nr, fv.nr + 1e-12);
+      raised = raised || fa.sr > fv.sr;
+      if (a.thresholds[k].threshold >= kAdaptiveThresholdCap) {
+        EXPECT_DOUBLE_EQ(fa.da, fv.da);
+      }
+    }
+    EXPECT_TRUE(raised) << "no window's cut rose above a low threshold";
+    EXPECT_EQ(a.chosen, choose_threshold(a.thresholds, adaptive.val_min_sr));
   }
   {
     // One sample: its own score is the pooled one, and the 0.5 row is the argmax.
