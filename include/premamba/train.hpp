@@ -56,7 +56,30 @@ torch::Tensor frequency_loss_sum(const torch::Tensor& logits, const torch::Tenso
 torch::Tensor lovasz_softmax_loss(const torch::Tensor& logits, const torch::Tensor& target,
                                   int64_t ignore = -1);
 
+/// How the cross-entropy weighs the labelled points of a batch.
+enum class CeBalance {
+  /// The official loss: the mean over the labelled points of the batch (pointcept
+  /// CrossEntropyLoss), so a window's weight grows with its point count and the rain class
+  /// weighs its share of the points.
+  Points,
+  /// Per-sample class balance: in each sample the rain points and the background points weigh
+  /// half the sample each (one class absent: the other weighs all of it), and every sample
+  /// weighs the same. DA is a per-sample balanced accuracy ((SR + NR) / 2), so this is the
+  /// cross-entropy aligned with it: light rain (a few rain points among many background ones)
+  /// counts as much as heavy rain, instead of the model learning that rain is rare there.
+  Sample,
+};
+CeBalance parse_ce_balance(const std::string& s);  // "points", "sample"
+std::string to_string(CeBalance b);
+
+/// Sum over the samples of each sample's class-balanced mean cross-entropy (CeBalance::Sample;
+/// divide by the number of samples for the mean). logits [n, 2] floating, target [n] int64
+/// (-1 ignored), offset [B] cumulative point counts. Differentiable in logits.
+torch::Tensor balanced_cross_entropy_sum(const torch::Tensor& logits, const torch::Tensor& target,
+                                         const torch::Tensor& offset);
+
 struct LossOptions {
+  CeBalance ce_balance = CeBalance::Points;
   double ce_weight = 1.0;
   double frequency_weight = 1.0;  // lambda
   FrequencyMode frequency = FrequencyMode::Paper;
@@ -70,8 +93,9 @@ struct LossTerms {
 };
 
 /// The objective of a (local) batch, normalised by global counts so that data-parallel ranks can
-/// sum their gradients: CE as sum over labelled points / `global_labelled`, the frequency term as
-/// sum over samples / `global_samples` (with one rank these are the official means). Lovasz is
+/// sum their gradients: CE as sum over labelled points / `global_labelled` (CeBalance::Sample:
+/// sum over samples / `global_samples`), the frequency term as sum over samples /
+/// `global_samples` (with one rank these are the official means). Lovasz is
 /// computed over the local batch (not decomposable). The official frequency value is always
 /// reported.
 LossTerms training_loss(const torch::Tensor& logits, const torch::Tensor& target,

@@ -57,7 +57,8 @@ json to_json(const TrainConfig& c) {
         {"crop_rate", a.crop_rate},
         {"point_max", a.point_max}}},
       {"loss",
-       {{"ce_weight", l.ce_weight},
+       {{"ce_balance", to_string(l.ce_balance)},
+        {"ce_weight", l.ce_weight},
         {"frequency_weight", l.frequency_weight},
         {"frequency", frequency_name(l.frequency)},
         {"lovasz_weight", l.lovasz_weight}}},
@@ -86,6 +87,20 @@ void take(const json& j, const char* key, T& field, const std::string& where) {
   } catch (const json::exception& e) {
     throw std::invalid_argument(where + ": field '" + key + "' has the wrong type (" +
                                 it->type_name() + "): " + e.what());
+  }
+}
+
+// A field holding a name: the area's own parser (one list of names) turns it into the value,
+// and its error gains the file and field.
+template <class T, class Parse>
+void take_named(const json& j, const char* key, T& field, const std::string& name,
+                const std::string& where, Parse parse) {
+  std::string value = name;
+  take(j, key, value, where);
+  try {
+    field = parse(value);
+  } catch (const std::invalid_argument& e) {
+    throw std::invalid_argument(where + ": " + key + " '" + value + "': " + e.what());
   }
 }
 
@@ -142,20 +157,17 @@ TrainConfig from_json_object(const json& j, const std::string& origin, TrainConf
     take(l, "ce_weight", c.loss.ce_weight, w);
     take(l, "frequency_weight", c.loss.frequency_weight, w);
     take(l, "lovasz_weight", c.loss.lovasz_weight, w);
-    std::string mode = frequency_name(c.loss.frequency);
-    take(l, "frequency", mode, w);
-    c.loss.frequency = parse_frequency_mode(mode);
+    take_named(l, "frequency", c.loss.frequency, frequency_name(c.loss.frequency), w,
+               parse_frequency_mode);
+    take_named(l, "ce_balance", c.loss.ce_balance, to_string(c.loss.ce_balance), w,
+               parse_ce_balance);
   }
   take(j, "eval_every", c.eval_every, origin);
   take(j, "max_val_samples", c.max_val_samples, origin);
   take(j, "best_by", c.best_by, origin);
   take(j, "val_min_sr", c.val_min_sr, origin);
-  std::string rule = to_string(c.val_threshold_rule);
-  take(j, "val_threshold_rule", rule, origin);
-  if (rule != "fixed" && rule != "adaptive")
-    throw std::invalid_argument(origin + ": val_threshold_rule '" + rule +
-                                "' (expected fixed or adaptive)");
-  c.val_threshold_rule = parse_threshold_rule(rule);
+  take_named(j, "val_threshold_rule", c.val_threshold_rule, to_string(c.val_threshold_rule), origin,
+             parse_threshold_rule);
   take(j, "seed", c.seed, origin);
   take(j, "out_dir", c.out_dir, origin);
   take(j, "finetune", c.finetune, origin);

@@ -2,6 +2,7 @@
 // official FrequencyLoss value), Lovasz-softmax.
 #include <cmath>
 #include <stdexcept>
+#include <vector>
 
 #include "premamba/train.hpp"
 
@@ -26,6 +27,50 @@ FrequencyMode parse_frequency_mode(const std::string& s) {
   if (s == "official") return FrequencyMode::Official;
   throw std::invalid_argument("unknown frequency mode '" + s +
                               "' (expected paper, amplitude or official)");
+}
+
+CeBalance parse_ce_balance(const std::string& s) {
+  if (s == "points") return CeBalance::Points;
+  if (s == "sample") return CeBalance::Sample;
+  throw std::invalid_argument("unknown ce_balance '" + s + "' (expected points or sample)");
+}
+
+std::string to_string(CeBalance b) {
+  return b == CeBalance::Points ? "points" : "sample";
+}
+
+torch::Tensor balanced_cross_entropy_sum(const torch::Tensor& logits, const torch::Tensor& target,
+                                         const torch::Tensor& offset) {
+  check_logits(logits, target, "balanced_cross_entropy");
+  TORCH_CHECK(logits.size(1) == 2, "balanced_cross_entropy: logits must be [n, 2], got ",
+              logits.sizes());
+  const torch::Tensor off = offset.to(torch::kInt64).contiguous();  // [B]
+  const int64_t B = off.size(0);
+  const int64_t* po = off.data_ptr<int64_t>();
+  TORCH_CHECK(B > 0 && po[B - 1] == logits.size(0), "balanced_cross_entropy: offset must end at ",
+              logits.size(0), " points, got ", offset);
+  const torch::Tensor tgt = target.contiguous();
+  const int64_t* pt = tgt.data_ptr<int64_t>();  // [n]
+  // Point weights: 1 / (classes present x points of the class) within the point's sample.
+  std::vector<double> w(size_t(logits.size(0)), 0.0);
+  for (int64_t b = 0, begin = 0; b < B; begin = po[b], ++b) {
+    TORCH_CHECK(po[b] >= begin, "balanced_cross_entropy: offset must not decrease, got ", offset);
+    int64_t count[2] = {0, 0};
+    for (int64_t i = begin; i < po[b]; ++i) {
+      TORCH_CHECK(pt[i] >= -1 && pt[i] <= 1, "balanced_cross_entropy: target ", pt[i], " at point ",
+                  i, " (expected -1, 0 or 1)");
+      if (pt[i] >= 0) ++count[pt[i]];
+    }
+    const int present = int(count[0] > 0) + int(count[1] > 0);
+    for (int64_t i = begin; i < po[b]; ++i)
+      if (pt[i] >= 0) w[size_t(i)] = 1.0 / (double(present) * double(count[pt[i]]));
+  }
+  namespace F = torch::nn::functional;
+  const torch::Tensor ce = F::cross_entropy(  // [n], 0 at ignored points
+      logits, target, F::CrossEntropyFuncOptions().ignore_index(-1).reduction(torch::kNone));
+  const torch::Tensor weight =
+      torch::tensor(w, torch::TensorOptions().dtype(torch::kFloat64)).to(logits.scalar_type());
+  return (ce * weight).sum();
 }
 
 torch::Tensor cross_entropy_ignore(const torch::Tensor& logits, const torch::Tensor& target,
@@ -108,9 +153,13 @@ LossTerms training_loss(const torch::Tensor& logits, const torch::Tensor& target
                         const LossOptions& opt, int64_t global_labelled, int64_t global_samples) {
   LossTerms t;
   namespace F = torch::nn::functional;
-  const torch::Tensor ce_sum = F::cross_entropy(
-      logits, target, F::CrossEntropyFuncOptions().ignore_index(-1).reduction(torch::kSum));
-  const torch::Tensor ce = ce_sum / double(std::max<int64_t>(global_labelled, 1));
+  const torch::Tensor ce =
+      opt.ce_balance == CeBalance::Sample
+          ? balanced_cross_entropy_sum(logits, target, offset) /
+                double(std::max<int64_t>(global_samples, 1))
+          : F::cross_entropy(logits, target,
+                             F::CrossEntropyFuncOptions().ignore_index(-1).reduction(torch::kSum)) /
+                double(std::max<int64_t>(global_labelled, 1));
   t.total = opt.ce_weight * ce;
   t.ce = ce.item<double>();
   t.frequency_official =

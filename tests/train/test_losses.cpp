@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <vector>
 
 #include "premamba/train.hpp"
 
@@ -145,6 +146,61 @@ TEST(Losses, TrainingLossNormalisesByGlobalCounts) {
   const LossTerms off = training_loss(logits, target, order, offset, opt, 8, 2);
   EXPECT_NEAR(off.total.item<double>(), off.ce, 1e-12);  // no gradient term
   EXPECT_EQ(off.frequency, off.frequency_official);
+}
+
+// The definition by hand: per sample, half the mean -log p(label) of each class present.
+double balanced_ce_by_hand(const torch::Tensor& logits, const std::vector<int64_t>& target,
+                           const std::vector<int64_t>& offset) {
+  const auto l = logits.accessor<double, 2>();
+  double total = 0;
+  for (size_t b = 0, begin = 0; b < offset.size(); begin = size_t(offset[b]), ++b) {
+    double sum[2] = {0, 0};
+    int count[2] = {0, 0};
+    for (size_t i = begin; i < size_t(offset[b]); ++i) {
+      if (target[i] < 0) continue;
+      const int64_t c = target[i];
+      const double lse = std::log(std::exp(l[int64_t(i)][0]) + std::exp(l[int64_t(i)][1]));
+      sum[c] += lse - l[int64_t(i)][c];
+      ++count[c];
+    }
+    const int present = int(count[0] > 0) + int(count[1] > 0);
+    for (int c = 0; c < 2; ++c)
+      if (count[c] > 0) total += sum[c] / count[c] / present;
+  }
+  return total;
+}
+
+TEST(Losses, BalancedCrossEntropyWeighsEachClassHalfOfEachSample) {
+  // Sample 0: one rain point among four background ones and an ignored point; sample 1: rain
+  // only; sample 2: background only.
+  const std::vector<int64_t> tv = {1, 0, 0, -1, 0, 0, 1, 1, 0, 0};
+  const std::vector<int64_t> ov = {6, 8, 10};
+  const torch::Tensor target = torch::tensor(tv, torch::kInt64);
+  const torch::Tensor offset = torch::tensor(ov, torch::kInt64);
+  const torch::Tensor logits = random_logits(10, 7);
+  const double got = balanced_cross_entropy_sum(logits, target, offset).item<double>();
+  EXPECT_NEAR(got, balanced_ce_by_hand(logits, tv, ov), 1e-12);
+  // Not the point mean: the lone rain point of sample 0 weighs as much as its four background
+  // points together.
+  EXPECT_GT(std::abs(got / 3 - cross_entropy_ignore(logits, target).item<double>()), 1e-3);
+  // Invariant to the rain share: repeating sample 0's rain point three more times changes
+  // nothing.
+  const torch::Tensor more = torch::cat({logits.slice(0, 0, 1).repeat({3, 1}), logits});
+  const torch::Tensor more_target = torch::cat({torch::ones({3}, torch::kInt64), target});
+  EXPECT_NEAR(balanced_cross_entropy_sum(more, more_target, offset + 3).item<double>(), got, 1e-12);
+  // The gradient, in double, against central differences.
+  expect_fd_gradient(
+      [&](const torch::Tensor& x) { return balanced_cross_entropy_sum(x, target, offset); },
+      logits);
+  // training_loss divides the sum by the global sample count.
+  LossOptions opt;
+  opt.ce_balance = CeBalance::Sample;
+  opt.frequency_weight = 0;
+  EXPECT_NEAR(training_loss(logits, target, torch::arange(10), offset, opt, 9, 6).ce, got / 6,
+              1e-12);
+  EXPECT_THROW(balanced_cross_entropy_sum(logits, target, torch::tensor({6, 9})), c10::Error);
+  EXPECT_EQ(parse_ce_balance(to_string(CeBalance::Sample)), CeBalance::Sample);
+  EXPECT_THROW(parse_ce_balance("classes"), std::invalid_argument);
 }
 
 }  // namespace

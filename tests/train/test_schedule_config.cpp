@@ -58,6 +58,10 @@ TEST(TrainConfig, JsonRoundTripAndOverrides) {
   EXPECT_EQ(o.augment.point_max, 2000);
   EXPECT_EQ(o.train_roots, (std::vector<std::string>{"x", "y"}));
   EXPECT_EQ(o.loss.frequency, FrequencyMode::Official);
+  EXPECT_EQ(o.loss.ce_balance, CeBalance::Points);  // the official loss by default
+  config_set(o, "loss.ce_balance=sample");
+  EXPECT_EQ(o.loss.ce_balance, CeBalance::Sample);
+  EXPECT_EQ(config_from_json(config_to_json(o), "g.json").loss.ce_balance, CeBalance::Sample);
   EXPECT_THROW(config_set(o, "loss.nope=1"), std::invalid_argument);
   EXPECT_THROW(config_set(o, "batch_size"), std::invalid_argument);
   EXPECT_THROW(config_from_json("{\"epochs\": \"many\"}", "f.json"), std::invalid_argument);
@@ -69,8 +73,9 @@ TEST(TrainConfig, JsonRoundTripAndOverrides) {
   EXPECT_EQ(config_from_json(config_to_json(adaptive), "g.json").val_threshold_rule,
             ThresholdRule::Adaptive);
   EXPECT_EQ(TrainConfig{}.val_threshold_rule, ThresholdRule::Fixed);
-  for (const char* bad : {"{\"best_by\": \"loss\"}", "{\"val_min_sr\": 1.5}",
-                          "{\"val_threshold_rule\": \"sometimes\"}"}) {
+  for (const char* bad :
+       {"{\"best_by\": \"loss\"}", "{\"val_min_sr\": 1.5}",
+        "{\"val_threshold_rule\": \"sometimes\"}", "{\"loss\": {\"ce_balance\": \"classes\"}}"}) {
     try {
       config_from_json(bad, "f.json");
       ADD_FAILURE() << bad << " accepted";
@@ -79,7 +84,8 @@ TEST(TrainConfig, JsonRoundTripAndOverrides) {
       EXPECT_TRUE(what.find("f.json") != std::string::npos &&
                   (what.find("best_by 'loss'") != std::string::npos ||
                    what.find("val_min_sr 1.5") != std::string::npos ||
-                   what.find("val_threshold_rule 'sometimes'") != std::string::npos))
+                   what.find("val_threshold_rule 'sometimes'") != std::string::npos ||
+                   what.find("loss: ce_balance 'classes'") != std::string::npos))
           << what;
     }
   }
