@@ -125,4 +125,5 @@ fi
 summary=(/usr/bin/python3 tools/general_model_summary.py "$R" --out "$R/summary.md")
 [ -n "${FILTERS:-}" ] && summary+=(--filters "$FILTERS")
 [ -n "$T" ] && summary+=(--threshold "$T")
+summary+=(--limit "$LIMIT")
 "${summary[@]}" || echo "the new model is not better on every held-out set (summary.md)"

@@ -108,6 +108,8 @@ def main():
     ap.add_argument("--threshold", type=float, help="the new model's calibrated threshold")
     ap.add_argument("--filters", type=pathlib.Path,
                     help="results root supplying the filters, shipped and official results")
+    ap.add_argument("--limit", type=int, default=0,
+                    help="the windows per intensity each set was scored on (eval --limit; 0: all)")
     ap.add_argument("--out", type=pathlib.Path)
     a = ap.parse_args()
     sets = sorted(p.name for p in a.results.iterdir() if (p / "new" / "results.json").is_file())
@@ -153,15 +155,22 @@ def main():
             f"{fd:.3f} ({fd_name}) | {swept} | {pooled_txt} | {margin_txt} | "
             f"{'yes' if beats else 'NO'} |")
     out = lines + ["", "Targets (issue 12):", ""]
+    if a.limit > 0:
+        # A subset's mean can clear a target that the whole set misses (test_real_extra: 0.861
+        # on 60 windows, 0.842 on all 132; docs/results.md).
+        out += [f"(Scored on at most {a.limit} windows per intensity: confirm a target met here "
+                "with LIMIT=0.)", ""]
     for name in sets:
         s_new, margin, _ = verdict[name]
+        n = f" on {s_new['samples']} windows" if "samples" in s_new else ""
         if name in REAL:
             ok = s_new["DA"] >= 0.85 and s_new["SR"] >= 0.95
             out.append(f"- {name}: DA >= 0.85 with SR >= 0.95: DA {s_new['DA']:.3f}, SR "
-                       f"{s_new['SR']:.3f}: {'met' if ok else 'NOT met'}")
+                       f"{s_new['SR']:.3f}{n}: {'met' if ok else 'NOT met'}")
         elif name in PROCEDURAL:
             ok = s_new["DA"] >= 0.90
-            out.append(f"- {name}: DA >= 0.90: {s_new['DA']:.3f}: {'met' if ok else 'NOT met'}")
+            out.append(f"- {name}: DA >= 0.90: {s_new['DA']:.3f}{n}: "
+                       f"{'met' if ok else 'NOT met'}")
         out.append(f"- {name}: >= 0.2 DA over the best filter (the smaller margin): {margin:+.3f}: "
                    f"{'met' if margin >= 0.2 else 'NOT met'}")
     ship = all(b for _, _, b in verdict.values())
