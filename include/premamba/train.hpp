@@ -42,6 +42,7 @@ enum class FrequencyMode {
   Official,
 };
 FrequencyMode parse_frequency_mode(const std::string& s);  // "paper", "amplitude", "official"
+std::string to_string(FrequencyMode m);
 
 /// The frequency term. logits [n, 2], target [n] int64 (-1 ignored), order [n] int64: the points
 /// in serialization order (batch-major, as Serialization::order[0]); offset [B] cumulative point

@@ -12,15 +12,6 @@ namespace {
 
 using nlohmann::json;
 
-std::string frequency_name(FrequencyMode m) {
-  switch (m) {
-    case FrequencyMode::Paper: return "paper";
-    case FrequencyMode::Amplitude: return "amplitude";
-    case FrequencyMode::Official: return "official";
-  }
-  return "paper";
-}
-
 json to_json(const TrainConfig& c) {
   const AugmentOptions& a = c.augment;
   const LossOptions& l = c.loss;
@@ -60,7 +51,7 @@ json to_json(const TrainConfig& c) {
        {{"ce_balance", to_string(l.ce_balance)},
         {"ce_weight", l.ce_weight},
         {"frequency_weight", l.frequency_weight},
-        {"frequency", frequency_name(l.frequency)},
+        {"frequency", to_string(l.frequency)},
         {"lovasz_weight", l.lovasz_weight}}},
       {"eval_every", c.eval_every},
       {"max_val_samples", c.max_val_samples},
@@ -157,7 +148,7 @@ TrainConfig from_json_object(const json& j, const std::string& origin, TrainConf
     take(l, "ce_weight", c.loss.ce_weight, w);
     take(l, "frequency_weight", c.loss.frequency_weight, w);
     take(l, "lovasz_weight", c.loss.lovasz_weight, w);
-    take_named(l, "frequency", c.loss.frequency, frequency_name(c.loss.frequency), w,
+    take_named(l, "frequency", c.loss.frequency, to_string(c.loss.frequency), w,
                parse_frequency_mode);
     take_named(l, "ce_balance", c.loss.ce_balance, to_string(c.loss.ce_balance), w,
                parse_ce_balance);

@@ -29,6 +29,15 @@ FrequencyMode parse_frequency_mode(const std::string& s) {
                               "' (expected paper, amplitude or official)");
 }
 
+std::string to_string(FrequencyMode m) {
+  switch (m) {
+    case FrequencyMode::Paper: return "paper";
+    case FrequencyMode::Amplitude: return "amplitude";
+    case FrequencyMode::Official: return "official";
+  }
+  return "paper";
+}
+
 CeBalance parse_ce_balance(const std::string& s) {
   if (s == "points") return CeBalance::Points;
   if (s == "sample") return CeBalance::Sample;

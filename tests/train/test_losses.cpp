@@ -200,6 +200,8 @@ TEST(Losses, BalancedCrossEntropyWeighsEachClassHalfOfEachSample) {
               1e-12);
   EXPECT_THROW(balanced_cross_entropy_sum(logits, target, torch::tensor({6, 9})), c10::Error);
   EXPECT_EQ(parse_ce_balance(to_string(CeBalance::Sample)), CeBalance::Sample);
+  for (FrequencyMode m : {FrequencyMode::Paper, FrequencyMode::Amplitude, FrequencyMode::Official})
+    EXPECT_EQ(parse_frequency_mode(to_string(m)), m);
   EXPECT_THROW(parse_ce_balance("classes"), std::invalid_argument);
 }
 
