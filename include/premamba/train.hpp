@@ -111,7 +111,9 @@ LossTerms training_loss(const torch::Tensor& logits, const torch::Tensor& target
 /// RandomScale(0.9, 1.1, isotropic), RandomFlip(p 0.5 per axis x, y), RandomJitter(sigma 0.005,
 /// clip 0.02), GridSample(grid 0.1, train mode: one random point per cell), SphereCrop(sample
 /// rate 0.8, random centre). `point_max` > 0 caps SphereCrop further (pointcept's point_max; not
-/// in the official config: a CPU training budget).
+/// in the official config: a CPU training budget). `dry_p` > 0 first drops the rain of that
+/// share of samples (not official either). Draws from `rng` only what the options enable, so a
+/// config without dry_p gives the samples it gave before the option existed.
 struct AugmentOptions {
   bool augment = true;                        // false: the val pipeline (GridSample only)
   double rotate_p = 0.5, rotate_angle = 1.0;  // angle drawn in [-a, a] * pi
@@ -121,6 +123,10 @@ struct AugmentOptions {
   double grid_size = 0.1;
   double crop_rate = 0.8;  // <= 0 or >= 1: no crop
   int64_t point_max = 0;   // 0: no cap
+  // Not official: the share of training samples shown without their rain (without_rain, before
+  // the official transforms). The official data has no rain-free window, and a rain-free scene
+  // must keep every event (the dry recordings of issue 12).
+  double dry_p = 0.0;
 };
 
 /// One sample as the network takes it (Collect(keys=(coord, grid_coord, segment, tn),

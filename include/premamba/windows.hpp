@@ -91,6 +91,12 @@ struct Sample {
 /// tn = i). Entries may repeat (clamping at the stream start).
 Sample make_sample(const std::vector<const Window*>& windows_newest_first);
 
+/// The sample as its windows would be without rain: every event labelled rain (1) is dropped and
+/// each window's z is normalised again over the events left, as make_sample does. Under the
+/// official membership rule the rest is exactly the background recording; under the composite
+/// rule it is the composite video's background, with the holes the rain occluded.
+Sample without_rain(const Sample& s);
+
 /// Streams samples: push windows in order; each pushed window yields its sample, with the
 /// n - 1 predecessors (repeating window 0 at the start, as the official loader does).
 class SampleBuilder {

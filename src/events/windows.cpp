@@ -158,6 +158,39 @@ Sample make_sample(const std::vector<const Window*>& ws) {
   return s;
 }
 
+Sample without_rain(const Sample& s) {
+  assert(s.offsets.size() == s.source_window.size() + 1);
+  Sample out;
+  out.window_index = s.window_index;
+  out.geometry = s.geometry;
+  out.source_window = s.source_window;
+  out.offsets.push_back(0);
+  for (size_t w = 0; w + 1 < s.offsets.size(); ++w) {
+    const size_t lo = size_t(s.offsets[w]), hi = size_t(s.offsets[w + 1]);
+    int64_t t_min = 0, t_max = 0;
+    bool any = false;
+    for (size_t j = lo; j < hi; ++j) {
+      if (s.label[j] == kLabelRain) continue;
+      t_min = any ? std::min(t_min, s.t[j]) : s.t[j];
+      t_max = any ? std::max(t_max, s.t[j]) : s.t[j];
+      any = true;
+    }
+    const double inv = t_max > t_min ? 1.0 / double(t_max - t_min) : 0.0;
+    for (size_t j = lo; j < hi; ++j) {
+      if (s.label[j] == kLabelRain) continue;
+      out.x.push_back(s.x[j]);
+      out.y.push_back(s.y[j]);
+      out.z.push_back(double(s.t[j] - t_min) * inv);
+      out.p.push_back(s.p[j]);
+      out.tn.push_back(s.tn[j]);
+      out.label.push_back(s.label[j]);
+      out.t.push_back(s.t[j]);
+    }
+    out.offsets.push_back(int64_t(out.x.size()));
+  }
+  return out;
+}
+
 SampleBuilder::SampleBuilder(int num_windows) : n_(num_windows) {
   if (num_windows < 1)
     throw std::invalid_argument("number of windows must be at least 1, got " +

@@ -10,11 +10,19 @@
 
 namespace premamba {
 
-TrainSample make_train_sample(const Sample& s, const AugmentOptions& opt, std::mt19937_64& rng) {
-  const int64_t n = int64_t(s.size());
-  TORCH_CHECK(n > 0, "make_train_sample: the sample has no events (window ", s.window_index, ")");
+TrainSample make_train_sample(const Sample& input, const AugmentOptions& opt,
+                              std::mt19937_64& rng) {
+  TORCH_CHECK(input.size() > 0, "make_train_sample: the sample has no events (window ",
+              input.window_index, ")");
+  TORCH_CHECK(opt.dry_p >= 0 && opt.dry_p <= 1, "make_train_sample: dry_p must be in [0, 1], got ",
+              opt.dry_p);
   std::uniform_real_distribution<double> uni(0.0, 1.0);
   std::normal_distribution<double> normal(0.0, 1.0);
+  // A sample of rain only stays as it is: its dry version would have no event.
+  Sample dry;
+  if (opt.augment && opt.dry_p > 0 && uni(rng) < opt.dry_p) dry = without_rain(input);
+  const Sample& s = dry.size() > 0 ? dry : input;
+  const int64_t n = int64_t(s.size());
   std::vector<double> c(static_cast<size_t>(3 * n));  // [n, 3] x, y, z
   for (int64_t i = 0; i < n; ++i) {
     c[size_t(3 * i)] = s.x[size_t(i)];

@@ -46,7 +46,8 @@ json to_json(const TrainConfig& c) {
         {"jitter_clip", a.jitter_clip},
         {"grid_size", a.grid_size},
         {"crop_rate", a.crop_rate},
-        {"point_max", a.point_max}}},
+        {"point_max", a.point_max},
+        {"dry_p", a.dry_p}}},
       {"loss",
        {{"ce_balance", to_string(l.ce_balance)},
         {"ce_weight", l.ce_weight},
@@ -140,6 +141,9 @@ TrainConfig from_json_object(const json& j, const std::string& origin, TrainConf
     take(a, "grid_size", o.grid_size, w);
     take(a, "crop_rate", o.crop_rate, w);
     take(a, "point_max", o.point_max, w);
+    take(a, "dry_p", o.dry_p, w);
+    if (!(o.dry_p >= 0 && o.dry_p <= 1))
+      throw std::invalid_argument(fmt::format("{}: dry_p {} is not a share in [0, 1]", w, o.dry_p));
   }
   if (j.contains("loss")) {
     const json& l = j["loss"];

@@ -147,6 +147,46 @@ TEST(Samples, SingleTimestampAndEmptyWindowsGiveNoNaN) {
   EXPECT_EQ(empty.size(), 0u);
 }
 
+TEST(Samples, WithoutRainEqualsTheSampleOfTheDryWindows) {
+  // Three windows of 100 us; the rain events sit at the window edges, so dropping them changes
+  // each window's time range and the z of every background event.
+  EventBuffer dry = events_at({20, 30, 60, 120, 150, 170, 230, 260});
+  dry.label.assign(dry.size(), kLabelBackground);
+  EventBuffer rain;
+  rain.geometry = dry.geometry;
+  for (int64_t t : {0, 99, 100, 199, 200, 201, 299}) rain.push_back(9, 9, t, 1);
+  rain.label.assign(rain.size(), kLabelRain);
+  EventBuffer rainy = dry;
+  rainy.append(rain);
+  rainy.sort_by_time();
+  const auto wet_windows = split_windows(rainy, 100);
+  const auto dry_windows = split_windows(dry, 100);
+  ASSERT_EQ(wet_windows.size(), 3u);
+  ASSERT_EQ(dry_windows.size(), 3u);
+  SampleBuilder wet_b(4), dry_b(4);
+  for (size_t w = 0; w < 3; ++w) {
+    const Sample wet = wet_b.push(wet_windows[w]);
+    const Sample want = dry_b.push(dry_windows[w]);
+    ASSERT_GT(wet.size(), want.size());
+    const Sample got = without_rain(wet);
+    EXPECT_EQ(got.window_index, want.window_index);
+    EXPECT_EQ(got.source_window, want.source_window);
+    EXPECT_EQ(got.offsets, want.offsets);
+    EXPECT_EQ(got.x, want.x);
+    EXPECT_EQ(got.y, want.y);
+    EXPECT_EQ(got.z, want.z);
+    EXPECT_EQ(got.p, want.p);
+    EXPECT_EQ(got.tn, want.tn);
+    EXPECT_EQ(got.label, want.label);
+    EXPECT_EQ(got.t, want.t);
+    EXPECT_EQ(got.geometry.width, want.geometry.width);
+    EXPECT_NE(got.z, std::vector<double>(wet.z.begin(), wet.z.begin() + long(got.size())));
+  }
+  // Unknown labels are not rain: a sample without labels stays whole.
+  const Sample unlabelled = SampleBuilder(2).push(split_windows(events_at({1, 2, 3}), 100)[0]);
+  EXPECT_EQ(without_rain(unlabelled).x, unlabelled.x);
+}
+
 TEST(Samples, TensorsFollowTheOfficialCollectLayout) {
   EventBuffer e = events_at({0, 10, 20, 30});
   e.label = {0, 1, -1, 1};

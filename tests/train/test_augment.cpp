@@ -110,6 +110,45 @@ TEST(Augment, GeometricTransformsActOnTheImagePlane) {
   EXPECT_GE(ta.grid_coord.min().item<int64_t>(), 0);
 }
 
+TEST(Augment, DryShareShowsSamplesWithoutTheirRain) {
+  Sample s = random_sample(400, 5);
+  s.t.resize(s.size());
+  s.offsets = {0, int64_t(s.size())};  // one window
+  s.source_window = {0};
+  std::fill(s.tn.begin(), s.tn.end(), 0);
+  for (size_t i = 0; i < s.size(); ++i) s.t[i] = int64_t(i);
+  int64_t rain = 0;
+  for (int8_t l : s.label) rain += l == kLabelRain;
+  ASSERT_GT(rain, 50);
+  AugmentOptions opt;
+  opt.crop_rate = 0;
+  opt.grid_size = 0.001;  // every event its own cell: the labels of all events are seen
+  opt.dry_p = 0.3;
+  int dry = 0;
+  const int draws = 400;
+  for (int k = 0; k < draws; ++k) {
+    std::mt19937_64 rng(1000 + uint64_t(k));
+    const TrainSample t = make_train_sample(s, opt, rng);
+    const int64_t rain_rows = (t.segment == kLabelRain).sum().item<int64_t>();
+    if (rain_rows == 0) {
+      ++dry;
+      EXPECT_EQ(t.events, int64_t(s.size()) - rain);  // the input events without the rain
+    } else {
+      EXPECT_EQ(t.events, int64_t(s.size()));
+      EXPECT_EQ(rain_rows, rain);
+    }
+  }
+  EXPECT_NEAR(double(dry) / draws, 0.3, 0.07);  // binomial sd 0.023
+  // A sample of rain only keeps its rain (its dry version would be empty).
+  Sample all_rain = s;
+  std::fill(all_rain.label.begin(), all_rain.label.end(), kLabelRain);
+  opt.dry_p = 1;
+  std::mt19937_64 rng(3);
+  EXPECT_EQ(make_train_sample(all_rain, opt, rng).events, int64_t(s.size()));
+  opt.dry_p = 1.5;
+  EXPECT_THROW(make_train_sample(s, opt, rng), c10::Error);
+}
+
 TEST(Augment, CollateConcatenatesWithOffsets) {
   std::mt19937_64 rng(1);
   AugmentOptions opt;

@@ -62,6 +62,9 @@ TEST(TrainConfig, JsonRoundTripAndOverrides) {
   config_set(o, "loss.ce_balance=sample");
   EXPECT_EQ(o.loss.ce_balance, CeBalance::Sample);
   EXPECT_EQ(config_from_json(config_to_json(o), "g.json").loss.ce_balance, CeBalance::Sample);
+  EXPECT_EQ(o.augment.dry_p, 0);  // no rain-free sample by default (the official data has none)
+  config_set(o, "augment.dry_p=0.25");
+  EXPECT_DOUBLE_EQ(config_from_json(config_to_json(o), "g.json").augment.dry_p, 0.25);
   EXPECT_THROW(config_set(o, "loss.nope=1"), std::invalid_argument);
   EXPECT_THROW(config_set(o, "batch_size"), std::invalid_argument);
   EXPECT_THROW(config_from_json("{\"epochs\": \"many\"}", "f.json"), std::invalid_argument);
@@ -75,7 +78,8 @@ TEST(TrainConfig, JsonRoundTripAndOverrides) {
   EXPECT_EQ(TrainConfig{}.val_threshold_rule, ThresholdRule::Fixed);
   for (const char* bad :
        {"{\"best_by\": \"loss\"}", "{\"val_min_sr\": 1.5}",
-        "{\"val_threshold_rule\": \"sometimes\"}", "{\"loss\": {\"ce_balance\": \"classes\"}}"}) {
+        "{\"val_threshold_rule\": \"sometimes\"}", "{\"loss\": {\"ce_balance\": \"classes\"}}",
+        "{\"augment\": {\"dry_p\": 1.5}}"}) {
     try {
       config_from_json(bad, "f.json");
       ADD_FAILURE() << bad << " accepted";
@@ -85,7 +89,8 @@ TEST(TrainConfig, JsonRoundTripAndOverrides) {
                   (what.find("best_by 'loss'") != std::string::npos ||
                    what.find("val_min_sr 1.5") != std::string::npos ||
                    what.find("val_threshold_rule 'sometimes'") != std::string::npos ||
-                   what.find("loss: ce_balance 'classes'") != std::string::npos))
+                   what.find("loss: ce_balance 'classes'") != std::string::npos ||
+                   what.find("augment: dry_p 1.5") != std::string::npos))
           << what;
     }
   }
