@@ -71,8 +71,11 @@ TEST(Windows, LongGapsAreSkippedInWholePeriodsKeepingTheLastContextWindows) {
     // The first kGapContext windows after the event, then a jump over a whole number of
     // periods, then contiguous windows to the next event.
     const size_t jump = 1 + size_t(Windower::kGapContext);
-    for (size_t k = 1; k < ws.size(); ++k)
-      if (k != jump) EXPECT_EQ(ws[k].index, ws[k - 1].index + 1) << k;
+    for (size_t k = 1; k < ws.size(); ++k) {
+      if (k != jump) {
+        EXPECT_EQ(ws[k].index, ws[k - 1].index + 1) << k;
+      }
+    }
     EXPECT_EQ((ws[jump].index - ws[jump - 1].index - 1) % period, 0) << period;
     EXPECT_GT(ws[jump].index - ws[jump - 1].index, 1000);
     for (size_t k = 1; k + 1 < ws.size(); ++k) EXPECT_TRUE(ws[k].events.empty());

@@ -494,7 +494,9 @@ TEST(Hdf5, ReadsBloscCompressedDsecFile) {
     size_t n = 8;
     char name[64];
     EXPECT_EQ(H5Pget_filter2(dcpl, 0, &flags, &n, cd, sizeof name, name, nullptr), kBlosc);
-    if (plugin) EXPECT_STREQ(name, "blosc");
+    if (plugin) {
+      EXPECT_STREQ(name, "blosc");
+    }
     EXPECT_EQ(H5Dget_storage_size(ds) < ev.size() * 4, true) << "not compressed";
   }
   ASSERT_TRUE(io::register_blosc_filter());
@@ -581,7 +583,9 @@ TEST(Hdf5, MetavisionHdf5FilesAreRecognisedAndRefusedByName) {
       Id dcpl(H5Pcreate(H5P_DATASET_CREATE), H5Pclose);
       H5Pset_chunk(dcpl, 1, &chunk);
       // ECF (36559) is not available here: as an optional filter it is recorded, not applied.
-      if (ecf) ASSERT_GE(H5Pset_filter(dcpl, 36559, H5Z_FLAG_OPTIONAL, 0, nullptr), 0);
+      if (ecf) {
+        ASSERT_GE(H5Pset_filter(dcpl, 36559, H5Z_FLAG_OPTIONAL, 0, nullptr), 0);
+      }
       Id ds(H5Dcreate2(group, "events", type, space, H5P_DEFAULT, dcpl, H5P_DEFAULT), H5Dclose);
       const Cd rows[4] = {{1, 2, 1, 10}, {3, 4, 0, 20}, {5, 6, 1, 30}, {7, 8, 0, 40}};
       ASSERT_GE(H5Dwrite(ds, type, H5S_ALL, H5S_ALL, H5P_DEFAULT, rows), 0);

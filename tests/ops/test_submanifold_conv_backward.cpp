@@ -81,7 +81,9 @@ TEST(SubmConvBackward, CpuMatchesRef) {
       EXPECT_LE(max_rel(cpu.grad_input, ref.grad_input), 1e-5) << what;
       EXPECT_LE(max_rel(cpu.grad_weight, ref.grad_weight), 1e-5) << what;
       ASSERT_EQ(cpu.grad_bias.defined(), sh.bias);
-      if (sh.bias) EXPECT_LE(max_rel(cpu.grad_bias, ref.grad_bias), 1e-6);
+      if (sh.bias) {
+        EXPECT_LE(max_rel(cpu.grad_bias, ref.grad_bias), 1e-6);
+      }
     }
   }
 }
