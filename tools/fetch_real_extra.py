@@ -13,15 +13,15 @@ public test files of event-camera libraries on GitHub.
                                      uzh-rpg/rpg_event_lifetime: matlab/data/<name>.mat     GPL-3.0
                                      (MATLAB v5 `events`, columns x, y, p = -1/+1, t in us)
   atis_rotating.aedat4               aestream/faery: tests/data/dvs.es                     LGPL-3.0
-                                     (Event Stream 2 DVS 320x240; the t = 0 start-up burst of one
-                                     event per pixel dropped; written by `premamba convert`)
+                                     (Event Stream 2 DVS 320x240; the t = 0 start-up burst, 76,785
+                                     events on distinct pixels, dropped; written by `premamba convert`)
 
 Sources are read with `git show REV:path` from git dirs (--mirrors ROOT holding owner+name/repo
 or owner+name/repo/.git, or --git owner/name=GITDIR), or from files extracted beforehand
 (--src DIR holding DIR/owner/name/path). Tested at event_camera_py af175d2, expelliarmus 6ed9e41,
-faery e701fd0, rpg_event_lifetime 8a0e745. Each output is written atomically and its event
-count checked against the table; with build/premamba present, also through `premamba info`.
-Only the standard library and numpy.
+faery e701fd0, rpg_event_lifetime 8a0e745. Each output is written atomically, then read back
+with `premamba info` and its event count and geometry checked against the table, so
+build/premamba must exist (it also writes the aedat4). Only the standard library and numpy.
 """
 import argparse
 import bz2
@@ -164,37 +164,6 @@ def bag_to_evt3(bag):
     return header.encode() + b"".join(payload)
 
 
-# ---- event counts of the RAW files, as premamba reads them ------------------------------------
-
-def raw_payload(raw):
-    off = 0
-    while off < len(raw) and raw[off:off + 1] == b"%":
-        eol = raw.index(b"\n", off)
-        line, off = raw[off:eol], eol + 1
-        if line.rstrip(b"\r") in (b"% end", b"%end"):
-            break
-    return raw[off:]
-
-
-def popcount(a):
-    return sum(int(((a >> b) & 1).sum()) for b in range(12))
-
-
-def evt3_count(raw):
-    w = np.frombuffer(raw_payload(raw), "<u2")
-    ty = w >> 12
-    first_high = np.flatnonzero(ty == 0x8)[0]  # words before the first TIME_HIGH are dropped
-    first_y = first_high + np.flatnonzero(ty[first_high:] == 0x0)[0]
-    ty, w = ty[first_y:], w[first_y:]
-    return int((ty == 0x2).sum()) + popcount(w[ty == 0x4] & 0xFFF) + popcount(w[ty == 0x5] & 0xFF)
-
-
-def evt2_count(raw):
-    ty = np.frombuffer(raw_payload(raw), "<u4") >> 28
-    first_high = np.flatnonzero(ty == 0x8)[0]  # CD words before the first TIME_HIGH are dropped
-    return int((ty[first_high:] <= 1).sum())
-
-
 # ---- MATLAB v5 .mat -> .npy -------------------------------------------------------------------
 
 MI_TYPES = {1: "i1", 2: "u1", 3: "<i2", 4: "<u2", 5: "<i4", 6: "<u4", 7: "<f4", 9: "<f8",
@@ -284,7 +253,7 @@ def es_dvs_events(es):
     e = np.array(out, np.int64)
     if e[:, 1].max() >= width or e[:, 2].max() >= height:
         sys.exit("dvs.es: event outside the header's geometry")
-    burst = int(np.argmax(e[:, 0] > 0))  # the start-up burst: one event per pixel, all at t = 0
+    burst = int(np.argmax(e[:, 0] > 0))  # the start-up burst: all at t = 0, distinct pixels
     return to_npy(*e[burst:].T), (width, height), burst
 
 
@@ -305,52 +274,36 @@ def main():
     ap.add_argument("--out", default=os.path.join(ROOT, "data", "real_extra"))
     ap.add_argument("--premamba", default=os.path.join(ROOT, "build", "premamba"))
     args = ap.parse_args()
+    if not os.access(args.premamba, os.X_OK):  # it writes the aedat4 and reads every output back
+        sys.exit(f"no {args.premamba}: build premamba first (scripts/setup.sh)")
     src = Sources(args)
     os.makedirs(args.out, exist_ok=True)
-    counts = {}
-
     def out(name):
         return os.path.join(args.out, name)
 
-    raw = bag_to_evt3(src.read(*EVT3_BAG))
-    write_atomic(out("prophesee_vga_person_evt3.raw"), raw)
-    counts["prophesee_vga_person_evt3.raw"] = evt3_count(raw)
+    write_atomic(out("prophesee_vga_person_evt3.raw"), bag_to_evt3(src.read(*EVT3_BAG)))
     for name, (repo, path) in (("prophesee_gen3_blob_evt2.raw", EXPELLIARMUS_EVT2),
                                ("prophesee_gen3_sparklers_evt2.raw", FAERY_EVT2)):
-        raw = src.read(repo, path)
-        write_atomic(out(name), raw)
-        counts[name] = evt2_count(raw)
+        write_atomic(out(name), src.read(repo, path))
     for scene in ("stripes", "garfield", "flip", "building"):
         ev = lifetime_events(src.read(LIFETIME, f"matlab/data/{scene}.mat"))
         write_atomic(out(f"dvs128_{scene}.npy"), npy_bytes(ev))
-        counts[f"dvs128_{scene}.npy"] = len(ev)
-
     ev, (w, h), burst = es_dvs_events(src.read(*FAERY_ES))
     print(f"dvs.es: dropped the t = 0 burst of {burst} events")
-    have_premamba = os.access(args.premamba, os.X_OK)
-    if have_premamba:
-        with tempfile.TemporaryDirectory(dir=args.out) as tmp:
-            npy = os.path.join(tmp, "atis_rotating.npy")
-            np.save(npy, ev)
-            write_atomic(out("atis_rotating.aedat4"), lambda p: subprocess.run(
-                [args.premamba, "convert", "-q", "--geometry", f"{w}x{h}", "--to", "aedat4", npy, p],
-                check=True))
-        counts["atis_rotating.aedat4"] = len(ev)
-    else:
-        print(f"no {args.premamba}: atis_rotating.aedat4 not written (build premamba first)")
+    with tempfile.TemporaryDirectory(dir=args.out) as tmp:
+        npy = os.path.join(tmp, "atis_rotating.npy")
+        np.save(npy, ev)
+        write_atomic(out("atis_rotating.aedat4"), lambda p: subprocess.run(
+            [args.premamba, "convert", "-q", "--geometry", f"{w}x{h}", "--to", "aedat4", npy, p],
+            check=True))
 
+    # Every output read back as premamba reads it, against the table.
     bad = 0
-    for name, (n_want, w_want, h_want) in EXPECTED.items():
-        if name not in counts:
-            bad += 1
-            continue
-        line = f"{name:36s} {counts[name]:>8d} events"
-        ok = counts[name] == n_want
-        if have_premamba:
-            n, w, h, dur = premamba_info(args.premamba, out(name))
-            line += f"; premamba info: {n} events, {w}x{h}, {dur:.3f} s"
-            ok = ok and (n, w, h) == (n_want, w_want, h_want)
-        print(line + ("" if ok else f"  MISMATCH: expected {n_want} events, {w_want}x{h_want}"))
+    for name, want in EXPECTED.items():
+        n, w, h, dur = premamba_info(args.premamba, out(name))
+        ok = (n, w, h) == want
+        print(f"{name:36s} {n:>8d} events, {w}x{h}, {dur:.3f} s"
+              + ("" if ok else f"  MISMATCH: expected {want[0]} events, {want[1]}x{want[2]}"))
         bad += not ok
     sys.exit(1 if bad else 0)
 
