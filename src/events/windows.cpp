@@ -120,6 +120,17 @@ std::vector<Window> split_windows(const EventBuffer& events, int64_t window_us,
   return out;
 }
 
+namespace {
+// z of a window's events: (t - t_min) / (t_max - t_min) in double precision, as the official
+// float64 arithmetic; a window of one timestamp gets z = 0.
+struct TimeScale {
+  int64_t t_min;
+  double inv;
+  TimeScale(int64_t lo, int64_t hi) : t_min(lo), inv(hi > lo ? 1.0 / double(hi - lo) : 0.0) {}
+  double operator()(int64_t t) const { return double(t - t_min) * inv; }
+};
+}  // namespace
+
 Sample make_sample(const std::vector<const Window*>& ws) {
   if (ws.empty()) throw std::invalid_argument("make_sample: no windows");
   Sample s;
@@ -140,13 +151,11 @@ Sample make_sample(const std::vector<const Window*>& ws) {
     s.source_window.push_back(ws[i]->index);
     if (!e.empty()) {
       const auto [lo, hi] = std::minmax_element(e.t.begin(), e.t.end());
-      const int64_t t_min = *lo, range = *hi - *lo;
-      // Double precision as the official float64 arithmetic, stored as float32 like the tensors.
-      const double inv = range > 0 ? 1.0 / double(range) : 0.0;
+      const TimeScale z_of(*lo, *hi);
       for (size_t j = 0; j < e.size(); ++j) {
         s.x.push_back(float(e.x[j]));
         s.y.push_back(float(e.y[j]));
-        s.z.push_back(double(e.t[j] - t_min) * inv);
+        s.z.push_back(z_of(e.t[j]));
         s.p.push_back(e.p[j]);
         s.tn.push_back(int32_t(i));
         s.label.push_back(e.has_labels() ? e.label[j] : kLabelUnknown);
@@ -167,20 +176,19 @@ Sample without_rain(const Sample& s) {
   out.offsets.push_back(0);
   for (size_t w = 0; w + 1 < s.offsets.size(); ++w) {
     const size_t lo = size_t(s.offsets[w]), hi = size_t(s.offsets[w + 1]);
-    int64_t t_min = 0, t_max = 0;
-    bool any = false;
+    int64_t t_min = std::numeric_limits<int64_t>::max();
+    int64_t t_max = std::numeric_limits<int64_t>::min();
     for (size_t j = lo; j < hi; ++j) {
       if (s.label[j] == kLabelRain) continue;
-      t_min = any ? std::min(t_min, s.t[j]) : s.t[j];
-      t_max = any ? std::max(t_max, s.t[j]) : s.t[j];
-      any = true;
+      t_min = std::min(t_min, s.t[j]);
+      t_max = std::max(t_max, s.t[j]);
     }
-    const double inv = t_max > t_min ? 1.0 / double(t_max - t_min) : 0.0;
+    const TimeScale z_of(t_min, t_max);  // unused when the window keeps no event
     for (size_t j = lo; j < hi; ++j) {
       if (s.label[j] == kLabelRain) continue;
       out.x.push_back(s.x[j]);
       out.y.push_back(s.y[j]);
-      out.z.push_back(double(s.t[j] - t_min) * inv);
+      out.z.push_back(z_of(s.t[j]));
       out.p.push_back(s.p[j]);
       out.tn.push_back(s.tn[j]);
       out.label.push_back(s.label[j]);

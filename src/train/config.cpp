@@ -142,8 +142,6 @@ TrainConfig from_json_object(const json& j, const std::string& origin, TrainConf
     take(a, "crop_rate", o.crop_rate, w);
     take(a, "point_max", o.point_max, w);
     take(a, "dry_p", o.dry_p, w);
-    if (!(o.dry_p >= 0 && o.dry_p <= 1))
-      throw std::invalid_argument(fmt::format("{}: dry_p {} is not a share in [0, 1]", w, o.dry_p));
   }
   if (j.contains("loss")) {
     const json& l = j["loss"];
@@ -183,6 +181,9 @@ TrainConfig from_json_object(const json& j, const std::string& origin, TrainConf
   if (!(c.val_min_sr >= 0 && c.val_min_sr <= 1))
     throw std::invalid_argument(origin + ": val_min_sr " + std::to_string(c.val_min_sr) +
                                 " is not a share in [0, 1]");
+  if (!(c.augment.dry_p >= 0 && c.augment.dry_p <= 1))
+    throw std::invalid_argument(
+        fmt::format("{}: augment: dry_p {} is not a share in [0, 1]", origin, c.augment.dry_p));
   if (c.accumulate < 1) throw std::invalid_argument(origin + ": accumulate must be >= 1");
   if (c.batch_size % (c.world_size * c.accumulate) != 0)
     throw std::invalid_argument(origin + ": batch_size " + std::to_string(c.batch_size) +
