@@ -7,6 +7,7 @@
 
 #include <cstdint>
 #include <functional>
+#include <map>
 #include <optional>
 #include <random>
 #include <string>
@@ -211,6 +212,10 @@ struct TrainConfig {
   double drop_path = 0.3;
   double stdf_dropout = 0.3;  // the Dropout(0.3) after STDF's stem (PRE_Mamba.py:513)
   AugmentOptions augment;
+  /// Not official: augment.dry_p for the samples of one training root (a path as train_roots
+  /// spells it); roots not named take augment.dry_p. Rain-free samples belong where rain-free
+  /// scenes must keep every event (real backgrounds), not where faint rain must still go.
+  std::map<std::string, double> dry_p_by_root;
   LossOptions loss;
   int64_t eval_every = 1;       // epochs between validations (0: never)
   int64_t max_val_samples = 0;  // 0: the whole val split
@@ -235,6 +240,10 @@ struct TrainConfig {
   int world_size = 1, rank = 0;
   std::string master = "127.0.0.1:29500";
 };
+
+/// The transforms of one training root's samples: c.augment, with c.dry_p_by_root's share for
+/// that root where it names one.
+AugmentOptions augment_for_root(const TrainConfig& c, const std::string& root);
 
 /// The rule that scores model_best.pth, as checkpoints record it ("da; val <roots> (...)";
 /// "calibrated_da, SR >= 0.95, per-root means; val <roots> (...)"): a --resume under a different

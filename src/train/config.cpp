@@ -2,6 +2,7 @@
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
 
+#include <algorithm>
 #include <stdexcept>
 
 #include "premamba/train.hpp"
@@ -48,6 +49,7 @@ json to_json(const TrainConfig& c) {
         {"crop_rate", a.crop_rate},
         {"point_max", a.point_max},
         {"dry_p", a.dry_p}}},
+      {"dry_p_by_root", c.dry_p_by_root},
       {"loss",
        {{"ce_balance", to_string(l.ce_balance)},
         {"ce_weight", l.ce_weight},
@@ -143,6 +145,7 @@ TrainConfig from_json_object(const json& j, const std::string& origin, TrainConf
     take(a, "point_max", o.point_max, w);
     take(a, "dry_p", o.dry_p, w);
   }
+  take(j, "dry_p_by_root", c.dry_p_by_root, origin);
   if (j.contains("loss")) {
     const json& l = j["loss"];
     const std::string w = origin + ": loss";
@@ -184,6 +187,14 @@ TrainConfig from_json_object(const json& j, const std::string& origin, TrainConf
   if (!(c.augment.dry_p >= 0 && c.augment.dry_p <= 1))
     throw std::invalid_argument(
         fmt::format("{}: augment: dry_p {} is not a share in [0, 1]", origin, c.augment.dry_p));
+  for (const auto& [root, p] : c.dry_p_by_root) {
+    if (std::find(c.train_roots.begin(), c.train_roots.end(), root) == c.train_roots.end())
+      throw std::invalid_argument(
+          fmt::format("{}: dry_p_by_root: '{}' is not one of train_roots", origin, root));
+    if (!(p >= 0 && p <= 1))
+      throw std::invalid_argument(
+          fmt::format("{}: dry_p_by_root: '{}': {} is not a share in [0, 1]", origin, root, p));
+  }
   if (c.accumulate < 1) throw std::invalid_argument(origin + ": accumulate must be >= 1");
   if (c.batch_size % (c.world_size * c.accumulate) != 0)
     throw std::invalid_argument(origin + ": batch_size " + std::to_string(c.batch_size) +
@@ -203,6 +214,12 @@ std::string best_rule(const TrainConfig& c) {
   const std::string rule =
       c.val_threshold_rule == ThresholdRule::Fixed ? "" : ", adaptive threshold rule";
   return fmt::format("{}, SR >= {}{}, per-root means{}", c.best_by, c.val_min_sr, rule, val);
+}
+
+AugmentOptions augment_for_root(const TrainConfig& c, const std::string& root) {
+  AugmentOptions a = c.augment;
+  if (const auto it = c.dry_p_by_root.find(root); it != c.dry_p_by_root.end()) a.dry_p = it->second;
+  return a;
 }
 
 std::string config_to_json(const TrainConfig& c) {

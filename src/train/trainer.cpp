@@ -56,6 +56,7 @@ double peak_rss_mib() {
 struct Trainer::Impl {
   std::vector<EventRainDataset> train, val;
   std::vector<SampleRef> train_refs, val_refs;
+  std::vector<AugmentOptions> train_augment;  // [train dataset]: augment, with its root's dry_p
   std::unique_ptr<DataParallel> dp;
   std::ofstream log;
 };
@@ -65,8 +66,10 @@ Trainer::~Trainer() = default;
 Trainer::Trainer(TrainConfig cfg) : impl_(std::make_unique<Impl>()), cfg_(std::move(cfg)) {
   if (cfg_.train_roots.empty())
     throw std::invalid_argument("train: no training data (train_roots is empty)");
-  for (const std::string& root : cfg_.train_roots)
+  for (const std::string& root : cfg_.train_roots) {
     impl_->train.emplace_back(root, cfg_.train_split);
+    impl_->train_augment.push_back(augment_for_root(cfg_, root));
+  }
   for (const std::string& root : cfg_.val_roots) impl_->val.emplace_back(root, cfg_.val_split);
   for (size_t d = 0; d < impl_->train.size(); ++d)
     for (size_t i = 0; i < impl_->train[d].size(); ++i) impl_->train_refs.push_back({d, i});
@@ -412,7 +415,7 @@ void Trainer::run() {
           const Sample s = impl_->train[r.dataset].load_sample(r.index, cfg_.num_windows);
           if (s.size() == 0) continue;
           std::mt19937_64 rng(stream_seed(cfg_.seed, uint64_t(epoch), uint64_t(pos), 0x617567));
-          samples.push_back(make_train_sample(s, cfg_.augment, rng));
+          samples.push_back(make_train_sample(s, impl_->train_augment[r.dataset], rng));
         }
         if (samples.empty()) continue;
         shards.push_back(collate(samples));

@@ -65,6 +65,14 @@ TEST(TrainConfig, JsonRoundTripAndOverrides) {
   EXPECT_EQ(o.augment.dry_p, 0);  // no rain-free sample by default (the official data has none)
   config_set(o, "augment.dry_p=0.25");
   EXPECT_DOUBLE_EQ(config_from_json(config_to_json(o), "g.json").augment.dry_p, 0.25);
+  // A root's own dry share; the other roots keep augment.dry_p.
+  EXPECT_TRUE(o.dry_p_by_root.empty());
+  config_set(o, "dry_p_by_root={\"y\": 0.75}");
+  const TrainConfig by_root = config_from_json(config_to_json(o), "g.json");
+  EXPECT_EQ(by_root.dry_p_by_root, (std::map<std::string, double>{{"y", 0.75}}));
+  EXPECT_DOUBLE_EQ(augment_for_root(by_root, "y").dry_p, 0.75);
+  EXPECT_DOUBLE_EQ(augment_for_root(by_root, "x").dry_p, 0.25);
+  EXPECT_EQ(augment_for_root(by_root, "y").point_max, 2000);
   EXPECT_THROW(config_set(o, "loss.nope=1"), std::invalid_argument);
   EXPECT_THROW(config_set(o, "batch_size"), std::invalid_argument);
   EXPECT_THROW(config_from_json("{\"epochs\": \"many\"}", "f.json"), std::invalid_argument);
@@ -79,7 +87,8 @@ TEST(TrainConfig, JsonRoundTripAndOverrides) {
   for (const char* bad :
        {"{\"best_by\": \"loss\"}", "{\"val_min_sr\": 1.5}",
         "{\"val_threshold_rule\": \"sometimes\"}", "{\"loss\": {\"ce_balance\": \"classes\"}}",
-        "{\"augment\": {\"dry_p\": 1.5}}"}) {
+        "{\"augment\": {\"dry_p\": 1.5}}", "{\"dry_p_by_root\": {\"z\": 0.5}}",
+        "{\"train_roots\": [\"z\"], \"dry_p_by_root\": {\"z\": -0.5}}"}) {
     try {
       config_from_json(bad, "f.json");
       ADD_FAILURE() << bad << " accepted";
@@ -90,7 +99,9 @@ TEST(TrainConfig, JsonRoundTripAndOverrides) {
                    what.find("val_min_sr 1.5") != std::string::npos ||
                    what.find("val_threshold_rule 'sometimes'") != std::string::npos ||
                    what.find("loss: ce_balance 'classes'") != std::string::npos ||
-                   what.find("augment: dry_p 1.5") != std::string::npos))
+                   what.find("augment: dry_p 1.5") != std::string::npos ||
+                   what.find("dry_p_by_root: 'z' is not one of train_roots") != std::string::npos ||
+                   what.find("dry_p_by_root: 'z': -0.5 is not a share") != std::string::npos))
           << what;
     }
   }
