@@ -105,6 +105,12 @@ void check_keys(const json& j, const json& known, const std::string& where) {
       throw std::invalid_argument(where + ": unknown field '" + it.key() + "'");
 }
 
+// "<what> <value> is not a share in [0, 1]" unless 0 <= value <= 1 (NaN included).
+void require_share(double value, const std::string& what) {
+  if (!(value >= 0 && value <= 1))
+    throw std::invalid_argument(fmt::format("{} {} is not a share in [0, 1]", what, value));
+}
+
 TrainConfig from_json_object(const json& j, const std::string& origin, TrainConfig c) {
   const json known = to_json(c);
   check_keys(j, known, origin);
@@ -181,19 +187,13 @@ TrainConfig from_json_object(const json& j, const std::string& origin, TrainConf
   if (c.best_by != "da" && c.best_by != "calibrated_da")
     throw std::invalid_argument(origin + ": best_by '" + c.best_by +
                                 "' (expected da or calibrated_da)");
-  if (!(c.val_min_sr >= 0 && c.val_min_sr <= 1))
-    throw std::invalid_argument(origin + ": val_min_sr " + std::to_string(c.val_min_sr) +
-                                " is not a share in [0, 1]");
-  if (!(c.augment.dry_p >= 0 && c.augment.dry_p <= 1))
-    throw std::invalid_argument(
-        fmt::format("{}: augment: dry_p {} is not a share in [0, 1]", origin, c.augment.dry_p));
+  require_share(c.val_min_sr, origin + ": val_min_sr");
+  require_share(c.augment.dry_p, origin + ": augment: dry_p");
   for (const auto& [root, p] : c.dry_p_by_root) {
     if (std::find(c.train_roots.begin(), c.train_roots.end(), root) == c.train_roots.end())
       throw std::invalid_argument(
           fmt::format("{}: dry_p_by_root: '{}' is not one of train_roots", origin, root));
-    if (!(p >= 0 && p <= 1))
-      throw std::invalid_argument(
-          fmt::format("{}: dry_p_by_root: '{}': {} is not a share in [0, 1]", origin, root, p));
+    require_share(p, fmt::format("{}: dry_p_by_root: '{}':", origin, root));
   }
   if (c.accumulate < 1) throw std::invalid_argument(origin + ": accumulate must be >= 1");
   if (c.batch_size % (c.world_size * c.accumulate) != 0)
