@@ -97,6 +97,18 @@ void save_checkpoint(const std::string& path, const TrainingCheckpoint& ck);
 /// scheduler, best_metric_value, extra (each nullptr / default when absent) and the root tree.
 TrainingCheckpoint load_training_checkpoint(const std::string& path);
 
+/// The weighted mean of the parameters of checkpoints of one model: a "model soup" (Wortsman et
+/// al., ICML 2022), which for fine-tuned siblings of one parent scores like their ensemble at the
+/// cost of one model. `weights` (one per path, >= 0, not all 0; empty: equal) are normalised.
+/// Floating tensors (BatchNorm statistics included) are averaged in double precision and stored
+/// in their own dtype; integer ones (num_batches_tracked) are taken from the first file. The
+/// result has no optimizer, scheduler or threshold: calibrate it before use. epoch is the
+/// highest of the inputs', extra {"averaged_from": [paths], "average_weights": [normalised]}.
+/// Throws std::invalid_argument for fewer than two paths or bad weights, and naming the file and
+/// key for a key that is missing, extra, or of another shape or dtype than in the first file.
+TrainingCheckpoint average_checkpoints(const std::vector<std::string>& paths,
+                                       const std::vector<double>& weights = {});
+
 /// Any value tree as a torch.save archive named `archive` inside the zip, and its reverse
 /// (what torch.load would return, tensors on the CPU, unknown objects kept opaque).
 void save_pickle(const std::string& path, const pickle::Value& root,

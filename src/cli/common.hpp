@@ -91,6 +91,7 @@ void register_simulate(CLI::App& app, Command& run);
 void register_filter(CLI::App& app, Command& run);
 void register_eval(CLI::App& app, Command& run);
 void register_calibrate(CLI::App& app, Command& run);
+void register_average(CLI::App& app, Command& run);
 void register_train(CLI::App& app, Command& run);
 
 }  // namespace premamba::cli

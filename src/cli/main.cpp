@@ -33,6 +33,7 @@ int main(int argc, char** argv) {
   register_filter(app, run);
   register_eval(app, run);
   register_calibrate(app, run);
+  register_average(app, run);
   register_train(app, run);
   try {
     app.parse(argc, argv);

@@ -9,6 +9,7 @@
 
 #include <fmt/format.h>
 
+#include "premamba/checkpoint.hpp"
 #include "premamba/io.hpp"
 #include "premamba/toy_scene.hpp"
 #include "premamba/viz.hpp"
@@ -408,4 +409,43 @@ TEST(Cli, CalibrateStoresAThresholdThatDerainAndEvalUse) {
   r = run("--threads 2 eval " + in + " --methods stcf --limit 2 --no-roc");
   EXPECT_NE(r.code, 0);
   EXPECT_NE(r.out.find("a dry recording"), std::string::npos) << r.out;
+}
+
+// average: the mean of checkpoints of one model, written to OUT (never over an input), with no
+// threshold until it is calibrated; bad weights and files of another model are named.
+TEST(Cli, AverageWritesTheMeanOfCheckpointsOfOneModel) {
+  TempDir dir;
+  const std::string shipped = source_dir() + "/models/premamba_sim.pth";
+  const std::string official = shared_dir() + "/weights/premamba_synthetic_official.pth";
+  const std::string soup = dir.file("soup.pth");
+  CmdResult r = run("average " + shipped + " " + official + " --weights 1,3 --out " + soup);
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("averaged 2 checkpoints"), std::string::npos) << r.out;
+  const Checkpoint mean = load_checkpoint(soup), a = load_checkpoint(shipped),
+                   b = load_checkpoint(official);
+  EXPECT_FALSE(mean.threshold);
+  ASSERT_EQ(mean.state_dict.size(), a.state_dict.size());
+  for (size_t k = 0; k < a.state_dict.size(); ++k) {
+    const auto& [key, t] = mean.state_dict[k];
+    if (!t.is_floating_point()) continue;
+    EXPECT_TRUE(torch::allclose(t, 0.25 * a.state_dict[k].second + 0.75 * *b.find(key), 1e-5, 1e-6))
+        << key;
+  }
+  r = run("model-info --no-flops " + soup);
+  EXPECT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("none calibrated"), std::string::npos) << r.out;
+  r = run("average " + shipped + " " + soup + " --out " + soup);
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.out.find("is the input file"), std::string::npos) << r.out;
+  r = run("average " + shipped + " " + official + " --weights 1,x --out " + dir.file("w.pth"));
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.out.find("'x' is not a number"), std::string::npos) << r.out;
+  r = run("average " + shipped + " --out " + dir.file("one.pth"));
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.out.find("at least two"), std::string::npos) << r.out;
+  r = run("average " + shipped + " " + dir.file("absent.pth") + " --out " + dir.file("n.pth"));
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.out.find("absent.pth"), std::string::npos) << r.out;
+  for (const char* name : {"w.pth", "one.pth", "n.pth"})
+    EXPECT_FALSE(std::filesystem::exists(dir.file(name))) << name;
 }

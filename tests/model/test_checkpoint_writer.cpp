@@ -471,3 +471,79 @@ TEST(CheckpointWriter, ACalibratedThresholdIsStoredWithTheModel) {
     EXPECT_NE(std::string(e.what()).find("'sometimes'"), std::string::npos) << e.what();
   }
 }
+
+// A model soup: the weighted mean of checkpoints of one model, floating tensors averaged,
+// integer ones from the first file; files of another model are refused, naming file and key.
+TEST(CheckpointWriter, AveragingCheckpointsOfOneModel) {
+  TempDir dir;
+  TrainingCheckpoint a = training_checkpoint(), b = training_checkpoint();
+  for (auto& [k, t] : b.state_dict)
+    t = t.is_floating_point() ? torch::randn_like(t) : torch::tensor(int64_t(5));
+  b.epoch = 20;
+  save_checkpoint(dir.file("a.pth"), a);
+  save_checkpoint(dir.file("b.pth"), b);
+  const std::vector<std::string> ab = {dir.file("a.pth"), dir.file("b.pth")};
+  const TrainingCheckpoint mean = average_checkpoints(ab);
+  ASSERT_EQ(mean.state_dict.size(), a.state_dict.size());
+  EXPECT_EQ(mean.epoch, 20);
+  EXPECT_FALSE(mean.optimizer);
+  for (size_t k = 0; k < a.state_dict.size(); ++k) {
+    const auto& [key, t] = mean.state_dict[k];
+    EXPECT_EQ(key, a.state_dict[k].first);
+    EXPECT_EQ(t.scalar_type(), a.state_dict[k].second.scalar_type()) << key;
+    const torch::Tensor want = a.state_dict[k].second.is_floating_point()
+                                   ? (a.state_dict[k].second + b.state_dict[k].second) / 2
+                                   : a.state_dict[k].second;
+    EXPECT_TRUE(torch::allclose(t, want, 1e-6, 1e-6)) << key;
+  }
+  // Weights 3:1 are normalised; the record names the inputs.
+  const TrainingCheckpoint w = average_checkpoints(ab, {3, 1});
+  EXPECT_TRUE(torch::allclose(w.state_dict[0].second,
+                              0.75 * a.state_dict[0].second + 0.25 * b.state_dict[0].second, 1e-6,
+                              1e-6));
+  EXPECT_EQ(w.extra->at("averaged_from")->items.size(), 2u);
+  EXPECT_DOUBLE_EQ(w.extra->at("average_weights")->items[0]->as_float(), 0.75);
+  // A checkpoint averaged with itself is itself; the result loads as a model file.
+  save_checkpoint(dir.file("aa.pth"), average_checkpoints({ab[0], ab[0], ab[0]}));
+  const Checkpoint aa = load_checkpoint(dir.file("aa.pth"));
+  EXPECT_FALSE(aa.threshold);
+  for (size_t k = 0; k < a.state_dict.size(); ++k)
+    EXPECT_TRUE(torch::allclose(aa.state_dict[k].second, a.state_dict[k].second, 1e-7, 0))
+        << a.state_dict[k].first;
+  // Bad requests.
+  auto message = [&](const std::vector<std::string>& paths, const std::vector<double>& ws) {
+    try {
+      average_checkpoints(paths, ws);
+    } catch (const std::invalid_argument& e) {
+      return std::string(e.what());
+    }
+    return std::string("accepted");
+  };
+  EXPECT_NE(message({ab[0]}, {}).find("at least two"), std::string::npos);
+  EXPECT_NE(message(ab, {1}).find("1 weights for 2"), std::string::npos);
+  EXPECT_NE(message(ab, {1, -1}).find("weight 2 is -1"), std::string::npos);
+  EXPECT_NE(message(ab, {0, 0}).find("all 0"), std::string::npos);
+  TrainingCheckpoint other = training_checkpoint();
+  other.state_dict[0].second = torch::zeros({3, 16});
+  save_checkpoint(dir.file("shape.pth"), other);
+  const std::string shape = message({ab[0], dir.file("shape.pth")}, {});
+  EXPECT_NE(shape.find("shape.pth"), std::string::npos) << shape;
+  EXPECT_NE(shape.find("seg_head.0.weight"), std::string::npos) << shape;
+  EXPECT_NE(shape.find("[3, 16]"), std::string::npos) << shape;
+  other = training_checkpoint();
+  other.state_dict.pop_back();
+  save_checkpoint(dir.file("fewer.pth"), other);
+  const std::string fewer = message({ab[0], dir.file("fewer.pth")}, {});
+  EXPECT_NE(fewer.find("'bn.num_batches_tracked'"), std::string::npos) << fewer;
+  EXPECT_NE(fewer.find("missing"), std::string::npos) << fewer;
+  const std::string more = message({dir.file("fewer.pth"), ab[0]}, {});
+  EXPECT_NE(more.find("is not in"), std::string::npos) << more;
+  // The official weights averaged with themselves still load into the model, unchanged.
+  const std::string official = shared_dir() + "/weights/premamba_synthetic_official.pth";
+  const TrainingCheckpoint soup = average_checkpoints({official, official});
+  const Checkpoint off = load_checkpoint(official);
+  ASSERT_EQ(soup.state_dict.size(), off.state_dict.size());
+  for (size_t k = 0; k < off.state_dict.size(); ++k)
+    EXPECT_TRUE(torch::allclose(soup.state_dict[k].second, off.state_dict[k].second, 1e-7, 0))
+        << off.state_dict[k].first;
+}
