@@ -28,15 +28,8 @@ void register_average(CLI::App& app, Command& run) {
   cmd->callback([f, &run] {
     run = [f] {
       for (const std::string& in : f->in) refuse_output_over_input(in, f->out);
-      std::vector<double> weights;
-      if (!f->weights.empty())
-        for (const std::string& item : split_commas(f->weights)) {
-          const auto v = parse_number(item);
-          if (!v)
-            throw std::invalid_argument(
-                fmt::format("--weights '{}': '{}' is not a number", f->weights, item));
-          weights.push_back(*v);
-        }
+      const std::vector<double> weights =
+          f->weights.empty() ? std::vector<double>() : parse_numbers(f->weights, "--weights");
       const TrainingCheckpoint avg = average_checkpoints(f->in, weights);
       save_checkpoint(f->out, avg);
       int64_t params = 0;

@@ -66,7 +66,7 @@ void register_calibrate(CLI::App& app, Command& run) {
           throw std::invalid_argument(
               fmt::format("{} {} (expected a share in [0, 1])", flag, floor));
       EvalOptions o;
-      if (threshold_given) o.thresholds = parse_thresholds(f->thresholds);
+      if (threshold_given) o.thresholds = parse_numbers(f->thresholds);
       o.model = f->model.empty() ? default_model_path() : f->model;
       f->data_flags.fill(o);
       if (!f->out.empty()) refuse_output_over_input(o.model, f->out);

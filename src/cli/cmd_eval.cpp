@@ -53,7 +53,7 @@ void register_eval(CLI::App& app, Command& run) {
     const bool threshold_given = threshold_opt->count() > 0;
     run = [f, threshold_given] {
       EvalOptions o;
-      if (threshold_given) o.thresholds = parse_thresholds(f->thresholds);
+      if (threshold_given) o.thresholds = parse_numbers(f->thresholds);
       o.threshold_rule = threshold_rule_flag(f->threshold_rule);
       o.dry = f->dry;
       o.model = f->model;

@@ -200,7 +200,7 @@ std::optional<ThresholdRule> threshold_rule_flag(const std::string& rule) {
   return parse_threshold_rule(rule);
 }
 
-std::vector<double> parse_thresholds(const std::string& text, const std::string& flag) {
+std::vector<double> parse_numbers(const std::string& text, const std::string& flag) {
   std::vector<double> out;
   for (const std::string& item : split_commas(text)) {
     const std::optional<double> v = parse_number(item);

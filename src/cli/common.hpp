@@ -46,10 +46,10 @@ Geometry parse_geometry(const std::string& s);  // "1280x720"
 std::vector<std::string> split_commas(const std::string& s);
 /// All of `item` as a number (std::stod), or nothing: empty, not a number, characters after it.
 std::optional<double> parse_number(const std::string& item);
-/// "0.3,0.5,0.7" -> thresholds, in the order given (the library checks the range). Throws
-/// std::invalid_argument naming `flag` for an item that is not a number ("" included).
-std::vector<double> parse_thresholds(const std::string& text,
-                                     const std::string& flag = "--threshold");
+/// "0.3,0.5,0.7" -> numbers, in the order given (the library checks their range: thresholds,
+/// weights). Throws std::invalid_argument naming `flag` for an item that is not a number (""
+/// included).
+std::vector<double> parse_numbers(const std::string& text, const std::string& flag = "--threshold");
 /// --threshold-rule fixed|adaptive (derain, eval) into `rule`, "" when not given; the flag's
 /// value as the library's option (none: the model's rule).
 void add_threshold_rule_option(CLI::App& cmd, std::string& rule);
