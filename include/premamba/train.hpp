@@ -277,6 +277,9 @@ struct EpochRecord {
   int64_t epoch = 0, steps = 0;
   double loss = 0, ce = 0, frequency = 0, lovasz = 0, frequency_official = 0;
   double events_per_s = 0, points_per_s = 0, seconds = 0;
+  // Wall seconds of the epoch's steps by phase, summed: sample loading and collation, forward
+  // (network and loss), backward, optimiser (with the all-reduce). Not kept across a resume.
+  double t_data = 0, t_forward = 0, t_backward = 0, t_optim = 0;
   std::optional<double> val_sr, val_nr, val_da;
 };
 

@@ -3,9 +3,11 @@
 #include <fmt/format.h>
 
 #include <fstream>
+#include <optional>
 #include <sstream>
 
 #include "cli/common.hpp"
+#include "premamba/profile.hpp"
 #include "premamba/train.hpp"
 
 namespace premamba::cli {
@@ -20,7 +22,7 @@ struct TrainFlags {
   int64_t seed = -1;
   int world_size = 0, rank = -1;
   double lr = 0;
-  bool resume = false, quiet = false, print_config = false;
+  bool resume = false, quiet = false, print_config = false, profile = false;
 };
 
 std::vector<std::string> split_list(const std::vector<std::string>& in) {
@@ -63,6 +65,8 @@ void register_train(CLI::App& app, Command& run) {
   cmd->add_option("--rank", f->rank, "this process's rank");
   cmd->add_option("--master", f->master, "rank 0's host:port (TCP rendezvous)");
   cmd->add_flag("-q,--quiet", f->quiet, "no progress lines");
+  cmd->add_flag("--profile", f->profile,
+                "print the wall time of each forward / backward op summed over the run");
   cmd->add_flag("--print-config", f->print_config, "print the resulting config as JSON and exit");
   cmd->callback([f, &run] {
     run = [f]() -> int {
@@ -102,7 +106,16 @@ void register_train(CLI::App& app, Command& run) {
       }
       Trainer t(c);
       t.on_progress = [](const std::string& line) { fmt::print(stderr, "{}", line); };
+      OpProfile ops;
+      FlopCount flop_count;
+      std::optional<OpProfileScope> op_scope;
+      std::optional<FlopScope> flop_scope;
+      if (f->profile) {
+        op_scope.emplace(ops);
+        flop_scope.emplace(flop_count);
+      }
       t.run();
+      if (f->profile) print_op_profile(ops);
       if (c.rank == 0 && !f->quiet)
         fmt::print("trained {} steps; checkpoints in {}/model\n", t.global_step(), c.out_dir);
       return 0;

@@ -3,6 +3,8 @@
 #include <cmath>
 #include <numeric>
 #include <stdexcept>
+#include <utility>
+#include <vector>
 
 #include "premamba/cloud.hpp"
 
@@ -62,10 +64,14 @@ VoxelCells voxel_cells(const torch::Tensor& coord, double grid_size) {
   const torch::Tensor h = fnv_hash(v.grid_coord);
   const int64_t n = h.size(0);
   const uint64_t* ph = reinterpret_cast<const uint64_t*>(h.data_ptr<int64_t>());
+  // Unsigned hash order (numpy sorts the uint64 keys), ties by input row: (key, row) pairs
+  // sorted by value, the order of a stable sort of the rows by key (and about 2x faster than
+  // one through the indices, whose comparisons each miss the cache).
+  std::vector<std::pair<uint64_t, int64_t>> keyed(static_cast<size_t>(n));
+  for (int64_t i = 0; i < n; ++i) keyed[size_t(i)] = {ph[i], i};
+  std::sort(keyed.begin(), keyed.end());
   std::vector<int64_t> idx(static_cast<size_t>(n));
-  std::iota(idx.begin(), idx.end(), 0);
-  // Unsigned hash order (numpy sorts the uint64 keys), ties by input row.
-  std::stable_sort(idx.begin(), idx.end(), [&](int64_t a, int64_t b) { return ph[a] < ph[b]; });
+  for (int64_t k = 0; k < n; ++k) idx[size_t(k)] = keyed[size_t(k)].second;
   std::vector<int64_t> start, count;
   std::vector<int64_t> inverse(static_cast<size_t>(n));
   for (int64_t k = 0; k < n; ++k) {

@@ -8,6 +8,7 @@
 
 #include "engine/fused.hpp"
 #include "model/counted.hpp"
+#include "premamba/ops/mssm_train.hpp"
 #include "premamba/ops/row_gather.hpp"
 #include "premamba/ops/selective_scan.hpp"
 #include "premamba/profile.hpp"
@@ -305,6 +306,11 @@ torch::Tensor MultiScaleStateSpaceModelBlockImpl::forward(const torch::Tensor& f
     const auto& pm = engine::prepared_for(
         fast_, *this, kt, [&] { return engine::prepare_mssm(*mamba, nullptr, kt); });
     return engine::mssm_forward(kt, pm, seq, feat, /*residual=*/false);
+  }
+  if (ops::mssm_fused_training_applies(feat)) {
+    // Training with the fast engine: the fused forward and backward (ops/mssm_train.hpp), one
+    // autograd node instead of the ~60 of the modules below.
+    return ops::mssm_block_fused(*mamba, feat, std::make_shared<const MssmSequences>(seq));
   }
   // PRE_Mamba.py:186-200: multi rows feat[sp_inds] and single rows feat[sp_inds[sptn_inds]],
   // scattered into zero-padded sequences.

@@ -74,11 +74,16 @@ TrainSample make_train_sample(const Sample& input, const AugmentOptions& opt,
       }
       d2[size_t(j)] = acc;
     }
+    // The `keep` nearest in the order of a stable sort by distance (ties by index): selected
+    // first, then only they sorted (O(m + keep log keep) instead of sorting all m).
     std::vector<int64_t> idx(static_cast<size_t>(m));
     std::iota(idx.begin(), idx.end(), 0);
-    std::stable_sort(idx.begin(), idx.end(),
-                     [&](int64_t a, int64_t b) { return d2[size_t(a)] < d2[size_t(b)]; });
+    const auto nearer = [&](int64_t a, int64_t b) {
+      return d2[size_t(a)] < d2[size_t(b)] || (d2[size_t(a)] == d2[size_t(b)] && a < b);
+    };
+    std::nth_element(idx.begin(), idx.begin() + keep, idx.end(), nearer);
     idx.resize(size_t(keep));
+    std::sort(idx.begin(), idx.end(), nearer);
     rows = rows.index_select(
         0, torch::from_blob(idx.data(), {keep}, torch::kInt64).clone());  // argsort order
     m = keep;

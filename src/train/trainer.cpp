@@ -1,21 +1,25 @@
 // Trainer: the official DefaultTrainer loop (pointcept/engines/train.py) in C++: AdamW with the
 // `block` parameter group, OneCycle per iteration, offset-concatenated batches, validation,
 // JSONL log and curves, checkpoints, data-parallel ranks.
+#include <ATen/Parallel.h>
 #include <fmt/format.h>
 #include <nlohmann/json.hpp>
 
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <exception>
 #include <filesystem>
 #include <fstream>
 #include <numeric>
+#include <optional>
 #include <stdexcept>
 
 #include "premamba/atomic_file.hpp"
 #include "premamba/checkpoint.hpp"
 #include "premamba/cloud.hpp"
 #include "premamba/distributed.hpp"
+#include "premamba/engine.hpp"
 #include "premamba/eventrain.hpp"
 #include "premamba/metrics.hpp"
 #include "premamba/train.hpp"
@@ -59,7 +63,16 @@ struct Trainer::Impl {
   std::vector<AugmentOptions> train_augment;  // [train dataset]: augment, with its root's dry_p
   std::unique_ptr<DataParallel> dp;
   std::ofstream log;
+  // Wall time of the last step's phases (s): forward (network and loss), backward, optimiser
+  // (all-reduce included).
+  double t_forward = 0, t_backward = 0, t_optim = 0;
 };
+
+namespace {
+double seconds_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+}  // namespace
 
 Trainer::~Trainer() = default;
 
@@ -143,7 +156,9 @@ LossTerms Trainer::step(const std::vector<TrainBatch>& shards) {
   LossTerms sum;
   sum.total = torch::zeros({});
   double official_points = 0;
+  impl_->t_forward = impl_->t_backward = 0;
   for (size_t k = 0; k < shards.size(); ++k) {
+    auto t0 = std::chrono::steady_clock::now();
     const TrainBatch& b = shards[k];
     // Shard index across ranks: rank r of W holds shard r; one process with accumulate A holds
     // shards 0..A-1. Dropout / DropPath and the stage-1 order draws depend only on it.
@@ -158,7 +173,10 @@ LossTerms Trainer::step(const std::vector<TrainBatch>& shards) {
         serialize(b.grid_coord, batch_from_offset(b.offset), {CurveOrder::Z}).order[0];
     const LossTerms t = training_loss(logits, b.segment, order, b.offset, cfg_.loss,
                                       int64_t(counts[0]), int64_t(counts[1]));
+    impl_->t_forward += seconds_since(t0);
+    t0 = std::chrono::steady_clock::now();
     t.total.backward();
+    impl_->t_backward += seconds_since(t0);
     sum.total = sum.total + t.total.detach();
     sum.ce += t.ce;
     sum.frequency += t.frequency;
@@ -166,6 +184,7 @@ LossTerms Trainer::step(const std::vector<TrainBatch>& shards) {
     sum.frequency_official += t.frequency_official * double(b.feat.size(0));
     official_points += double(b.feat.size(0));
   }
+  const auto t_opt = std::chrono::steady_clock::now();
   if (impl_->dp) {
     // Each rank's loss is normalised by the global counts, so the gradient is the sum.
     std::vector<torch::Tensor> grads;
@@ -182,6 +201,7 @@ LossTerms Trainer::step(const std::vector<TrainBatch>& shards) {
   }
   sum.frequency_official /= std::max(official_points, 1.0);
   optim_->step();
+  impl_->t_optim = seconds_since(t_opt);
   ++global_step_;
   return sum;
 }
@@ -403,27 +423,61 @@ void Trainer::run() {
       return carried_seconds +
              std::chrono::duration<double>(std::chrono::steady_clock::now() - t_epoch).count();
     };
-    for (int64_t it = first_it; it < steps_per_epoch; ++it) {
-      if (cfg_.max_steps > 0 && global_step_ >= cfg_.max_steps) break;
+    // One step's shards of this process. The samples are independent (each its own generator,
+    // keyed by epoch and position): made in parallel, kept in order. (A loader thread that
+    // overlaps the previous step was slower here: a third thread on two cores stalls the
+    // OpenMP teams of the step more than the loading it hides.)
+    struct LoadedStep {
       std::vector<TrainBatch> shards;
+      double events = 0, points = 0;
+    };
+    const auto load_step = [&, epoch](int64_t it) {
+      LoadedStep out;
       for (int64_t k = 0; k < shards_here; ++k) {
-        std::vector<TrainSample> samples;
         const int64_t shard = int64_t(cfg_.rank) * shards_here + k;
+        std::vector<std::optional<TrainSample>> made(static_cast<size_t>(shard_size));
+        std::vector<std::exception_ptr> failed(static_cast<size_t>(shard_size));
+        const auto make = [&](int64_t j0, int64_t j1) {
+          for (int64_t j = j0; j < j1; ++j) {
+            try {
+              const int64_t pos = it * per_step + shard * shard_size + j;  // in the epoch order
+              const SampleRef& r = impl_->train_refs[order[size_t(pos)]];
+              const Sample s = impl_->train[r.dataset].load_sample(r.index, cfg_.num_windows);
+              if (s.size() == 0) continue;
+              std::mt19937_64 rng(stream_seed(cfg_.seed, uint64_t(epoch), uint64_t(pos), 0x617567));
+              made[size_t(j)] = make_train_sample(s, impl_->train_augment[r.dataset], rng);
+            } catch (...) {
+              failed[size_t(j)] = std::current_exception();
+            }
+          }
+        };
+        at::parallel_for(0, shard_size, 1, make);
+        std::vector<TrainSample> samples;
         for (int64_t j = 0; j < shard_size; ++j) {
-          const int64_t pos = it * per_step + shard * shard_size + j;  // in the epoch order
-          const SampleRef& r = impl_->train_refs[order[size_t(pos)]];
-          const Sample s = impl_->train[r.dataset].load_sample(r.index, cfg_.num_windows);
-          if (s.size() == 0) continue;
-          std::mt19937_64 rng(stream_seed(cfg_.seed, uint64_t(epoch), uint64_t(pos), 0x617567));
-          samples.push_back(make_train_sample(s, impl_->train_augment[r.dataset], rng));
+          if (failed[size_t(j)]) std::rethrow_exception(failed[size_t(j)]);
+          if (made[size_t(j)]) samples.push_back(std::move(*made[size_t(j)]));
         }
         if (samples.empty()) continue;
-        shards.push_back(collate(samples));
-        events += double(shards.back().events);
-        points += double(shards.back().feat.size(0));
+        out.shards.push_back(collate(samples));
+        out.events += double(out.shards.back().events);
+        out.points += double(out.shards.back().feat.size(0));
       }
+      return out;
+    };
+    for (int64_t it = first_it; it < steps_per_epoch; ++it) {
+      if (cfg_.max_steps > 0 && global_step_ >= cfg_.max_steps) break;
+      const auto t_data = std::chrono::steady_clock::now();
+      LoadedStep loaded = load_step(it);
+      std::vector<TrainBatch>& shards = loaded.shards;
+      events += loaded.events;
+      points += loaded.points;
       if (shards.empty()) continue;
+      const double data_s = seconds_since(t_data);
       const LossTerms t = step(shards);
+      rec.t_data += data_s;
+      rec.t_forward += impl_->t_forward;
+      rec.t_backward += impl_->t_backward;
+      rec.t_optim += impl_->t_optim;
       ++steps_done;
       rec.steps++;
       rec.loss += t.total.item<double>();
@@ -453,7 +507,11 @@ void Trainer::run() {
                            {"lr_block", lr0 * cfg_.block_lr_scale},
                            {"events", events},
                            {"points", points},
-                           {"seconds", el}}
+                           {"seconds", el},
+                           {"t_data", data_s},
+                           {"t_forward", impl_->t_forward},
+                           {"t_backward", impl_->t_backward},
+                           {"t_optim", impl_->t_optim}}
                           .dump()
                    << "\n";
         impl_->log.flush();
@@ -510,6 +568,11 @@ void Trainer::run() {
              {"seconds", rec.seconds},
              {"events_per_s", rec.events_per_s},
              {"points_per_s", rec.points_per_s},
+             {"engine", to_string(inference_engine())},
+             {"t_data", rec.t_data},
+             {"t_forward", rec.t_forward},
+             {"t_backward", rec.t_backward},
+             {"t_optim", rec.t_optim},
              {"peak_rss_mib", peak_rss_mib()}};
       // The calibrated operating point (TrainConfig::best_by), null without one.
       const ThresholdScores* calibrated = val.chosen ? &val.thresholds[*val.chosen] : nullptr;

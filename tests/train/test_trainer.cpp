@@ -14,6 +14,7 @@
 #include <thread>
 
 #include "premamba/checkpoint.hpp"
+#include "premamba/engine.hpp"
 #include "premamba/eventrain.hpp"
 #include "premamba/io.hpp"
 #include "premamba/pickle_value.hpp"
@@ -398,6 +399,47 @@ TEST(Trainer, CalibratedValidationAndBestByOnResume) {
             "calibrated_da, SR >= 0, per-root means" + val_rule);
   EXPECT_NEAR(last.best_metric_value, std::max(rescored, second["val_calibrated_da"].get<double>()),
               1e-12);
+}
+
+// The fused MS3M (the default engine) and the reference modules train alike: the same losses
+// step by step from one seed, to float32 summation order (issue 32: within 1e-4 relative), and
+// every step line says how long its phases took. Breaks it catches: a fused gradient that is
+// wrong (the losses part after the first step) or a path that ignores --engine (equal bits).
+TEST(Trainer, FusedAndReferenceEnginesTrainAlike) {
+  TempDir dir;
+  write_dataset(dir.path() / "data", 6);
+  std::vector<double> losses[2];
+  for (int e = 0; e < 2; ++e) {
+    const InferenceEngine before = inference_engine();
+    set_inference_engine(e ? InferenceEngine::fast : InferenceEngine::reference);
+    TrainConfig c = small_config(dir.path() / "data", dir.path() / (e ? "fast" : "ref"));
+    c.epochs = 2;
+    c.eval_every = 0;
+    Trainer(c).run();
+    set_inference_engine(before);
+    std::ifstream log(dir.path() / (e ? "fast" : "ref") / "log.jsonl");
+    for (std::string line; std::getline(log, line);) {
+      const auto j = nlohmann::json::parse(line);
+      if (j["type"] == "epoch") {
+        EXPECT_EQ(j["engine"], e ? "fast" : "reference");
+        continue;
+      }
+      losses[e].push_back(j["loss"].get<double>());
+      for (const char* k : {"t_data", "t_forward", "t_backward", "t_optim"}) {
+        ASSERT_TRUE(j.contains(k)) << k;
+        EXPECT_GE(j[k].get<double>(), 0.0) << k;
+      }
+      EXPECT_GT(j["t_forward"].get<double>() + j["t_backward"].get<double>(), 0.0);
+    }
+  }
+  ASSERT_EQ(losses[0].size(), 6u);
+  ASSERT_EQ(losses[1].size(), losses[0].size());
+  bool any_differs = false;
+  for (size_t i = 0; i < losses[0].size(); ++i) {
+    EXPECT_NEAR(losses[1][i], losses[0][i], 1e-4 * std::abs(losses[0][i])) << "step " << i + 1;
+    any_differs |= losses[1][i] != losses[0][i];
+  }
+  EXPECT_TRUE(any_differs) << "both runs took the same path";
 }
 
 TEST(Trainer, BadDataGivesClearErrors) {

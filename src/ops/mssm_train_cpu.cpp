@@ -1,0 +1,751 @@
+// The fused MS3M for training (premamba/ops/mssm_train.hpp): forward with saved activations and
+// the backward of every phase, point-major over serialized positions, templated on the scalar
+// (float32 for training, float64 for the gradient checks). The definition it is tested against
+// is the reference modules' autograd (mssm.cpp) and central finite differences in double
+// (tests/ops/test_mssm_train.cpp).
+#include <ATen/Parallel.h>
+
+#include <array>
+#include <cmath>
+#include <vector>
+
+#include "engine/kernels.hpp"
+#include "ops/mssm_train_internal.hpp"
+#include "premamba/ops/selective_scan.hpp"
+#include "premamba/profile.hpp"
+
+namespace premamba::ops::mssm_train {
+
+namespace {
+
+constexpr int64_t K = kTaps;  // conv taps (d_conv 5), 'same' padding 2
+constexpr int64_t kRowTile = 256;
+constexpr int64_t kRankTile = 128;
+
+template <class T>
+inline T sigmoid(T x) {
+  return T(1) / (T(1) + std::exp(-x));
+}
+template <class T>
+inline T silu(T x) {
+  return x * sigmoid(x);
+}
+
+/// y[i] = f(x[i]) for f 1: sigmoid, 2: SiLU, 3: softplus (threshold 20): the engine's vector
+/// math for float32 (engine/kernels.hpp, about 1 ulp, tested against libm), libm for float64.
+/// x may be y.
+void vmath(int f, const float* x, float* y, int64_t n) {
+  engine::kernels().math(f, x, y, n);
+}
+void vmath(int f, const double* x, double* y, int64_t n) {
+  for (int64_t i = 0; i < n; ++i) {
+    const double v = x[i];
+    y[i] = f == 1 ? sigmoid(v) : f == 2 ? silu(v) : (v > 20 ? v : std::log1p(std::exp(v)));
+  }
+}
+
+/// (window, first rank, end rank) tiles of kRankTile ranks over [0, count(w)) of every window.
+template <class Count>
+std::vector<std::array<int64_t, 3>> rank_tasks(int64_t windows, Count count) {
+  std::vector<std::array<int64_t, 3>> t;
+  for (int64_t w = 0; w < windows; ++w) {
+    const int64_t c = count(w);
+    for (int64_t r0 = 0; r0 < c; r0 += kRankTile) t.push_back({w, r0, std::min(c, r0 + kRankTile)});
+  }
+  return t;
+}
+
+/// Runs body(task, partial) for every task in parallel, each partial a zeroed row of `width`,
+/// then adds the rows in task order into `out` [width]: reductions independent of the thread
+/// count.
+template <class T, class Body>
+void reduce_tasks(int64_t tasks, int64_t width, T* out, Body body) {
+  std::vector<T> part(size_t(tasks * width), T(0));
+  at::parallel_for(0, tasks, 1, [&](int64_t b, int64_t e) {
+    for (int64_t i = b; i < e; ++i) body(i, part.data() + i * width);
+  });
+  for (int64_t i = 0; i < tasks; ++i)
+    for (int64_t c = 0; c < width; ++c) out[c] += part[size_t(i * width + c)];
+}
+
+/// Read-only views of the layout (premamba/mssm.hpp MssmSequences).
+struct Geometry {
+  int64_t n, B, L, BT, BT_L;
+  const int64_t* order;
+  const int64_t* sptn;
+  const int64_t* bb;               // [B + 1] batch bounds (serialized positions)
+  const int64_t* wb;               // [BT + 1] window bounds (ranks of sptn)
+  std::vector<int64_t> pos_batch;  // [n] batch element of each position
+  std::vector<int64_t> up_begin;   // [BT + 1] first up row of each window
+  int64_t cnt_b(int64_t b) const { return bb[b + 1] - bb[b]; }
+  int64_t cnt_w(int64_t w) const { return wb[w + 1] - wb[w]; }
+  /// Rows of adapt_up a window's real outputs read: its ranks and the 2 after (within BT_L).
+  int64_t up_rows(int64_t w) const {
+    const int64_t c = cnt_w(w);
+    return c == 0 ? 0 : std::min(c + 2, BT_L);
+  }
+  int64_t pos(int64_t w, int64_t r) const { return sptn[wb[w] + r]; }
+};
+
+Geometry geometry(const MssmSequences& s) {
+  Geometry g{s.n,
+             s.B,
+             s.L,
+             s.BT,
+             s.BT_L,
+             s.order.data_ptr<int64_t>(),
+             s.sptn_inds.data_ptr<int64_t>(),
+             s.batch_begin.data(),
+             s.window_begin.data(),
+             {},
+             {}};
+  g.pos_batch.resize(size_t(g.n));
+  for (int64_t b = 0; b < g.B; ++b)
+    for (int64_t j = g.bb[b]; j < g.bb[b + 1]; ++j) g.pos_batch[size_t(j)] = b;
+  g.up_begin.assign(size_t(g.BT) + 1, 0);
+  for (int64_t w = 0; w < g.BT; ++w)
+    g.up_begin[size_t(w) + 1] = g.up_begin[size_t(w)] + g.up_rows(w);
+  return g;
+}
+
+/// The scan's inputs channel-major, zero-padded to the longest batch element.
+struct ChannelMajor {
+  torch::Tensor u, delta, z;  // [B, Di, L]
+  torch::Tensor Bm, Cm;       // [B, N, L]
+};
+
+/// The fused op for one scalar type.
+template <class T>
+struct Fused {
+  const Weights& w;
+  const Geometry g;
+  const int64_t C, Di, N, R, XP;
+  // Weights as T arrays.
+  const T *ln_w, *ln_b, *w_all, *conv_t, *conv_b, *single_t, *single_b, *up_t, *up_b, *down_t,
+      *down_b, *pad_x, *pad_lx;
+
+  Fused(const Weights& w_, const MssmSequences& s)
+      : w(w_),
+        g(geometry(s)),
+        C(w_.C),
+        Di(w_.Di),
+        N(w_.N),
+        R(w_.R),
+        XP(w_.R + 2 * w_.N),
+        ln_w(w_.ln_w.data_ptr<T>()),
+        ln_b(w_.ln_b.data_ptr<T>()),
+        w_all(w_.w_all.data_ptr<T>()),
+        conv_t(w_.conv_t.data_ptr<T>()),
+        conv_b(w_.conv_b.data_ptr<T>()),
+        single_t(w_.single_t.data_ptr<T>()),
+        single_b(w_.single_b.data_ptr<T>()),
+        up_t(w_.up_t.data_ptr<T>()),
+        up_b(w_.up_b.data_ptr<T>()),
+        down_t(w_.down_t.data_ptr<T>()),
+        down_b(w_.down_b.data_ptr<T>()),
+        pad_x(w_.pad_x.data_ptr<T>()),
+        pad_lx(w_.pad_lx.data_ptr<T>()) {}
+
+  // Rows of the padded sequences as the convolutions read them (null: the convolution's zero
+  // padding). `col` selects x (0) or lx (2) in P's rows of 3Di.
+  const T* multi_row(const T* P, int64_t b, int64_t i) const {
+    if (i < 0 || i >= g.L) return nullptr;
+    if (i < g.cnt_b(b)) return P + (g.bb[b] + i) * 3 * Di;
+    return pad_x;
+  }
+  const T* single_row(const T* P, int64_t w, int64_t q, int col) const {
+    if (q < 0 || q >= g.BT_L) return nullptr;
+    if (q < g.cnt_w(w)) return P + g.pos(w, q) * 3 * Di + col * Di;
+    return col == 0 ? pad_x : pad_lx;
+  }
+
+  torch::Tensor forward(const torch::Tensor& a_in, Saved& sv) const {
+    const int64_t n = g.n;
+    const auto opt = a_in.options();
+    const torch::Tensor a = a_in.contiguous();
+    sv.xhat = torch::empty({n, C}, opt);
+    sv.rstd = torch::empty({n}, opt);
+    torch::Tensor h = torch::empty({n, C}, opt);  // [n, C] LN output by position
+    {
+      OpTimer t("fused.mssm.project (LN)", 3.0 * sizeof(T) * double(n * C));
+      const T* pa = a.data_ptr<T>();
+      T* px = sv.xhat.data_ptr<T>();
+      T* pr = sv.rstd.data_ptr<T>();
+      T* ph = h.data_ptr<T>();
+      at::parallel_for(0, n, kRowTile, [&](int64_t j0, int64_t j1) {
+        for (int64_t j = j0; j < j1; ++j) {
+          const T* x = pa + g.order[j] * C;
+          T mean = 0, var = 0;
+          for (int64_t c = 0; c < C; ++c) mean += x[c];
+          mean /= T(C);
+          for (int64_t c = 0; c < C; ++c) var += (x[c] - mean) * (x[c] - mean);
+          var /= T(C);
+          const T rs = T(1) / std::sqrt(var + T(1e-5));
+          pr[j] = rs;
+          for (int64_t c = 0; c < C; ++c) {
+            const T xh = (x[c] - mean) * rs;
+            px[j * C + c] = xh;
+            ph[j * C + c] = xh * ln_w[c] + ln_b[c];
+          }
+        }
+      });
+    }
+    {
+      OpTimer t("fused.mssm.project (in_proj GEMM)", sizeof(T) * double(n * (C + 3 * Di)));
+      sv.P = h.mm(w.w_all.t());  // [n, 3Di] x | z | lx
+    }
+    const T* P = sv.P.data_ptr<T>();
+    sv.mc = torch::empty({n, Di}, opt);
+    {
+      OpTimer t("fused.mssm.multi conv1d", 2.0 * sizeof(T) * double(n * Di));
+      T* mc = sv.mc.data_ptr<T>();
+      at::parallel_for(0, n, kRowTile, [&](int64_t j0, int64_t j1) {
+        for (int64_t j = j0; j < j1; ++j) {
+          const int64_t b = g.pos_batch[size_t(j)], i = j - g.bb[b];
+          T* o = mc + j * Di;
+          for (int64_t d = 0; d < Di; ++d) o[d] = conv_b[d];
+          for (int64_t k = 0; k < K; ++k)
+            if (const T* x = multi_row(P, b, i + k - 2))
+              for (int64_t d = 0; d < Di; ++d) o[d] += conv_t[k * Di + d] * x[d];
+        }
+      });
+    }
+    sv.sfpre = torch::empty({n, Di}, opt);
+    sv.uppre = torch::empty({g.up_begin.back(), 2, Di}, opt);
+    sv.upa = torch::empty({g.up_begin.back(), 2, Di}, opt);
+    sv.yl = torch::empty({n, Di}, opt);  // lf here, + y after the scan
+    {
+      OpTimer t("fused.mssm.single (conv1d_single, adapt_up, adapt_down)",
+                5.0 * sizeof(T) * double(n * Di));
+      T* up = sv.uppre.data_ptr<T>();
+      T* upa = sv.upa.data_ptr<T>();
+      const auto up_tasks = rank_tasks(g.BT, [&](int64_t w) { return g.up_rows(w); });
+      at::parallel_for(0, int64_t(up_tasks.size()), 1, [&](int64_t t0, int64_t t1) {
+        for (int64_t t = t0; t < t1; ++t) {
+          const auto [w, r0, r1] = up_tasks[size_t(t)];
+          for (int64_t r = r0; r < r1; ++r) {
+            T* o = up + (g.up_begin[size_t(w)] + r) * 2 * Di;  // [2, Di]
+            for (int64_t e = 0; e < 2; ++e)
+              for (int64_t d = 0; d < Di; ++d) o[e * Di + d] = up_b[e * Di + d];
+            for (int64_t k = 0; k < K; ++k)
+              if (const T* lx = single_row(P, w, r + k - 2, 2))
+                for (int64_t e = 0; e < 2; ++e)
+                  for (int64_t d = 0; d < Di; ++d)
+                    o[e * Di + d] += up_t[(e * K + k) * Di + d] * lx[d];
+            vmath(2, o, upa + (o - up), 2 * Di);
+          }
+        }
+      });
+      T* sf = sv.sfpre.data_ptr<T>();
+      T* lf = sv.yl.data_ptr<T>();
+      const auto tasks = rank_tasks(g.BT, [&](int64_t w) { return g.cnt_w(w); });
+      at::parallel_for(0, int64_t(tasks.size()), 1, [&](int64_t t0, int64_t t1) {
+        for (int64_t t = t0; t < t1; ++t) {
+          const auto [w, r0, r1] = tasks[size_t(t)];
+          const int64_t rows = g.up_rows(w);
+          for (int64_t r = r0; r < r1; ++r) {
+            const int64_t j = g.pos(w, r);
+            T* s = sf + j * Di;
+            T* l = lf + j * Di;
+            for (int64_t d = 0; d < Di; ++d) {
+              s[d] = single_b[d];
+              l[d] = down_b[d];
+            }
+            for (int64_t k = 0; k < K; ++k) {
+              if (const T* x = single_row(P, w, r + k - 2, 0))
+                for (int64_t d = 0; d < Di; ++d) s[d] += single_t[k * Di + d] * x[d];
+              const int64_t q = r + k - 2;
+              if (q < 0 || q >= rows) continue;
+              const T* u = upa + (g.up_begin[size_t(w)] + q) * 2 * Di;
+              for (int64_t e = 0; e < 2; ++e)
+                for (int64_t d = 0; d < Di; ++d)
+                  l[d] += down_t[(e * K + k) * Di + d] * u[e * Di + d];
+            }
+          }
+        }
+      });
+    }
+    sv.u = torch::empty({n, Di}, opt);
+    {
+      OpTimer t("fused.mssm.gate (sigmoid gate, SiLU)", 3.0 * sizeof(T) * double(n * Di));
+      const T* mc = sv.mc.data_ptr<T>();
+      const T* sf = sv.sfpre.data_ptr<T>();
+      T* u = sv.u.data_ptr<T>();
+      at::parallel_for(0, n, kRowTile, [&](int64_t j0, int64_t j1) {
+        std::vector<T> gt(static_cast<size_t>(Di));
+        for (int64_t j = j0; j < j1; ++j) {
+          const T* m = mc + j * Di;
+          T* o = u + j * Di;
+          vmath(1, m, gt.data(), Di);
+          vmath(2, sf + j * Di, o, Di);
+          for (int64_t d = 0; d < Di; ++d) o[d] = gt[size_t(d)] * o[d] + m[d];
+          vmath(2, o, o, Di);
+        }
+      });
+    }
+    {
+      OpTimer t("fused.mssm.gate (x_proj, dt_proj GEMMs)", sizeof(T) * double(n * (2 * Di + XP)));
+      sv.xdbl = sv.u.mm(w.xproj.t());                     // [n, R + 2N]
+      sv.delta = sv.xdbl.narrow(1, 0, R).mm(w.dt_w.t());  // [n, Di]
+    }
+    {
+      OpTimer t("fused.mssm.scan (selective scan, SiLU(z) gate, + lf)",
+                4.0 * sizeof(T) * double(n * Di));
+      scan_forward(sv);  // yl = y * SiLU(z) + lf
+    }
+    torch::Tensor out = torch::empty({n, C}, opt);
+    {
+      OpTimer t("fused.mssm.output (out_proj GEMM)", 2.0 * sizeof(T) * double(n * Di));
+      out.index_copy_(0, sv.order, sv.yl.mm(w.out_w.t()));
+    }
+    return out;
+  }
+
+  /// The scan's inputs channel-major and zero-padded to L (ops/selective_scan.hpp), from the
+  /// saved point-major rows.
+  ChannelMajor channel_major(const Saved& sv) const {
+    const int64_t n = g.n, B = g.B, L = g.L;
+    const auto opt = sv.P.options();
+    ChannelMajor cm{torch::zeros({B, Di, L}, opt), torch::zeros({B, Di, L}, opt),
+                    torch::zeros({B, Di, L}, opt), torch::zeros({B, N, L}, opt),
+                    torch::zeros({B, N, L}, opt)};
+    const T *u = sv.u.data_ptr<T>(), *dl = sv.delta.data_ptr<T>(), *xd = sv.xdbl.data_ptr<T>(),
+            *P = sv.P.data_ptr<T>();
+    T *uc = cm.u.data_ptr<T>(), *dc = cm.delta.data_ptr<T>(), *zc = cm.z.data_ptr<T>(),
+      *bc = cm.Bm.data_ptr<T>(), *cc = cm.Cm.data_ptr<T>();
+    at::parallel_for(0, n, kRowTile, [&](int64_t j0, int64_t j1) {
+      for (int64_t j = j0; j < j1; ++j) {
+        const int64_t b = g.pos_batch[size_t(j)], i = j - g.bb[b];
+        for (int64_t d = 0; d < Di; ++d) {
+          const int64_t c = (b * Di + d) * L + i;
+          uc[c] = u[j * Di + d];
+          dc[c] = dl[j * Di + d];
+          zc[c] = P[j * 3 * Di + Di + d];
+        }
+        for (int64_t s = 0; s < N; ++s) {
+          bc[(b * N + s) * L + i] = xd[j * XP + R + s];
+          cc[(b * N + s) * L + i] = xd[j * XP + R + N + s];
+        }
+      }
+    });
+    return cm;
+  }
+  SelectiveScanParams scan_params(const ChannelMajor& cm) const {
+    return selective_scan_params(cm.u, cm.delta, w.A, cm.Bm, cm.Cm, w.D, cm.z, w.dt_b, true,
+                                 cm.u.scalar_type(), "mssm_fused");
+  }
+
+  /// sv.yl holds lf; adds y * SiLU(z). float32 with Di a multiple of the vector width: the
+  /// engine's scan kernel over point-major rows (engine/kernels.hpp mssm_scan, the one inference
+  /// runs); otherwise the op's definition (float64: selective_scan_ref) on channel-major copies.
+  void scan_forward(Saved& sv) const {
+    const int64_t n = g.n, L = g.L;
+    const engine::KernelTable& kt = engine::kernels();
+    if constexpr (std::is_same_v<T, float>) {
+      if (Di % kt.width == 0) {
+        engine::MssmParams ep;
+        ep.C = ep.Cp = C;
+        ep.Di = ep.Dp = Di;
+        ep.N = N;
+        ep.R = R;
+        const Weights& wt = w;
+        ep.A = wt.A_t.data_ptr<float>();
+        ep.Dskip = wt.D.data_ptr<float>();
+        const engine::MssmLayout l{n, g.B, g.L, g.BT, g.BT_L, g.order, g.bb, g.sptn, g.wb};
+        torch::Tensor dt = sv.delta + w.dt_b;  // [n, Di] softplus(delta + bias) below
+        torch::Tensor bc = sv.xdbl.narrow(1, R, 2 * N).contiguous();  // [n, 2N] B | C
+        const torch::Tensor lf = sv.yl.clone();
+        sv.yl.copy_(sv.u);  // the kernel overwrites u with y * SiLU(z) + lf
+        float* pdt = dt.data_ptr<float>();
+        at::parallel_for(0, n, kRowTile, [&](int64_t j0, int64_t j1) {
+          vmath(3, pdt + j0 * Di, pdt + j0 * Di, (j1 - j0) * Di);
+        });
+        engine::MssmBuffers buf;
+        buf.P = sv.P.data_ptr<float>();
+        buf.U = sv.yl.data_ptr<float>();
+        buf.LF = const_cast<float*>(lf.data_ptr<float>());
+        buf.DT = pdt;
+        buf.ld_dt = Di;
+        buf.BC = bc.data_ptr<float>();
+        const int64_t vecs = Di / kt.width;
+        at::parallel_for(0, g.B * vecs, 1, [&](int64_t b, int64_t e) {
+          for (int64_t i = b; i < e; ++i) kt.mssm_scan(ep, l, buf, i / vecs, (i % vecs) * kt.width);
+        });
+        return;
+      }
+    }
+    const ChannelMajor cm = channel_major(sv);
+    const SelectiveScanParams sp = scan_params(cm);
+    const torch::Tensor y_cm =
+        std::is_same_v<T, float> ? selective_scan_cpu(sp) : selective_scan_ref(sp);  // [B, Di, L]
+    const T* y = y_cm.data_ptr<T>();
+    T* yl = sv.yl.data_ptr<T>();
+    at::parallel_for(0, n, kRowTile, [&](int64_t j0, int64_t j1) {
+      for (int64_t j = j0; j < j1; ++j) {
+        const int64_t b = g.pos_batch[size_t(j)], i = j - g.bb[b];
+        for (int64_t d = 0; d < Di; ++d) yl[j * Di + d] += y[(b * Di + d) * L + i];
+      }
+    });
+  }
+
+  /// Gradients of sum(out * dout): [da, the 18 parameters] (fused op order), in T.
+  std::vector<torch::Tensor> backward(const Saved& sv, const torch::Tensor& dout_in) const {
+    const int64_t n = g.n, B = g.B, L = g.L;
+    const auto opt = sv.P.options();
+    std::vector<torch::Tensor> gr(19);
+    const torch::Tensor dout_s = dout_in.to(opt.dtype()).contiguous().index_select(0, sv.order);
+    torch::Tensor dyl;
+    {
+      OpTimer t("fused.mssm.output backward (GEMMs)", 3.0 * sizeof(T) * double(n * Di));
+      gr[18] = dout_s.t().mm(sv.yl);  // [C, Di]
+      dyl = dout_s.mm(w.out_w);       // [n, Di]: the gradient of y and of lf
+    }
+    const T* pdyl = dyl.data_ptr<T>();
+    SelectiveScanGrads sg;
+    {
+      OpTimer t("fused.mssm.scan backward", 6.0 * sizeof(T) * double(n * Di));
+      torch::Tensor dy_cm = torch::zeros({B, Di, L}, opt);
+      T* dyc = dy_cm.data_ptr<T>();
+      at::parallel_for(0, n, kRowTile, [&](int64_t j0, int64_t j1) {
+        for (int64_t j = j0; j < j1; ++j) {
+          const int64_t b = g.pos_batch[size_t(j)], i = j - g.bb[b];
+          for (int64_t d = 0; d < Di; ++d) dyc[(b * Di + d) * L + i] = pdyl[j * Di + d];
+        }
+      });
+      const ChannelMajor cm = channel_major(sv);
+      const SelectiveScanParams sp = scan_params(cm);
+      sg = std::is_same_v<T, float> ? selective_scan_bwd_cpu(sp, dy_cm)
+                                    : selective_scan_bwd_ref(sp, dy_cm);
+    }
+    gr[15] = sg.ddelta_bias;
+    gr[16] = sg.dA * w.A;  // A = -exp(A_log)
+    gr[17] = sg.dD;
+    torch::Tensor dP = torch::empty({n, 3 * Di}, opt);  // [n, 3Di] dx | dz | dlx
+    torch::Tensor ddelta = torch::empty({n, Di}, opt), du = torch::empty({n, Di}, opt),
+                  dxdbl = torch::empty({n, XP}, opt);
+    T* pdP = dP.data_ptr<T>();
+    {
+      OpTimer t("fused.mssm.gate backward (GEMMs)", 6.0 * sizeof(T) * double(n * Di));
+      const T *gdu = sg.du.data_ptr<T>(), *gdd = sg.ddelta.data_ptr<T>(),
+              *gdz = sg.dz.data_ptr<T>(), *gdB = sg.dB.data_ptr<T>(), *gdC = sg.dC.data_ptr<T>();
+      T *pdd = ddelta.data_ptr<T>(), *pdu = du.data_ptr<T>(), *pdx = dxdbl.data_ptr<T>();
+      at::parallel_for(0, n, kRowTile, [&](int64_t j0, int64_t j1) {
+        for (int64_t j = j0; j < j1; ++j) {
+          const int64_t b = g.pos_batch[size_t(j)], i = j - g.bb[b];
+          for (int64_t d = 0; d < Di; ++d) {
+            const int64_t c = (b * Di + d) * L + i;
+            pdd[j * Di + d] = gdd[c];
+            pdu[j * Di + d] = gdu[c];
+            pdP[j * 3 * Di + Di + d] = gdz[c];
+          }
+          for (int64_t s = 0; s < N; ++s) {
+            pdx[j * XP + R + s] = gdB[(b * N + s) * L + i];
+            pdx[j * XP + R + N + s] = gdC[(b * N + s) * L + i];
+          }
+        }
+      });
+      gr[14] = ddelta.t().mm(sv.xdbl.narrow(1, 0, R));  // [Di, R] dt_proj.weight
+      dxdbl.narrow(1, 0, R).copy_(ddelta.mm(w.dt_w));
+      gr[13] = dxdbl.t().mm(sv.u);  // [R + 2N, Di] x_proj.weight
+      du.add_(dxdbl.mm(w.xproj));
+    }
+    torch::Tensor dmc = torch::empty({n, Di}, opt), dsf = torch::empty({n, Di}, opt);
+    {
+      OpTimer t("fused.mssm.gate backward (sigmoid gate, SiLU)", 5.0 * sizeof(T) * double(n * Di));
+      const T *mc = sv.mc.data_ptr<T>(), *sfp = sv.sfpre.data_ptr<T>(), *pdu = du.data_ptr<T>();
+      T *pdm = dmc.data_ptr<T>(), *pds = dsf.data_ptr<T>();
+      at::parallel_for(0, n, kRowTile, [&](int64_t j0, int64_t j1) {
+        std::vector<T> buf(static_cast<size_t>(4 * Di));
+        T *gt = buf.data(), *ss = gt + Di, *sf = ss + Di, *sv_ = sf + Di;
+        for (int64_t j = j0; j < j1; ++j) {
+          const int64_t o = j * Di;
+          vmath(1, mc + o, gt, Di);   // sigmoid(mc)
+          vmath(1, sfp + o, ss, Di);  // sigmoid(sf before SiLU)
+          for (int64_t d = 0; d < Di; ++d) {
+            sf[d] = sfp[o + d] * ss[d];
+            sv_[d] = gt[d] * sf[d] + mc[o + d];  // v
+          }
+          vmath(1, sv_, sv_, Di);  // sigmoid(v)
+          for (int64_t d = 0; d < Di; ++d) {
+            const T v = gt[d] * sf[d] + mc[o + d], s = sv_[d];
+            const T dv = pdu[o + d] * s * (T(1) + v * (T(1) - s));
+            pdm[o + d] = dv + dv * sf[d] * gt[d] * (T(1) - gt[d]);
+            pds[o + d] = dv * gt[d] * ss[d] * (T(1) + sfp[o + d] * (T(1) - ss[d]));
+          }
+        }
+      });
+    }
+    const T* P = sv.P.data_ptr<T>();
+    std::vector<T> dpad_x(size_t(Di), T(0)), dpad_lx(size_t(Di), T(0));
+    std::vector<T> dconv((K + 1) * size_t(Di), T(0));  // [K, Di] taps | [Di] bias
+    {
+      OpTimer t("fused.mssm.multi conv1d backward", 3.0 * sizeof(T) * double(n * Di));
+      const T* pdm = dmc.data_ptr<T>();
+      // dx of the real rows (gather form: each input row sums the outputs that read it).
+      at::parallel_for(0, n, kRowTile, [&](int64_t j0, int64_t j1) {
+        for (int64_t j = j0; j < j1; ++j) {
+          const int64_t b = g.pos_batch[size_t(j)], i = j - g.bb[b], cnt = g.cnt_b(b);
+          T* o = pdP + j * 3 * Di;
+          for (int64_t d = 0; d < Di; ++d) o[d] = 0;
+          for (int64_t k = 0; k < K; ++k) {
+            const int64_t io = i - k + 2;
+            if (io < 0 || io >= cnt) continue;
+            const T* gm = pdm + (g.bb[b] + io) * Di;
+            for (int64_t d = 0; d < Di; ++d) o[d] += conv_t[k * Di + d] * gm[d];
+          }
+        }
+      });
+      for (int64_t b = 0; b < B; ++b) {  // the padded rows after each batch element
+        const int64_t cnt = g.cnt_b(b);
+        for (int64_t i = cnt; i < std::min(cnt + 2, L); ++i)
+          for (int64_t k = 0; k < K; ++k) {
+            const int64_t io = i - k + 2;
+            if (io < 0 || io >= cnt) continue;
+            const T* gm = pdm + (g.bb[b] + io) * Di;
+            for (int64_t d = 0; d < Di; ++d) dpad_x[size_t(d)] += conv_t[k * Di + d] * gm[d];
+          }
+      }
+      const int64_t tiles = (n + kRowTile - 1) / kRowTile;
+      reduce_tasks<T>(tiles, (K + 1) * Di, dconv.data(), [&](int64_t t, T* part) {
+        for (int64_t j = t * kRowTile; j < std::min(n, (t + 1) * kRowTile); ++j) {
+          const int64_t b = g.pos_batch[size_t(j)], i = j - g.bb[b];
+          const T* gm = pdm + j * Di;
+          for (int64_t k = 0; k < K; ++k)
+            if (const T* x = multi_row(P, b, i + k - 2))
+              for (int64_t d = 0; d < Di; ++d) part[k * Di + d] += gm[d] * x[d];
+          for (int64_t d = 0; d < Di; ++d) part[K * Di + d] += gm[d];
+        }
+      });
+    }
+    // Single phase. Partial row of a task: single taps [K, Di] | single bias [Di] | down taps
+    // [2, K, Di] | down bias [Di] | up taps [2, K, Di] | up bias [2, Di] | d pad_x | d pad_lx.
+    const int64_t o_sb = K * Di, o_dt = o_sb + Di, o_db = o_dt + 2 * K * Di, o_ut = o_db + Di,
+                  o_ub = o_ut + 2 * K * Di, o_px = o_ub + 2 * Di, o_pl = o_px + Di,
+                  width = o_pl + Di;
+    std::vector<T> dsingle(size_t(width), T(0));
+    {
+      OpTimer t("fused.mssm.single backward", 8.0 * sizeof(T) * double(n * Di));
+      const T* up = sv.uppre.data_ptr<T>();
+      const T* upa = sv.upa.data_ptr<T>();
+      torch::Tensor dup_t = torch::empty({g.up_begin.back(), 2, Di}, opt);  // d adapt_up pre-act.
+      T* dup = dup_t.data_ptr<T>();
+      const auto up_tasks = rank_tasks(g.BT, [&](int64_t w) { return g.up_rows(w); });
+      reduce_tasks<T>(int64_t(up_tasks.size()), width, dsingle.data(), [&](int64_t t, T* part) {
+        const auto [w, r0, r1] = up_tasks[size_t(t)];
+        const int64_t cnt = g.cnt_w(w);
+        std::vector<T> sig(static_cast<size_t>(2 * Di));
+        for (int64_t r = r0; r < r1; ++r) {
+          const int64_t row = g.up_begin[size_t(w)] + r;
+          const T* pre = up + row * 2 * Di;
+          T* o = dup + row * 2 * Di;
+          for (int64_t c = 0; c < 2 * Di; ++c) o[c] = 0;
+          for (int64_t k = 0; k < K; ++k) {  // adapt_down's outputs that read this row
+            const int64_t ro = r - k + 2;
+            if (ro < 0 || ro >= cnt) continue;
+            const T* gl = pdyl + g.pos(w, ro) * Di;
+            for (int64_t e = 0; e < 2; ++e)
+              for (int64_t d = 0; d < Di; ++d)
+                o[e * Di + d] += down_t[(e * K + k) * Di + d] * gl[d];
+          }
+          vmath(1, pre, sig.data(), 2 * Di);
+          for (int64_t c = 0; c < 2 * Di; ++c)
+            o[c] *= sig[size_t(c)] * (T(1) + pre[c] * (T(1) - sig[size_t(c)]));
+          for (int64_t c = 0; c < 2 * Di; ++c) part[o_ub + c] += o[c];
+          for (int64_t k = 0; k < K; ++k)
+            if (const T* lx = single_row(P, w, r + k - 2, 2))
+              for (int64_t e = 0; e < 2; ++e)
+                for (int64_t d = 0; d < Di; ++d)
+                  part[o_ut + (e * K + k) * Di + d] += o[e * Di + d] * lx[d];
+        }
+      });
+      const T* pds = dsf.data_ptr<T>();
+      const auto tasks = rank_tasks(g.BT, [&](int64_t w) { return g.cnt_w(w); });
+      reduce_tasks<T>(int64_t(tasks.size()), width, dsingle.data(), [&](int64_t t, T* part) {
+        const auto [w, r0, r1] = tasks[size_t(t)];
+        const int64_t cnt = g.cnt_w(w), rows = g.up_rows(w);
+        // Inputs q of this task, and for the window's last task its padded rows after cnt.
+        const int64_t q1 = r1 < cnt ? r1 : std::min(rows + 2, g.BT_L);
+        for (int64_t q = r0; q < q1; ++q) {
+          T* dx = q < cnt ? pdP + g.pos(w, q) * 3 * Di : part + o_px;
+          T* dlx = q < cnt ? pdP + g.pos(w, q) * 3 * Di + 2 * Di : part + o_pl;
+          if (q < cnt)
+            for (int64_t d = 0; d < Di; ++d) dlx[d] = 0;
+          for (int64_t k = 0; k < K; ++k) {
+            const int64_t ro = q - k + 2;  // conv1d_single's outputs reading row q
+            if (ro >= 0 && ro < cnt) {
+              const T* gs = pds + g.pos(w, ro) * Di;
+              for (int64_t d = 0; d < Di; ++d) dx[d] += single_t[k * Di + d] * gs[d];
+            }
+            if (ro >= 0 && ro < rows) {  // adapt_up's rows reading row q
+              const T* gu = dup + (g.up_begin[size_t(w)] + ro) * 2 * Di;
+              for (int64_t e = 0; e < 2; ++e)
+                for (int64_t d = 0; d < Di; ++d)
+                  dlx[d] += up_t[(e * K + k) * Di + d] * gu[e * Di + d];
+            }
+          }
+        }
+        for (int64_t r = r0; r < r1; ++r) {  // weight gradients of the outputs r
+          const int64_t j = g.pos(w, r);
+          const T* gs = pds + j * Di;
+          const T* gl = pdyl + j * Di;
+          for (int64_t k = 0; k < K; ++k) {
+            if (const T* x = single_row(P, w, r + k - 2, 0))
+              for (int64_t d = 0; d < Di; ++d) part[k * Di + d] += gs[d] * x[d];
+            const int64_t q = r + k - 2;
+            if (q < 0 || q >= rows) continue;
+            const T* u = upa + (g.up_begin[size_t(w)] + q) * 2 * Di;
+            for (int64_t e = 0; e < 2; ++e)
+              for (int64_t d = 0; d < Di; ++d)
+                part[o_dt + (e * K + k) * Di + d] += gl[d] * u[e * Di + d];
+          }
+          for (int64_t d = 0; d < Di; ++d) {
+            part[o_sb + d] += gs[d];
+            part[o_db + d] += gl[d];
+          }
+        }
+      });
+      for (int64_t d = 0; d < Di; ++d) {
+        dpad_x[size_t(d)] += dsingle[size_t(o_px + d)];
+        dpad_lx[size_t(d)] += dsingle[size_t(o_pl + d)];
+      }
+    }
+    // Projection and LayerNorm.
+    torch::Tensor dh;
+    {
+      OpTimer t("fused.mssm.project backward (GEMMs)", 4.0 * sizeof(T) * double(n * 3 * Di));
+      const torch::Tensor h = sv.xhat * w.ln_w + w.ln_b;  // [n, C] recomputed
+      torch::Tensor dw_all = dP.t().mm(h);                // [3Di, C]
+      const torch::Tensor beta = w.ln_b;
+      const torch::Tensor gpx = torch::from_blob(dpad_x.data(), {Di}, opt).clone();
+      const torch::Tensor gpl = torch::from_blob(dpad_lx.data(), {Di}, opt).clone();
+      dw_all.narrow(0, 0, Di).add_(torch::outer(gpx, beta));
+      dw_all.narrow(0, 2 * Di, Di).add_(torch::outer(gpl, beta));
+      gr[3] = dw_all.narrow(0, 0, 2 * Di).contiguous();
+      gr[4] = dw_all.narrow(0, 2 * Di, Di).contiguous();
+      gr[2] = w.w_all.narrow(0, 0, Di).t().mv(gpx) + w.w_all.narrow(0, 2 * Di, Di).t().mv(gpl);
+      dh = dP.mm(w.w_all);  // [n, C]
+    }
+    {
+      OpTimer t("fused.mssm.project backward (LN)", 4.0 * sizeof(T) * double(n * C));
+      const T *pdh = dh.data_ptr<T>(), *xh = sv.xhat.data_ptr<T>(), *rs = sv.rstd.data_ptr<T>();
+      torch::Tensor da_s = torch::empty({n, C}, opt);
+      T* pda = da_s.data_ptr<T>();
+      std::vector<T> dln(size_t(2 * C), T(0));
+      const int64_t tiles = (n + kRowTile - 1) / kRowTile;
+      reduce_tasks<T>(tiles, 2 * C, dln.data(), [&](int64_t t, T* part) {
+        for (int64_t j = t * kRowTile; j < std::min(n, (t + 1) * kRowTile); ++j) {
+          const T* dr = pdh + j * C;
+          const T* x = xh + j * C;
+          T m1 = 0, m2 = 0;
+          for (int64_t c = 0; c < C; ++c) {
+            const T gg = dr[c] * ln_w[c];
+            m1 += gg;
+            m2 += gg * x[c];
+            part[c] += dr[c] * x[c];
+            part[C + c] += dr[c];
+          }
+          m1 /= T(C);
+          m2 /= T(C);
+          for (int64_t c = 0; c < C; ++c)
+            pda[j * C + c] = rs[j] * (dr[c] * ln_w[c] - m1 - x[c] * m2);
+        }
+      });
+      gr[0] = torch::zeros({n, C}, opt).index_copy_(0, sv.order, da_s);
+      gr[1] = torch::from_blob(dln.data(), {C}, opt).clone();
+      gr[2] = gr[2] + torch::from_blob(dln.data() + C, {C}, opt);
+    }
+    // Depthwise weights back to the modules' layouts.
+    const auto taps = [&](const T* v) {  // [K, Di] -> [Di, 1, K]
+      return torch::from_blob(const_cast<T*>(v), {K, Di}, opt).t().reshape({Di, 1, K}).clone();
+    };
+    const auto vec = [&](const T* v, int64_t m) {
+      return torch::from_blob(const_cast<T*>(v), {m}, opt).clone();
+    };
+    gr[5] = taps(dconv.data());
+    gr[6] = vec(dconv.data() + K * Di, Di);
+    gr[7] = taps(dsingle.data());
+    gr[8] = vec(dsingle.data() + o_sb, Di);
+    // adapt_up [2Di, 1, K], output 2g + e; taps held [2, K, Di] (e, k, g), bias [2, Di].
+    gr[9] = torch::from_blob(dsingle.data() + o_ut, {2, K, Di}, opt)
+                .permute({2, 0, 1})
+                .reshape({2 * Di, 1, K})
+                .clone();
+    gr[10] = torch::from_blob(dsingle.data() + o_ub, {2, Di}, opt).t().reshape({2 * Di}).clone();
+    // adapt_down [Di, 2, K], output g reads 2g + e; taps held [2, K, Di].
+    gr[11] = torch::from_blob(dsingle.data() + o_dt, {2, K, Di}, opt)
+                 .permute({2, 0, 1})
+                 .reshape({Di, 2, K})
+                 .clone();
+    gr[12] = vec(dsingle.data() + o_db, Di);
+    return gr;
+  }
+};
+
+}  // namespace
+
+Weights prepare_weights(const std::vector<torch::Tensor>& p, c10::ScalarType dtype) {
+  TORCH_CHECK(p.size() == 18, "mssm_fused: expected 18 parameters, got ", p.size());
+  Weights w;
+  const auto as = [&](const torch::Tensor& t) { return t.detach().to(dtype).contiguous(); };
+  w.ln_w = as(p[0]);
+  w.ln_b = as(p[1]);
+  w.C = w.ln_w.size(0);
+  const torch::Tensor in_proj = as(p[2]);  // [2Di, C]
+  w.Di = in_proj.size(0) / 2;
+  const int64_t Di = w.Di;
+  TORCH_CHECK(in_proj.sizes() == (c10::IntArrayRef{2 * Di, w.C}),
+              "mssm_fused: in_proj.weight must be [2Di, C], got ", in_proj.sizes());
+  TORCH_CHECK(p[4].dim() == 3 && p[4].size(2) == kTaps, "mssm_fused: conv1d must have ", kTaps,
+              " taps, got ", p[4].sizes());
+  w.w_all = torch::cat({in_proj, as(p[3])}, 0).contiguous();  // [3Di, C]
+  w.conv_t = as(p[4]).reshape({Di, kTaps}).t().contiguous();  // [K, Di]
+  w.conv_b = as(p[5]);
+  w.single_t = as(p[6]).reshape({Di, kTaps}).t().contiguous();
+  w.single_b = as(p[7]);
+  // adapt_up [2Di, 1, K] with output o = 2g + e -> [2, K, Di]; bias [2Di] -> [2, Di].
+  w.up_t = as(p[8]).reshape({Di, 2, kTaps}).permute({1, 2, 0}).contiguous();
+  w.up_b = as(p[9]).reshape({Di, 2}).t().contiguous();
+  // adapt_down [Di, 2, K] (output g reads 2g + e) -> [2, K, Di].
+  w.down_t = as(p[10]).permute({1, 2, 0}).contiguous();
+  w.down_b = as(p[11]);
+  w.xproj = as(p[12]);  // [R + 2N, Di]
+  w.dt_w = as(p[13]);   // [Di, R]
+  w.dt_b = as(p[14]);
+  w.R = w.dt_w.size(1);
+  const torch::Tensor A_log = as(p[15]);  // [Di, N]
+  w.N = A_log.size(1);
+  TORCH_CHECK(w.xproj.sizes() == (c10::IntArrayRef{w.R + 2 * w.N, Di}),
+              "mssm_fused: x_proj.weight must be [R + 2N, Di], got ", w.xproj.sizes());
+  w.A = (-torch::exp(A_log)).contiguous();
+  w.A_t = w.A.t().contiguous();
+  w.D = as(p[16]);
+  w.out_w = as(p[17]);  // [C, Di]
+  // The projections of a padded row, LN(0) = beta (mssm.py pads with zeros before the norm).
+  w.pad_x = w.w_all.narrow(0, 0, Di).mv(w.ln_b).contiguous();
+  w.pad_lx = w.w_all.narrow(0, 2 * Di, Di).mv(w.ln_b).contiguous();
+  return w;
+}
+
+torch::Tensor forward(const Weights& w, const MssmSequences& seq, const torch::Tensor& a,
+                      Saved& saved) {
+  TORCH_CHECK(a.dim() == 2 && a.size(0) == seq.n && a.size(1) == w.C, "mssm_fused: a must be [",
+              seq.n, ", ", w.C, "], got ", a.sizes());
+  TORCH_CHECK(a.scalar_type() == w.ln_w.scalar_type(), "mssm_fused: a is ", a.scalar_type(),
+              ", the weights ", w.ln_w.scalar_type());
+  saved.order = seq.order;
+  if (a.scalar_type() == torch::kFloat64) return Fused<double>(w, seq).forward(a, saved);
+  TORCH_CHECK(a.scalar_type() == torch::kFloat32, "mssm_fused: a must be float32 or float64, got ",
+              a.scalar_type());
+  return Fused<float>(w, seq).forward(a, saved);
+}
+
+std::vector<torch::Tensor> backward(const Weights& w, const MssmSequences& seq, const Saved& saved,
+                                    const torch::Tensor& dout) {
+  TORCH_CHECK(dout.dim() == 2 && dout.size(0) == seq.n && dout.size(1) == w.C,
+              "mssm_fused: the output gradient must be [", seq.n, ", ", w.C, "], got ",
+              dout.sizes());
+  if (w.ln_w.scalar_type() == torch::kFloat64) return Fused<double>(w, seq).backward(saved, dout);
+  return Fused<float>(w, seq).backward(saved, dout);
+}
+
+}  // namespace premamba::ops::mssm_train
