@@ -123,14 +123,7 @@ void register_derain(CLI::App& app, Command& run) {
       dopt.validate();  // the ranges, before the input is opened
       stage_profile() = StageProfile{};
       stage_profile().enabled = f->profile;
-      OpProfile ops;
-      FlopCount flop_count;
-      std::optional<OpProfileScope> op_scope;
-      std::optional<FlopScope> flop_scope;
-      if (f->profile) {
-        op_scope.emplace(ops);
-        flop_scope.emplace(flop_count);
-      }
+      ProfileRecording profile(f->profile);
       const auto t_start = std::chrono::steady_clock::now();
       refuse_output_over_input(f->src, f->dst);
       auto reader = open_reader(f->src, f->in.options());
@@ -174,8 +167,8 @@ void register_derain(CLI::App& app, Command& run) {
         fmt::print(
             "engine {} ({}), {} threads; {:.2f} GFLOP counted, {:.2f} GFLOP/s of wall time\n",
             to_string(inference_engine()), simd_level(), torch::get_num_threads(),
-            flop_count.total() * 1e-9, flop_count.total() * 1e-9 / wall);
-        print_op_profile(ops);
+            profile.flops.total() * 1e-9, profile.flops.total() * 1e-9 / wall);
+        print_op_profile(profile.ops);
       }
       if (!f->quiet) {
         const char* whose = threshold_given              ? ""

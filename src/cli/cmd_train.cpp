@@ -106,16 +106,9 @@ void register_train(CLI::App& app, Command& run) {
       }
       Trainer t(c);
       t.on_progress = [](const std::string& line) { fmt::print(stderr, "{}", line); };
-      OpProfile ops;
-      FlopCount flop_count;
-      std::optional<OpProfileScope> op_scope;
-      std::optional<FlopScope> flop_scope;
-      if (f->profile) {
-        op_scope.emplace(ops);
-        flop_scope.emplace(flop_count);
-      }
+      ProfileRecording profile(f->profile);
       t.run();
-      if (f->profile) print_op_profile(ops);
+      if (f->profile) print_op_profile(profile.ops);
       if (c.rank == 0 && !f->quiet)
         fmt::print("trained {} steps; checkpoints in {}/model\n", t.global_step(), c.out_dir);
       return 0;

@@ -81,6 +81,21 @@ void print_label_scores(const Confusion& c);
 /// The per-op table of a profile: time, share, GFLOP, GFLOP/s, GB/s, FLOP per byte.
 void print_op_profile(const premamba::OpProfile& ops);
 
+/// `--profile`: while `on`, every op's time and FLOPs are recorded into `ops` (the scopes of
+/// premamba/profile.hpp and flops.hpp for the object's lifetime).
+struct ProfileRecording {
+  premamba::OpProfile ops;
+  premamba::FlopCount flops;
+  std::optional<premamba::OpProfileScope> op_scope;
+  std::optional<premamba::FlopScope> flop_scope;
+  explicit ProfileRecording(bool on) {
+    if (on) {
+      op_scope.emplace(ops);
+      flop_scope.emplace(flops);
+    }
+  }
+};
+
 using Command = std::function<int()>;
 void register_info(CLI::App& app, Command& run);
 void register_convert(CLI::App& app, Command& run);
