@@ -64,14 +64,27 @@ VoxelCells voxel_cells(const torch::Tensor& coord, double grid_size) {
   const torch::Tensor h = fnv_hash(v.grid_coord);
   const int64_t n = h.size(0);
   const uint64_t* ph = reinterpret_cast<const uint64_t*>(h.data_ptr<int64_t>());
-  // Unsigned hash order (numpy sorts the uint64 keys), ties by input row: (key, row) pairs
-  // sorted by value, the order of a stable sort of the rows by key (and about 2x faster than
-  // one through the indices, whose comparisons each miss the cache).
-  std::vector<std::pair<uint64_t, int64_t>> keyed(static_cast<size_t>(n));
-  for (int64_t i = 0; i < n; ++i) keyed[size_t(i)] = {ph[i], i};
-  std::sort(keyed.begin(), keyed.end());
-  std::vector<int64_t> idx(static_cast<size_t>(n));
-  for (int64_t k = 0; k < n; ++k) idx[size_t(k)] = keyed[size_t(k)].second;
+  // Unsigned hash order (numpy sorts the uint64 keys), ties by input row: a stable LSD radix
+  // sort of the rows by key (6 passes of 11 bits; a pass whose digit is the same for every key
+  // is skipped), the order of a stable comparison sort in O(n) (4x faster on 500 K rows).
+  std::vector<int64_t> idx(static_cast<size_t>(n)), idx_tmp(static_cast<size_t>(n));
+  std::vector<uint64_t> key(ph, ph + n), key_tmp(static_cast<size_t>(n));
+  std::iota(idx.begin(), idx.end(), 0);
+  constexpr int kBits = 11;
+  constexpr size_t kBuckets = size_t(1) << kBits;
+  for (int shift = 0; shift < 64; shift += kBits) {
+    std::vector<int64_t> pos(kBuckets + 1, 0);
+    for (int64_t i = 0; i < n; ++i) ++pos[((key[size_t(i)] >> shift) & (kBuckets - 1)) + 1];
+    if (n == 0 || *std::max_element(pos.begin(), pos.end()) == n) continue;  // one digit value
+    for (size_t b = 0; b < kBuckets; ++b) pos[b + 1] += pos[b];
+    for (int64_t i = 0; i < n; ++i) {
+      const int64_t d = pos[(key[size_t(i)] >> shift) & (kBuckets - 1)]++;
+      key_tmp[size_t(d)] = key[size_t(i)];
+      idx_tmp[size_t(d)] = idx[size_t(i)];
+    }
+    key.swap(key_tmp);
+    idx.swap(idx_tmp);
+  }
   std::vector<int64_t> start, count;
   std::vector<int64_t> inverse(static_cast<size_t>(n));
   for (int64_t k = 0; k < n; ++k) {

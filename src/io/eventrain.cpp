@@ -78,6 +78,22 @@ struct XytHash {
 }  // namespace
 
 std::vector<int8_t> label_by_membership(const EventBuffer& merged, const EventBuffer& clean) {
+  const auto sorted = [](const EventBuffer& e) { return std::is_sorted(e.t.begin(), e.t.end()); };
+  if (sorted(merged) && sorted(clean)) {
+    // Both in time order (as recordings are): a merge by t, then (x, y) among the clean events
+    // of that timestamp. The same labels as the set below, without hashing every event.
+    std::vector<int8_t> label(merged.size());
+    size_t lo = 0;
+    for (size_t i = 0; i < merged.size(); ++i) {
+      const int64_t t = merged.t[i];
+      while (lo < clean.size() && clean.t[lo] < t) ++lo;
+      bool found = false;
+      for (size_t k = lo; k < clean.size() && clean.t[k] == t && !found; ++k)
+        found = clean.x[k] == merged.x[i] && clean.y[k] == merged.y[i];
+      label[i] = found ? kLabelBackground : kLabelRain;
+    }
+    return label;
+  }
   std::unordered_set<XytKey, XytHash> set;
   set.reserve(clean.size() * 2);
   for (size_t i = 0; i < clean.size(); ++i) set.insert({clean.t[i], clean.x[i], clean.y[i]});

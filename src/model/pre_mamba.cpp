@@ -6,6 +6,8 @@
 
 #include "engine/fused.hpp"
 #include "model/counted.hpp"
+#include "premamba/ops/mlp_train.hpp"
+#include "premamba/ops/mssm_train.hpp"
 #include "premamba/ops/segment_reduce.hpp"
 #include "premamba/ops/submanifold_conv.hpp"
 #include "premamba/pre_mamba.hpp"
@@ -47,11 +49,16 @@ torch::nn::LayerNorm layer_norm(int64_t c) {
 }  // namespace
 
 // timm drop_path on x [n, C]: rows zeroed with probability p, the others scaled by 1 / (1 - p).
-static torch::Tensor drop_path_rows(const torch::Tensor& x, double p, bool training) {
-  if (!training || p <= 0) return x;
+// drop_path_scales: the row scales [n] (undefined when none apply), one draw per row.
+static torch::Tensor drop_path_scales(const torch::Tensor& x, double p, bool training) {
+  if (!training || p <= 0) return {};
   const double keep = 1.0 - p;
   const torch::Tensor mask = torch::empty({x.size(0), 1}, x.options()).bernoulli_(keep);
-  return x * (keep > 0 ? mask / keep : mask);
+  return (keep > 0 ? mask / keep : mask).view({-1});
+}
+static torch::Tensor drop_path_rows(const torch::Tensor& x, double p, bool training) {
+  const torch::Tensor s = drop_path_scales(x, p, training);
+  return s.defined() ? x * s.unsqueeze(1) : x;
 }
 
 const KernelMap& PointState::kernel_map() {
@@ -143,11 +150,18 @@ void BlockImpl::forward(PointState& p) {
   }
   {
     StageTimer timer(&StageProfile::mlp);
-    OpTimer t("ref.mlp (LayerNorm, fc1, GELU, fc2, residual)", bytes * 2);
-    x = x + drop_path_rows(counted::linear(fc2, counted::gelu(counted::linear(
-                                                    fc1, counted::layer_norm(norm2, x)))),
-                           drop_path, is_training());
-    flops::elementwise(double(x.numel()));  // residual
+    if (ops::mssm_fused_training_applies(x)) {
+      // Training with the fast engine: the fused branch (ops/mlp_train.hpp). The DropPath mask
+      // is drawn as drop_path_rows draws it, so both engines see the same random stream.
+      x = ops::mlp_block_fused(x, *norm2->ptr<torch::nn::LayerNormImpl>(0), *fc1, *fc2,
+                               drop_path_scales(x, drop_path, is_training()));
+    } else {
+      OpTimer t("ref.mlp (LayerNorm, fc1, GELU, fc2, residual)", bytes * 2);
+      x = x + drop_path_rows(counted::linear(fc2, counted::gelu(counted::linear(
+                                                      fc1, counted::layer_norm(norm2, x)))),
+                             drop_path, is_training());
+      flops::elementwise(double(x.numel()));  // residual
+    }
   }
   p.feat = x;
   p.sparse_feat = x;

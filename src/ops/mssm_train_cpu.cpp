@@ -11,6 +11,7 @@
 
 #include "engine/kernels.hpp"
 #include "ops/mssm_train_internal.hpp"
+#include "ops/train_rows.hpp"
 #include "premamba/ops/selective_scan.hpp"
 #include "premamba/profile.hpp"
 
@@ -19,30 +20,12 @@ namespace premamba::ops::mssm_train {
 namespace {
 
 constexpr int64_t K = kTaps;  // conv taps (d_conv 5), 'same' padding 2
-constexpr int64_t kRowTile = 256;
 constexpr int64_t kRankTile = 128;
 
-template <class T>
-inline T sigmoid(T x) {
-  return T(1) / (T(1) + std::exp(-x));
-}
-template <class T>
-inline T silu(T x) {
-  return x * sigmoid(x);
-}
-
-/// y[i] = f(x[i]) for f 1: sigmoid, 2: SiLU, 3: softplus (threshold 20): the engine's vector
-/// math for float32 (engine/kernels.hpp, about 1 ulp, tested against libm), libm for float64.
-/// x may be y.
-void vmath(int f, const float* x, float* y, int64_t n) {
-  engine::kernels().math(f, x, y, n);
-}
-void vmath(int f, const double* x, double* y, int64_t n) {
-  for (int64_t i = 0; i < n; ++i) {
-    const double v = x[i];
-    y[i] = f == 1 ? sigmoid(v) : f == 2 ? silu(v) : (v > 20 ? v : std::log1p(std::exp(v)));
-  }
-}
+using train_rows::kRowTile;
+using train_rows::reduce_tasks;
+using train_rows::sigmoid;
+using train_rows::vmath;
 
 /// (window, first rank, end rank) tiles of kRankTile ranks over [0, count(w)) of every window.
 template <class Count>
@@ -53,19 +36,6 @@ std::vector<std::array<int64_t, 3>> rank_tasks(int64_t windows, Count count) {
     for (int64_t r0 = 0; r0 < c; r0 += kRankTile) t.push_back({w, r0, std::min(c, r0 + kRankTile)});
   }
   return t;
-}
-
-/// Runs body(task, partial) for every task in parallel, each partial a zeroed row of `width`,
-/// then adds the rows in task order into `out` [width]: reductions independent of the thread
-/// count.
-template <class T, class Body>
-void reduce_tasks(int64_t tasks, int64_t width, T* out, Body body) {
-  std::vector<T> part(size_t(tasks * width), T(0));
-  at::parallel_for(0, tasks, 1, [&](int64_t b, int64_t e) {
-    for (int64_t i = b; i < e; ++i) body(i, part.data() + i * width);
-  });
-  for (int64_t i = 0; i < tasks; ++i)
-    for (int64_t c = 0; c < width; ++c) out[c] += part[size_t(i * width + c)];
 }
 
 /// Read-only views of the layout (premamba/mssm.hpp MssmSequences).
@@ -168,27 +138,8 @@ struct Fused {
     torch::Tensor h = torch::empty({n, C}, opt);  // [n, C] LN output by position
     {
       OpTimer t("fused.mssm.project (LN)", 3.0 * sizeof(T) * double(n * C));
-      const T* pa = a.data_ptr<T>();
-      T* px = sv.xhat.data_ptr<T>();
-      T* pr = sv.rstd.data_ptr<T>();
-      T* ph = h.data_ptr<T>();
-      at::parallel_for(0, n, kRowTile, [&](int64_t j0, int64_t j1) {
-        for (int64_t j = j0; j < j1; ++j) {
-          const T* x = pa + g.order[j] * C;
-          T mean = 0, var = 0;
-          for (int64_t c = 0; c < C; ++c) mean += x[c];
-          mean /= T(C);
-          for (int64_t c = 0; c < C; ++c) var += (x[c] - mean) * (x[c] - mean);
-          var /= T(C);
-          const T rs = T(1) / std::sqrt(var + T(1e-5));
-          pr[j] = rs;
-          for (int64_t c = 0; c < C; ++c) {
-            const T xh = (x[c] - mean) * rs;
-            px[j * C + c] = xh;
-            ph[j * C + c] = xh * ln_w[c] + ln_b[c];
-          }
-        }
-      });
+      train_rows::layer_norm_forward(a.data_ptr<T>(), g.order, n, C, ln_w, ln_b,
+                                     sv.xhat.data_ptr<T>(), sv.rstd.data_ptr<T>(), h.data_ptr<T>());
     }
     {
       OpTimer t("fused.mssm.project (in_proj GEMM)", sizeof(T) * double(n * (C + 3 * Di)));
@@ -631,25 +582,7 @@ struct Fused {
       torch::Tensor da_s = torch::empty({n, C}, opt);
       T* pda = da_s.data_ptr<T>();
       std::vector<T> dln(size_t(2 * C), T(0));
-      const int64_t tiles = (n + kRowTile - 1) / kRowTile;
-      reduce_tasks<T>(tiles, 2 * C, dln.data(), [&](int64_t t, T* part) {
-        for (int64_t j = t * kRowTile; j < std::min(n, (t + 1) * kRowTile); ++j) {
-          const T* dr = pdh + j * C;
-          const T* x = xh + j * C;
-          T m1 = 0, m2 = 0;
-          for (int64_t c = 0; c < C; ++c) {
-            const T gg = dr[c] * ln_w[c];
-            m1 += gg;
-            m2 += gg * x[c];
-            part[c] += dr[c] * x[c];
-            part[C + c] += dr[c];
-          }
-          m1 /= T(C);
-          m2 /= T(C);
-          for (int64_t c = 0; c < C; ++c)
-            pda[j * C + c] = rs[j] * (dr[c] * ln_w[c] - m1 - x[c] * m2);
-        }
-      });
+      train_rows::layer_norm_backward(pdh, xh, rs, n, C, ln_w, pda, dln.data());
       gr[0] = torch::zeros({n, C}, opt).index_copy_(0, sv.order, da_s);
       gr[1] = torch::from_blob(dln.data(), {C}, opt).clone();
       gr[2] = gr[2] + torch::from_blob(dln.data() + C, {C}, opt);

@@ -1,5 +1,7 @@
 // EventRain-27K layouts (synthetic and EVK4) built in a temporary folder by our writers.
+#include <algorithm>
 #include <filesystem>
+#include <random>
 
 #include "io/npy.hpp"
 #include "premamba/eventrain.hpp"
@@ -72,6 +74,30 @@ TEST(EventRain, MembershipIsExactOnXyt) {
   merged.push_back(2, 2, 100, 1);  // x differs
   merged.push_back(1, 3, 100, 1);  // y differs
   EXPECT_EQ(label_by_membership(merged, clean), (std::vector<int8_t>{0, 1, 1, 1}));
+}
+
+// Time-ordered streams take the merge by t; it must label as the set does (the reversed, so
+// unsorted, copy takes the set). Break it catches: a merge that stops at the first clean event
+// of a timestamp, or that never steps back to it for the next merged event of the same t.
+TEST(EventRain, MembershipMergeOfSortedStreamsEqualsTheSet) {
+  std::mt19937_64 rng(3);
+  EventBuffer merged, clean, merged_rev;
+  int64_t t = 0;
+  for (int i = 0; i < 5000; ++i) {
+    t += int64_t(rng() % 3);  // many events share a timestamp
+    const uint16_t x = uint16_t(rng() % 4), y = uint16_t(rng() % 4);
+    merged.push_back(x, y, t, 1);
+    if (rng() % 3 == 0) clean.push_back(x, y, t, 0);
+    if (rng() % 7 == 0) clean.push_back(uint16_t(x + 1), y, t, 0);  // not in merged
+  }
+  for (size_t i = merged.size(); i-- > 0;)
+    merged_rev.push_back(merged.x[i], merged.y[i], merged.t[i], merged.p[i]);
+  const std::vector<int8_t> a = label_by_membership(merged, clean);
+  std::vector<int8_t> b = label_by_membership(merged_rev, clean);
+  std::reverse(b.begin(), b.end());
+  EXPECT_EQ(a, b);
+  EXPECT_GT(std::count(a.begin(), a.end(), 0), 1000);
+  EXPECT_GT(std::count(a.begin(), a.end(), 1), 1000);
 }
 
 TEST(EventRain, Evk4LayoutReadsLabelFilesAndSkipsMissingWindows) {
