@@ -10,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include "grad_check.hpp"
 #include "premamba/ops/mlp_train.hpp"
 
 using namespace premamba;
@@ -92,23 +93,10 @@ TEST(MlpTrain, FusedGradientsMatchFiniteDifferences) {
     torch::NoGradGuard no_grad;
     return (ops::mlp_block_fused(x, *m.norm, *m.fc1, *m.fc2, keep) * w).sum().item<double>();
   };
-  std::mt19937_64 rng(7);
-  torch::NoGradGuard no_grad;
-  for (size_t t = 0; t < targets.size(); ++t) {
-    torch::Tensor flat = targets[t].view({-1});
-    const torch::Tensor gflat = g[t + 1].reshape({-1});
-    for (int k = 0; k < 5; ++k) {
-      const int64_t i = int64_t(rng() % uint64_t(flat.numel()));
-      const double v = flat[i].item<double>(), h = 1e-5;
-      flat[i] = v + h;
-      const double up = loss();
-      flat[i] = v - h;
-      const double dn = loss();
-      flat[i] = v;
-      const double fd = (up - dn) / (2 * h);
-      EXPECT_NEAR(gflat[i].item<double>(), fd, 1e-6 * (1 + std::abs(fd))) << t << "[" << i << "]";
-    }
-  }
+  const std::vector<torch::Tensor> grads_only(g.begin() + 1, g.end());
+  premamba::testing::expect_finite_differences(
+      targets, grads_only, loss,
+      {"x", "norm.weight", "norm.bias", "fc1.weight", "fc1.bias", "fc2.weight", "fc2.bias"}, 7, 5);
 }
 
 TEST(MlpTrain, BadArgumentsGiveClearErrors) {

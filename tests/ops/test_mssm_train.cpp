@@ -11,6 +11,7 @@
 #include <string>
 #include <vector>
 
+#include "grad_check.hpp"
 #include "premamba/engine.hpp"
 #include "premamba/mssm.hpp"
 #include "premamba/ops/mssm_train.hpp"
@@ -192,24 +193,9 @@ TEST(MssmTrain, FusedGradientsMatchFiniteDifferences) {
         .sum()
         .item<double>();
   };
-  std::mt19937_64 rng(37);
-  torch::NoGradGuard no_grad;
-  for (size_t t = 0; t < targets.size(); ++t) {
-    torch::Tensor flat = targets[t].view({-1});
-    const torch::Tensor gflat = grads[t].reshape({-1});
-    for (int k = 0; k < 4; ++k) {
-      const int64_t i = int64_t(rng() % uint64_t(flat.numel()));
-      const double v = flat[i].item<double>(), h = 1e-5;
-      flat[i] = v + h;
-      const double up = loss();
-      flat[i] = v - h;
-      const double dn = loss();
-      flat[i] = v;
-      const double fd = (up - dn) / (2 * h), an = gflat[i].item<double>();
-      EXPECT_NEAR(an, fd, 1e-6 * (1 + std::abs(fd)))
-          << (t ? kParamNames[t - 1] : "a") << "[" << i << "]";
-    }
-  }
+  std::vector<std::string> names = {"a"};
+  for (const char* n : kParamNames) names.push_back(n);
+  premamba::testing::expect_finite_differences(targets, grads, loss, names, 37);
 }
 
 // Breaks it catches: a weight-gradient reduction that sums in thread order (atomic or per-thread
