@@ -33,4 +33,9 @@ std::string simd_level();
 /// selected, the module is in eval mode, autograd is off and x is a float32 CPU tensor.
 bool fast_path_applies(const torch::nn::Module& m, const torch::Tensor& x);
 
+/// True when the Block's parts that have a fused training pass (ops/mssm_train.hpp,
+/// ops/mlp_train.hpp) take it for input x: the fast engine is selected, autograd records, and x
+/// is a float32 or float64 CPU tensor (float64: the gradient checks).
+bool fused_training_applies(const torch::Tensor& x);
+
 }  // namespace premamba

@@ -3,11 +3,9 @@
 #include <fmt/format.h>
 
 #include <fstream>
-#include <optional>
 #include <sstream>
 
 #include "cli/common.hpp"
-#include "premamba/profile.hpp"
 #include "premamba/train.hpp"
 
 namespace premamba::cli {

@@ -18,10 +18,11 @@ int main(int argc, char** argv) {
   app.add_option("--threads", threads,
                  "worker threads (default: $PREMAMBA_THREADS, else all cores)");
   std::string engine = premamba::to_string(premamba::inference_engine());
-  app.add_option("--engine", engine,
-                 "engine: fast (fused kernels for inference and the fused MS3M in training, "
-                 "default) or reference (the LibTorch modules); default $PREMAMBA_ENGINE, else "
-                 "fast")
+  app.add_option(
+         "--engine", engine,
+         "engine: fast (fused kernels for inference, the fused MS3M and MLP in "
+         "training; default) or reference (the LibTorch modules); default $PREMAMBA_ENGINE, else "
+         "fast")
       ->check(CLI::IsMember({"fast", "reference"}));
   app.set_version_flag("--version", "premamba 0.1.0");
   Command run;

@@ -106,4 +106,10 @@ bool fast_path_applies(const torch::nn::Module& m, const torch::Tensor& x) {
          x.device().is_cpu();
 }
 
+bool fused_training_applies(const torch::Tensor& x) {
+  return inference_engine() == InferenceEngine::fast && torch::GradMode::is_enabled() &&
+         x.defined() && x.device().is_cpu() &&
+         (x.scalar_type() == torch::kFloat32 || x.scalar_type() == torch::kFloat64);
+}
+
 }  // namespace premamba

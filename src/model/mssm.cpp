@@ -307,7 +307,7 @@ torch::Tensor MultiScaleStateSpaceModelBlockImpl::forward(const torch::Tensor& f
         fast_, *this, kt, [&] { return engine::prepare_mssm(*mamba, nullptr, kt); });
     return engine::mssm_forward(kt, pm, seq, feat, /*residual=*/false);
   }
-  if (ops::mssm_fused_training_applies(feat)) {
+  if (fused_training_applies(feat)) {
     // Training with the fast engine: the fused forward and backward (ops/mssm_train.hpp), one
     // autograd node instead of the ~60 of the modules below.
     return ops::mssm_block_fused(*mamba, feat, std::make_shared<const MssmSequences>(seq));

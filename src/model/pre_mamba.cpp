@@ -7,7 +7,6 @@
 #include "engine/fused.hpp"
 #include "model/counted.hpp"
 #include "premamba/ops/mlp_train.hpp"
-#include "premamba/ops/mssm_train.hpp"
 #include "premamba/ops/segment_reduce.hpp"
 #include "premamba/ops/submanifold_conv.hpp"
 #include "premamba/pre_mamba.hpp"
@@ -150,7 +149,7 @@ void BlockImpl::forward(PointState& p) {
   }
   {
     StageTimer timer(&StageProfile::mlp);
-    if (ops::mssm_fused_training_applies(x)) {
+    if (fused_training_applies(x)) {
       // Training with the fast engine: the fused branch (ops/mlp_train.hpp). The DropPath mask
       // is drawn as drop_path_rows draws it, so both engines see the same random stream.
       x = ops::mlp_block_fused(x, *norm2->ptr<torch::nn::LayerNormImpl>(0), *fc1, *fc2,

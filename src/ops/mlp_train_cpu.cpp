@@ -7,6 +7,7 @@
 #include <cmath>
 #include <vector>
 
+#include "ops/autograd_support.hpp"
 #include "ops/train_rows.hpp"
 #include "premamba/ops/mlp_train.hpp"
 #include "premamba/profile.hpp"
@@ -19,17 +20,12 @@ using torch::autograd::AutogradContext;
 using torch::autograd::variable_list;
 using train_rows::kRowTile;
 
-// LibTorch 1.13's Function::apply cannot take undefined tensors: no DropPath is an empty bool
-// tensor (a real keep is floating point).
-bool absent(const torch::Tensor& t) {
-  return t.scalar_type() == torch::kBool && t.numel() == 0;
-}
-
-template <class T>
+/// One node's passes; the forward's saved tensors are in x's scalar type T.
 struct MlpPass {
   // Saved by the forward.
   torch::Tensor xhat, rstd, h1, a1;  // [n, C], [n], [n, H], [n, H]
 
+  template <class T>
   torch::Tensor forward(const torch::Tensor& x, const std::vector<torch::Tensor>& w,
                         const torch::Tensor& keep) {
     OpTimer t("fused.mlp (LayerNorm, fc1, GELU, fc2, residual)", 4.0 * sizeof(T) * x.numel());
@@ -54,6 +50,7 @@ struct MlpPass {
   }
 
   /// [dx, d norm.weight, d norm.bias, d fc1.weight, d fc1.bias, d fc2.weight, d fc2.bias].
+  template <class T>
   std::vector<torch::Tensor> backward(const std::vector<torch::Tensor>& w,
                                       const torch::Tensor& keep, const torch::Tensor& dout) const {
     OpTimer t("fused.mlp backward", 8.0 * sizeof(T) * dout.numel());
@@ -97,9 +94,8 @@ struct MlpPass {
 
 struct MlpState : torch::CustomClassHolder {
   std::vector<torch::Tensor> w;  // in x's dtype: norm w, b, fc1 w, b, fc2 w, b
-  torch::Tensor keep;
-  MlpPass<float> f;
-  MlpPass<double> d;
+  torch::Tensor keep;            // [n] in x's dtype, or undefined
+  MlpPass pass;
   bool is_double = false;
 };
 
@@ -114,15 +110,13 @@ class MlpFusedFunction : public torch::autograd::Function<MlpFusedFunction> {
     const auto dt = x_in.scalar_type();
     for (const torch::Tensor* p : {&ln_w, &ln_b, &w1, &b1, &w2, &b2})
       st->w.push_back(p->detach().to(dt).contiguous());
-    if (!absent(keep)) st->keep = keep.to(dt).contiguous();
+    if (!autograd_support::is_placeholder(keep)) st->keep = keep.to(dt).contiguous();
     const torch::Tensor x = x_in.contiguous();
     st->is_double = dt == torch::kFloat64;
-    torch::Tensor out =
-        st->is_double ? st->d.forward(x, st->w, st->keep) : st->f.forward(x, st->w, st->keep);
+    torch::Tensor out = st->is_double ? st->pass.forward<double>(x, st->w, st->keep)
+                                      : st->pass.forward<float>(x, st->w, st->keep);
     ctx->saved_data["state"] = c10::IValue::make_capsule(std::move(st));
-    ctx->saved_data["dtypes"] = std::vector<int64_t>{
-        int64_t(ln_w.scalar_type()), int64_t(ln_b.scalar_type()), int64_t(w1.scalar_type()),
-        int64_t(b1.scalar_type()),   int64_t(w2.scalar_type()),   int64_t(b2.scalar_type())};
+    ctx->saved_data["dtypes"] = autograd_support::scalar_types({ln_w, ln_b, w1, b1, w2, b2});
     return out;
   }
 
@@ -131,11 +125,11 @@ class MlpFusedFunction : public torch::autograd::Function<MlpFusedFunction> {
     const auto* st = static_cast<const MlpState*>(cap.get());
     const std::vector<int64_t> dtypes = ctx->saved_data["dtypes"].toIntVector();
     torch::Tensor g = grad_outputs[0];
-    const auto& ref = st->is_double ? st->d.xhat : st->f.xhat;
-    g = g.defined() ? g.to(ref.scalar_type()).contiguous() : torch::zeros_like(ref);
-    std::vector<torch::Tensor> gr =
-        st->is_double ? st->d.backward(st->w, st->keep, g) : st->f.backward(st->w, st->keep, g);
-    for (size_t i = 0; i < dtypes.size(); ++i) gr[i + 1] = gr[i + 1].to(c10::ScalarType(dtypes[i]));
+    const torch::Tensor& xhat = st->pass.xhat;
+    g = g.defined() ? g.to(xhat.scalar_type()).contiguous() : torch::zeros_like(xhat);
+    std::vector<torch::Tensor> gr = st->is_double ? st->pass.backward<double>(st->w, st->keep, g)
+                                                  : st->pass.backward<float>(st->w, st->keep, g);
+    autograd_support::cast_to(gr, dtypes, 1);
     gr.emplace_back();  // keep
     return gr;
   }
@@ -159,7 +153,7 @@ torch::Tensor mlp_block_fused(const torch::Tensor& x, const torch::nn::LayerNorm
   TORCH_CHECK(!keep.defined() || (keep.dim() == 1 && keep.size(0) == x.size(0)),
               "mlp_block_fused: keep must be [n] = [", x.size(0), "], got ", keep.sizes());
   return MlpFusedFunction::apply(x, norm.weight, norm.bias, fc1.weight, fc1.bias, fc2.weight,
-                                 fc2.bias, keep.defined() ? keep : torch::empty({0}, torch::kBool));
+                                 fc2.bias, autograd_support::placeholder_if_absent(keep));
 }
 
 }  // namespace premamba::ops

@@ -3,8 +3,8 @@
 // as the graph does.
 #include <torch/torch.h>
 
+#include "ops/autograd_support.hpp"
 #include "ops/mssm_train_internal.hpp"
-#include "premamba/engine.hpp"
 #include "premamba/ops/mssm_train.hpp"
 
 namespace premamba::ops {
@@ -30,11 +30,7 @@ class MssmFusedFunction : public torch::autograd::Function<MssmFusedFunction> {
                                         a.scalar_type());
     torch::Tensor out = mssm_train::forward(st->w, *st->seq, a, st->saved);
     ctx->saved_data["state"] = c10::IValue::make_capsule(std::move(st));
-    ctx->saved_data["dtypes"] = [&] {
-      std::vector<int64_t> d;
-      for (const auto& p : params) d.push_back(int64_t(p.scalar_type()));
-      return d;
-    }();
+    ctx->saved_data["dtypes"] = autograd_support::scalar_types(params);
     return out;
   }
 
@@ -45,7 +41,7 @@ class MssmFusedFunction : public torch::autograd::Function<MssmFusedFunction> {
     torch::Tensor g = grad_outputs[0];
     if (!g.defined()) g = torch::zeros({st->seq->n, st->w.C}, st->w.ln_w.options());
     std::vector<torch::Tensor> gr = mssm_train::backward(st->w, *st->seq, st->saved, g);
-    for (size_t i = 0; i < dtypes.size(); ++i) gr[i + 1] = gr[i + 1].to(c10::ScalarType(dtypes[i]));
+    autograd_support::cast_to(gr, dtypes, 1);
     gr.emplace_back();  // the layout
     return gr;
   }
@@ -72,12 +68,6 @@ std::vector<torch::Tensor> mssm_fused_parameters(const MultiScaleStateSpaceModel
           m.A_log,
           m.D,
           m.out_proj->weight};
-}
-
-bool mssm_fused_training_applies(const torch::Tensor& a) {
-  return inference_engine() == InferenceEngine::fast && torch::GradMode::is_enabled() &&
-         a.defined() && a.device().is_cpu() &&
-         (a.scalar_type() == torch::kFloat32 || a.scalar_type() == torch::kFloat64);
 }
 
 torch::Tensor mssm_block_fused(MultiScaleStateSpaceModelImpl& m, const torch::Tensor& a,

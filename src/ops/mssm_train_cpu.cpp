@@ -252,33 +252,40 @@ struct Fused {
     return out;
   }
 
+  /// Point-major rows [n, ld] (`channels` columns from src) to the channel-major [B, channels,
+  /// L] layout of the scan, each batch element's positions in its first columns; the padding
+  /// columns are left as they are.
+  void to_channel_major(const T* src, int64_t ld, int64_t channels, T* dst) const {
+    at::parallel_for(0, g.n, kRowTile, [&](int64_t j0, int64_t j1) {
+      for (int64_t j = j0; j < j1; ++j) {
+        const int64_t b = g.pos_batch[size_t(j)], i = j - g.bb[b];
+        for (int64_t c = 0; c < channels; ++c) dst[(b * channels + c) * g.L + i] = src[j * ld + c];
+      }
+    });
+  }
+  /// The inverse: channel-major [B, channels, L] back to point-major rows [n, ld].
+  void from_channel_major(const T* src, int64_t channels, T* dst, int64_t ld) const {
+    at::parallel_for(0, g.n, kRowTile, [&](int64_t j0, int64_t j1) {
+      for (int64_t j = j0; j < j1; ++j) {
+        const int64_t b = g.pos_batch[size_t(j)], i = j - g.bb[b];
+        for (int64_t c = 0; c < channels; ++c) dst[j * ld + c] = src[(b * channels + c) * g.L + i];
+      }
+    });
+  }
+
   /// The scan's inputs channel-major and zero-padded to L (ops/selective_scan.hpp), from the
   /// saved point-major rows.
   ChannelMajor channel_major(const Saved& sv) const {
-    const int64_t n = g.n, B = g.B, L = g.L;
     const auto opt = sv.P.options();
-    ChannelMajor cm{torch::zeros({B, Di, L}, opt), torch::zeros({B, Di, L}, opt),
-                    torch::zeros({B, Di, L}, opt), torch::zeros({B, N, L}, opt),
-                    torch::zeros({B, N, L}, opt)};
-    const T *u = sv.u.data_ptr<T>(), *dl = sv.delta.data_ptr<T>(), *xd = sv.xdbl.data_ptr<T>(),
-            *P = sv.P.data_ptr<T>();
-    T *uc = cm.u.data_ptr<T>(), *dc = cm.delta.data_ptr<T>(), *zc = cm.z.data_ptr<T>(),
-      *bc = cm.Bm.data_ptr<T>(), *cc = cm.Cm.data_ptr<T>();
-    at::parallel_for(0, n, kRowTile, [&](int64_t j0, int64_t j1) {
-      for (int64_t j = j0; j < j1; ++j) {
-        const int64_t b = g.pos_batch[size_t(j)], i = j - g.bb[b];
-        for (int64_t d = 0; d < Di; ++d) {
-          const int64_t c = (b * Di + d) * L + i;
-          uc[c] = u[j * Di + d];
-          dc[c] = dl[j * Di + d];
-          zc[c] = P[j * 3 * Di + Di + d];
-        }
-        for (int64_t s = 0; s < N; ++s) {
-          bc[(b * N + s) * L + i] = xd[j * XP + R + s];
-          cc[(b * N + s) * L + i] = xd[j * XP + R + N + s];
-        }
-      }
-    });
+    ChannelMajor cm{torch::zeros({g.B, Di, g.L}, opt), torch::zeros({g.B, Di, g.L}, opt),
+                    torch::zeros({g.B, Di, g.L}, opt), torch::zeros({g.B, N, g.L}, opt),
+                    torch::zeros({g.B, N, g.L}, opt)};
+    const T* xd = sv.xdbl.data_ptr<T>();
+    to_channel_major(sv.u.data_ptr<T>(), Di, Di, cm.u.data_ptr<T>());
+    to_channel_major(sv.delta.data_ptr<T>(), Di, Di, cm.delta.data_ptr<T>());
+    to_channel_major(sv.P.data_ptr<T>() + Di, 3 * Di, Di, cm.z.data_ptr<T>());
+    to_channel_major(xd + R, XP, N, cm.Bm.data_ptr<T>());
+    to_channel_major(xd + R + N, XP, N, cm.Cm.data_ptr<T>());
     return cm;
   }
   SelectiveScanParams scan_params(const ChannelMajor& cm) const {
@@ -290,7 +297,7 @@ struct Fused {
   /// engine's scan kernel over point-major rows (engine/kernels.hpp mssm_scan, the one inference
   /// runs); otherwise the op's definition (float64: selective_scan_ref) on channel-major copies.
   void scan_forward(Saved& sv) const {
-    const int64_t n = g.n, L = g.L;
+    const int64_t n = g.n;
     const engine::KernelTable& kt = engine::kernels();
     if constexpr (std::is_same_v<T, float>) {
       if (Di % kt.width == 0) {
@@ -329,14 +336,9 @@ struct Fused {
     const SelectiveScanParams sp = scan_params(cm);
     const torch::Tensor y_cm =
         std::is_same_v<T, float> ? selective_scan_cpu(sp) : selective_scan_ref(sp);  // [B, Di, L]
-    const T* y = y_cm.data_ptr<T>();
-    T* yl = sv.yl.data_ptr<T>();
-    at::parallel_for(0, n, kRowTile, [&](int64_t j0, int64_t j1) {
-      for (int64_t j = j0; j < j1; ++j) {
-        const int64_t b = g.pos_batch[size_t(j)], i = j - g.bb[b];
-        for (int64_t d = 0; d < Di; ++d) yl[j * Di + d] += y[(b * Di + d) * L + i];
-      }
-    });
+    torch::Tensor y = torch::empty({n, Di}, sv.yl.options());
+    from_channel_major(y_cm.data_ptr<T>(), Di, y.data_ptr<T>(), Di);
+    sv.yl.add_(y);
   }
 
   /// Gradients of sum(out * dout): [da, the 18 parameters] (fused op order), in T.
@@ -356,13 +358,7 @@ struct Fused {
     {
       OpTimer t("fused.mssm.scan backward", 6.0 * sizeof(T) * double(n * Di));
       torch::Tensor dy_cm = torch::zeros({B, Di, L}, opt);
-      T* dyc = dy_cm.data_ptr<T>();
-      at::parallel_for(0, n, kRowTile, [&](int64_t j0, int64_t j1) {
-        for (int64_t j = j0; j < j1; ++j) {
-          const int64_t b = g.pos_batch[size_t(j)], i = j - g.bb[b];
-          for (int64_t d = 0; d < Di; ++d) dyc[(b * Di + d) * L + i] = pdyl[j * Di + d];
-        }
-      });
+      to_channel_major(pdyl, Di, Di, dy_cm.data_ptr<T>());
       const ChannelMajor cm = channel_major(sv);
       const SelectiveScanParams sp = scan_params(cm);
       sg = std::is_same_v<T, float> ? selective_scan_bwd_cpu(sp, dy_cm)
@@ -377,24 +373,12 @@ struct Fused {
     T* pdP = dP.data_ptr<T>();
     {
       OpTimer t("fused.mssm.gate backward (GEMMs)", 6.0 * sizeof(T) * double(n * Di));
-      const T *gdu = sg.du.data_ptr<T>(), *gdd = sg.ddelta.data_ptr<T>(),
-              *gdz = sg.dz.data_ptr<T>(), *gdB = sg.dB.data_ptr<T>(), *gdC = sg.dC.data_ptr<T>();
-      T *pdd = ddelta.data_ptr<T>(), *pdu = du.data_ptr<T>(), *pdx = dxdbl.data_ptr<T>();
-      at::parallel_for(0, n, kRowTile, [&](int64_t j0, int64_t j1) {
-        for (int64_t j = j0; j < j1; ++j) {
-          const int64_t b = g.pos_batch[size_t(j)], i = j - g.bb[b];
-          for (int64_t d = 0; d < Di; ++d) {
-            const int64_t c = (b * Di + d) * L + i;
-            pdd[j * Di + d] = gdd[c];
-            pdu[j * Di + d] = gdu[c];
-            pdP[j * 3 * Di + Di + d] = gdz[c];
-          }
-          for (int64_t s = 0; s < N; ++s) {
-            pdx[j * XP + R + s] = gdB[(b * N + s) * L + i];
-            pdx[j * XP + R + N + s] = gdC[(b * N + s) * L + i];
-          }
-        }
-      });
+      T* pdx = dxdbl.data_ptr<T>();
+      from_channel_major(sg.ddelta.data_ptr<T>(), Di, ddelta.data_ptr<T>(), Di);
+      from_channel_major(sg.du.data_ptr<T>(), Di, du.data_ptr<T>(), Di);
+      from_channel_major(sg.dz.data_ptr<T>(), Di, pdP + Di, 3 * Di);
+      from_channel_major(sg.dB.data_ptr<T>(), N, pdx + R, XP);
+      from_channel_major(sg.dC.data_ptr<T>(), N, pdx + R + N, XP);
       gr[14] = ddelta.t().mm(sv.xdbl.narrow(1, 0, R));  // [Di, R] dt_proj.weight
       dxdbl.narrow(1, 0, R).copy_(ddelta.mm(w.dt_w));
       gr[13] = dxdbl.t().mm(sv.u);  // [R + 2N, Di] x_proj.weight

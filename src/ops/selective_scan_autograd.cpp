@@ -3,6 +3,7 @@
 // runs selective_scan_bwd_cpu (float32) or selective_scan_bwd_ref (float64).
 #include <torch/torch.h>
 
+#include "ops/autograd_support.hpp"
 #include "premamba/ops/selective_scan.hpp"
 
 namespace premamba::ops {
@@ -25,12 +26,8 @@ torch::Tensor forward_any(const torch::Tensor& u, const torch::Tensor& delta,
                                                   "selective_scan_autograd"));
 }
 
-// LibTorch 1.13's Function::apply cannot take undefined tensors, so selective_scan_autograd
-// passes an absent optional input as an empty bool tensor: real arguments are floating point
-// (validated), so the placeholder cannot be mistaken for one.
-bool absent(const torch::Tensor& t) {
-  return t.scalar_type() == torch::kBool && t.numel() == 0;
-}
+using autograd_support::placeholder_if_absent;
+using autograd_support::unless_placeholder;
 
 class SelectiveScanFunction : public torch::autograd::Function<SelectiveScanFunction> {
  public:
@@ -40,10 +37,9 @@ class SelectiveScanFunction : public torch::autograd::Function<SelectiveScanFunc
                                const torch::Tensor& D_skip, const torch::Tensor& z,
                                const torch::Tensor& delta_bias, bool delta_softplus) {
     // Absent optional inputs arrive as empty placeholders (see selective_scan_autograd).
-    const torch::Tensor sk = absent(D_skip) ? torch::Tensor() : D_skip;
-    const torch::Tensor zz = absent(z) ? torch::Tensor() : z;
-    const torch::Tensor db = absent(delta_bias) ? torch::Tensor() : delta_bias;
-    torch::Tensor out = forward_any(u, delta, A, B, C, sk, zz, db, delta_softplus);
+    torch::Tensor out =
+        forward_any(u, delta, A, B, C, unless_placeholder(D_skip), unless_placeholder(z),
+                    unless_placeholder(delta_bias), delta_softplus);
     ctx->save_for_backward({u, delta, A, B, C, D_skip, z, delta_bias});
     ctx->saved_data["delta_softplus"] = delta_softplus;
     return out;
@@ -54,7 +50,7 @@ class SelectiveScanFunction : public torch::autograd::Function<SelectiveScanFunc
     const bool delta_softplus = ctx->saved_data["delta_softplus"].toBool();
     torch::Tensor dout = grad_outputs[0];
     if (!dout.defined()) dout = torch::zeros_like(s[0]);
-    const auto opt = [](const torch::Tensor& t) { return absent(t) ? torch::Tensor() : t; };
+    const auto opt = unless_placeholder;
     // The saved inputs passed the forward's validation: rebuild the params without repeating it.
     const SelectiveScanParams p{
         s[0],      s[1],           s[2],         s[3],         s[4],         opt(s[5]),   opt(s[6]),
@@ -73,11 +69,9 @@ torch::Tensor selective_scan_autograd(const torch::Tensor& u, const torch::Tenso
                                       const torch::Tensor& C, const torch::Tensor& D_skip,
                                       const torch::Tensor& z, const torch::Tensor& delta_bias,
                                       bool delta_softplus) {
-  const auto placeholder = [](const torch::Tensor& t) {
-    return t.defined() ? t : torch::empty({0}, torch::kBool);
-  };
-  return SelectiveScanFunction::apply(u, delta, A, B, C, placeholder(D_skip), placeholder(z),
-                                      placeholder(delta_bias), delta_softplus);
+  return SelectiveScanFunction::apply(u, delta, A, B, C, placeholder_if_absent(D_skip),
+                                      placeholder_if_absent(z), placeholder_if_absent(delta_bias),
+                                      delta_softplus);
 }
 
 }  // namespace premamba::ops

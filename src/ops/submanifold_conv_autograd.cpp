@@ -2,6 +2,7 @@
 // in ctx->saved_data as a capsule holding a shared_ptr, so it lives as long as the graph does.
 #include <torch/torch.h>
 
+#include "ops/autograd_support.hpp"
 #include "premamba/ops/submanifold_conv.hpp"
 
 namespace premamba::ops {
@@ -16,18 +17,16 @@ struct KernelMapHolder : torch::CustomClassHolder {
   std::shared_ptr<const KernelMap> kmap;
 };
 
-// Function::apply of LibTorch 1.13 cannot take undefined tensors: no bias is an empty bool
-// tensor (a real bias is validated floating point, so the two cannot be confused).
-bool absent(const torch::Tensor& t) {
-  return t.scalar_type() == torch::kBool && t.numel() == 0;
-}
+// No bias travels as a placeholder (ops/autograd_support.hpp).
+using autograd_support::placeholder_if_absent;
+using autograd_support::unless_placeholder;
 
 class SubmConvFunction : public torch::autograd::Function<SubmConvFunction> {
  public:
   static torch::Tensor forward(AutogradContext* ctx, const torch::Tensor& features,
                                const torch::Tensor& weight, const torch::Tensor& bias,
                                std::shared_ptr<const KernelMap> kmap) {
-    const torch::Tensor b = absent(bias) ? torch::Tensor() : bias;
+    const torch::Tensor b = unless_placeholder(bias);
     torch::Tensor out = submanifold_conv3d(features, *kmap, weight, b);
     ctx->save_for_backward({features, weight, bias});
     ctx->saved_data["kmap"] =
@@ -39,7 +38,7 @@ class SubmConvFunction : public torch::autograd::Function<SubmConvFunction> {
     const variable_list s = ctx->get_saved_variables();
     const c10::intrusive_ptr<torch::CustomClassHolder> cap = ctx->saved_data["kmap"].toCapsule();
     const auto* holder = static_cast<const KernelMapHolder*>(cap.get());
-    const torch::Tensor b = absent(s[2]) ? torch::Tensor() : s[2];
+    const torch::Tensor b = unless_placeholder(s[2]);
     torch::Tensor g = grad_outputs[0];
     if (!g.defined()) g = torch::zeros({s[0].size(0), s[1].size(0)}, s[0].options());
     const SubmConvGrads r = s[0].scalar_type() == torch::kFloat64
@@ -60,8 +59,7 @@ torch::Tensor submanifold_conv3d_autograd(const torch::Tensor& features,
                                         (bias.defined() && bias.requires_grad()));
   if (!needs_graph) return submanifold_conv3d(features, *kmap, weight, bias);
   check_submanifold_conv3d_args(features, *kmap, weight, bias);  // before the graph is built
-  return SubmConvFunction::apply(
-      features, weight, bias.defined() ? bias : torch::empty({0}, torch::kBool), std::move(kmap));
+  return SubmConvFunction::apply(features, weight, placeholder_if_absent(bias), std::move(kmap));
 }
 
 }  // namespace premamba::ops

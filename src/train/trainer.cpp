@@ -419,25 +419,20 @@ void Trainer::run() {
     rec.epoch = epoch + 1;
     const double carried_seconds = rec.seconds;
     const auto t_epoch = std::chrono::steady_clock::now();
-    const auto epoch_seconds = [&] {
-      return carried_seconds +
-             std::chrono::duration<double>(std::chrono::steady_clock::now() - t_epoch).count();
-    };
-    // One step's shards of this process. The samples are independent (each its own generator,
-    // keyed by epoch and position): made in parallel, kept in order. (A loader thread that
-    // overlaps the previous step was slower here: a third thread on two cores stalls the
-    // OpenMP teams of the step more than the loading it hides.)
-    struct LoadedStep {
+    const auto epoch_seconds = [&] { return carried_seconds + seconds_since(t_epoch); };
+    for (int64_t it = first_it; it < steps_per_epoch; ++it) {
+      if (cfg_.max_steps > 0 && global_step_ >= cfg_.max_steps) break;
+      const auto t_data = std::chrono::steady_clock::now();
       std::vector<TrainBatch> shards;
-      double events = 0, points = 0;
-    };
-    const auto load_step = [&, epoch](int64_t it) {
-      LoadedStep out;
       for (int64_t k = 0; k < shards_here; ++k) {
         const int64_t shard = int64_t(cfg_.rank) * shards_here + k;
+        // The shard's samples are independent (each its own generator, keyed by epoch and
+        // position): made in parallel, kept in order. (A loader thread overlapping the previous
+        // step was slower: on two cores a third thread stalls the step's OpenMP teams more than
+        // the loading it hides.)
         std::vector<std::optional<TrainSample>> made(static_cast<size_t>(shard_size));
         std::vector<std::exception_ptr> failed(static_cast<size_t>(shard_size));
-        const auto make = [&](int64_t j0, int64_t j1) {
+        at::parallel_for(0, shard_size, 1, [&](int64_t j0, int64_t j1) {
           for (int64_t j = j0; j < j1; ++j) {
             try {
               const int64_t pos = it * per_step + shard * shard_size + j;  // in the epoch order
@@ -447,30 +442,20 @@ void Trainer::run() {
               std::mt19937_64 rng(stream_seed(cfg_.seed, uint64_t(epoch), uint64_t(pos), 0x617567));
               made[size_t(j)] = make_train_sample(s, impl_->train_augment[r.dataset], rng);
             } catch (...) {
-              failed[size_t(j)] = std::current_exception();
+              failed[size_t(j)] = std::current_exception();  // never thrown inside the region
             }
           }
-        };
-        at::parallel_for(0, shard_size, 1, make);
+        });
         std::vector<TrainSample> samples;
         for (int64_t j = 0; j < shard_size; ++j) {
           if (failed[size_t(j)]) std::rethrow_exception(failed[size_t(j)]);
           if (made[size_t(j)]) samples.push_back(std::move(*made[size_t(j)]));
         }
         if (samples.empty()) continue;
-        out.shards.push_back(collate(samples));
-        out.events += double(out.shards.back().events);
-        out.points += double(out.shards.back().feat.size(0));
+        shards.push_back(collate(samples));
+        events += double(shards.back().events);
+        points += double(shards.back().feat.size(0));
       }
-      return out;
-    };
-    for (int64_t it = first_it; it < steps_per_epoch; ++it) {
-      if (cfg_.max_steps > 0 && global_step_ >= cfg_.max_steps) break;
-      const auto t_data = std::chrono::steady_clock::now();
-      LoadedStep loaded = load_step(it);
-      std::vector<TrainBatch>& shards = loaded.shards;
-      events += loaded.events;
-      points += loaded.points;
       if (shards.empty()) continue;
       const double data_s = seconds_since(t_data);
       const LossTerms t = step(shards);
@@ -486,8 +471,7 @@ void Trainer::run() {
       rec.lovasz += t.lovasz;
       rec.frequency_official += t.frequency_official;
       const double el = epoch_seconds();
-      const double total_el =
-          std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
+      const double total_el = seconds_since(t_start);
       const int64_t left_steps =
           (cfg_.max_steps > 0 ? std::min(cfg_.max_steps, schedule_.total_steps())
                               : schedule_.total_steps()) -

@@ -218,10 +218,10 @@ TEST(MssmTrain, TrainingTakesTheFusedPathOnlyWithTheFastEngine) {
   const torch::Tensor a = torch::zeros({4, 16});
   {
     EngineGuard eg(InferenceEngine::fast);
-    EXPECT_TRUE(ops::mssm_fused_training_applies(a));
+    EXPECT_TRUE(fused_training_applies(a));
     torch::NoGradGuard no_grad;
-    EXPECT_FALSE(ops::mssm_fused_training_applies(a));  // inference: the engine's forward
+    EXPECT_FALSE(fused_training_applies(a));  // inference: the engine's forward
   }
   EngineGuard eg(InferenceEngine::reference);
-  EXPECT_FALSE(ops::mssm_fused_training_applies(a));
+  EXPECT_FALSE(fused_training_applies(a));
 }

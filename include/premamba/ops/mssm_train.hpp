@@ -15,12 +15,14 @@
 //   3. single   per window: sf = SiLU(conv1d_single(x)); up = SiLU(adapt_up(lx)) on the window's
 //               rows and its 2-row halo; lf = adapt_down(up)
 //   4. gate     u = SiLU(sigmoid(mc) sf + mc); x_dbl = u W_xproj^T; delta = x_dbl[:R] W_dt^T
-//   5. scan     the selective scan over each batch element's sequence (ops/selective_scan:
-//               selective_scan_cpu / _bwd_cpu for float32, _ref / _bwd_ref for float64)
+//   5. scan     the selective scan over each batch element's sequence: float32 forward the
+//               engine's mssm_scan over the point-major rows, backward selective_scan_bwd_cpu on
+//               channel-major copies; float64 selective_scan_ref / _bwd_ref
 //   6. output   out[order[j]] = (y + lf) W_out^T
 // Saved (per sample and block): xhat and rstd of the LN, P, mc, the pre-activations of
-// conv1d_single and adapt_up, u, x_dbl, the scan's inputs and y + lf. Recomputed in the
-// backward (cheaper than storing): h = xhat gamma + beta, sigmoid(mc), SiLU(sf), SiLU(up).
+// conv1d_single and adapt_up and SiLU(up), u, x_dbl, delta and y + lf. Recomputed in the
+// backward (cheaper than storing): h = xhat gamma + beta, the sigmoids of mc, sf, v and up, the
+// scan's channel-major inputs.
 //
 // Reductions over points (weight gradients) run over tiles whose bounds do not depend on the
 // thread count and are summed in tile order, GEMMs are LibTorch's: the same inputs and thread
@@ -55,9 +57,5 @@ torch::Tensor mssm_fused_forward_backward(const MultiScaleStateSpaceModelImpl& m
 /// conv1d_single_adapt_up.{weight, bias}, conv1d_single_adapt_down.{weight, bias},
 /// x_proj.weight, dt_proj.{weight, bias}, A_log, D, out_proj.weight.
 std::vector<torch::Tensor> mssm_fused_parameters(const MultiScaleStateSpaceModelImpl& m);
-
-/// True when the Block's MS3M takes the fused training path: the fast engine is selected
-/// (premamba/engine.hpp), autograd records, and a is a float32 / float64 CPU tensor.
-bool mssm_fused_training_applies(const torch::Tensor& a);
 
 }  // namespace premamba::ops
