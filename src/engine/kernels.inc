@@ -633,32 +633,61 @@ static void row_map(const float* x, float bias, int f, float* y, int64_t n) {
   });
 }
 
-static void scan_bwd_row(ScanBwdRow& s) {
-  // Locals, so that the stores through the output rows cannot alias the argument's fields.
+/// One channel, Np = NV W states (NV = 0: Np / W from the row, for any N). A constant NV (1-4:
+/// the 16 states on every instruction set) keeps the adjoint carry and the dA sums in
+/// registers, so that the only dependent chain of a step is carry -> g -> carry (two vector
+/// ops); the per-step scalar functions (dt, softplus' sigmoid, sigmoid(z)) are computed for
+/// every step at once, in vectors, before the recurrences.
+template <int NV>
+static void scan_bwd_row_states(ScanBwdRow& s) {
   const int64_t L = s.L, Np = s.Np;
   const float* __restrict u = s.u;
   const float* __restrict z = s.z;
   const float* __restrict dout = s.dout;
-  const float* __restrict A = s.A;
   const float* __restrict Bm = s.B;
   const float* __restrict Cm = s.C;
   float* __restrict h = s.h;
   float* __restrict a = s.a;
-  float* __restrict carry = s.carry;
   float* __restrict dts = s.dts;
   float* __restrict ys = s.ys;
   float* __restrict sig_delta = s.sig_delta;
   float* __restrict sig_z = s.sig_z;
   float* __restrict dB = s.dB;
   float* __restrict dC = s.dC;
-  double* __restrict dA = s.dA;
   float* __restrict du = s.du;
   float* __restrict ddelta = s.ddelta;
   float* __restrict dz = s.dz;
   const float skip = s.skip, bias = s.bias;
   const bool softplus = s.softplus;
-  // The per-step scalar functions for every step at once, in vectors: dt, sigmoid of the raw
-  // delta (softplus' derivative) and sigmoid(z).
+  // Per vector of states v: A, the state, the adjoint carry and the dA sums. A constant NV
+  // holds them in locals; NV = 0 in the row's work buffers (carry, dA) and h itself.
+  const int nv = NV > 0 ? NV : int(Np / W);
+  constexpr int kLocal = NV > 0 ? NV : 1;
+  V A_l[kLocal], h_l[kLocal] = {}, carry_l[kLocal] = {};
+  VD dA_l[kLocal] = {};
+  for (int v = 0; v < kLocal; ++v) A_l[v] = vload(s.A + v * W);
+  const auto A = [&](int v) { return NV > 0 ? A_l[v] : vload(s.A + v * W); };
+  const auto carry = [&](int v) { return NV > 0 ? carry_l[v] : vload(s.carry + v * W); };
+  const auto set_carry = [&](int v, V x) {
+    if (NV > 0)
+      carry_l[v] = x;
+    else
+      vstore(s.carry + v * W, x);
+  };
+  const auto add_dA = [&](int v, VD x) {
+    if (NV > 0) {
+      dA_l[v] += x;
+    } else {
+      VD acc;
+      std::memcpy(&acc, s.dA + v * W, sizeof acc);
+      acc += x;
+      std::memcpy(s.dA + v * W, &acc, sizeof acc);
+    }
+  };
+  if (NV == 0) {
+    zero_fill(s.carry, Np);
+    for (int64_t k = 0; k < Np; ++k) s.dA[k] = 0.0;
+  }
   row_map(s.delta, bias, softplus ? 1 : 0, dts, L);
   if (softplus) row_map(s.delta, bias, 2, sig_delta, L);
   if (z) row_map(z, 0.f, 2, sig_z, L);
@@ -666,19 +695,18 @@ static void scan_bwd_row(ScanBwdRow& s) {
     const float dt = dts[t], ut = u[t];
     const V vdt = vset(dt), dtu = vset(dt * ut);
     V y = V{};
-    for (int64_t k = 0; k < Np; k += W) {
-      const int64_t o = t * Np + k;
-      const V at = vexp(vdt * vload(A + k));
-      const V prev = t > 0 ? vload(h + o - Np) : V{};
+    for (int v = 0; v < nv; ++v) {
+      const int64_t o = t * Np + v * W;
+      const V at = vexp(vdt * A(v));
+      const V prev = NV > 0 ? h_l[v] : t > 0 ? vload(h + o - Np) : V{};
       const V ht = at * prev + dtu * vload(Bm + o);
+      if (NV > 0) h_l[v] = ht;
       vstore(a + o, at);
       vstore(h + o, ht);
       y += vload(Cm + o) * ht;
     }
     ys[t] = hsum(y) + skip * ut;
   }
-  zero_fill(carry, Np);
-  for (int64_t k = 0; k < Np; ++k) dA[k] = 0.0;
   double dD = 0.0, dbias = 0.0;
   for (int64_t t = L - 1; t >= 0; --t) {
     const float ut = u[t], dt = dts[t];
@@ -691,21 +719,18 @@ static void scan_bwd_row(ScanBwdRow& s) {
     dD += double(dy) * double(ut);
     const V vdy = vset(dy), vdt = vset(dt), vu = vset(ut), dtu = vset(dt * ut);
     V gB = V{}, gdt = V{};
-    for (int64_t k = 0; k < Np; k += W) {
-      const int64_t o = t * Np + k;
+    for (int v = 0; v < nv; ++v) {
+      const int64_t o = t * Np + v * W;
       const V at = vload(a + o), Bt = vload(Bm + o);
       const V prev = t > 0 ? vload(h + o - Np) : V{};
-      const V g = vload(Cm + o) * vdy + vload(carry + k);  // dL/dh_t
+      const V g = vload(Cm + o) * vdy + carry(v);  // dL/dh_t
       vstore(dC + o, vload(dC + o) + vload(h + o) * vdy);
       vstore(dB + o, vload(dB + o) + g * dtu);
       gB += g * Bt;
       const V gap = g * at * prev;
-      gdt += gap * vload(A + k) + g * Bt * vu;
-      VD acc;
-      std::memcpy(&acc, dA + k, sizeof acc);
-      acc += __builtin_convertvector(gap * vdt, VD);
-      std::memcpy(dA + k, &acc, sizeof acc);
-      vstore(carry + k, at * g);
+      gdt += gap * A(v) + g * Bt * vu;
+      add_dA(v, __builtin_convertvector(gap * vdt, VD));
+      set_carry(v, at * g);
     }
     du[t] = skip * dy + dt * hsum(gB);
     const float ddt = hsum(gdt);
@@ -714,8 +739,21 @@ static void scan_bwd_row(ScanBwdRow& s) {
     ddelta[t] = draw;
     dbias += double(draw);
   }
+  if (NV > 0)
+    for (int v = 0; v < NV; ++v)
+      for (int i = 0; i < W; ++i) s.dA[v * W + i] = dA_l[v][i];
   s.dD = dD;
   s.dbias = dbias;
+}
+
+static void scan_bwd_row(ScanBwdRow& s) {
+  switch (s.Np / W) {
+    case 1: return scan_bwd_row_states<1>(s);
+    case 2: return scan_bwd_row_states<2>(s);
+    case 3: return scan_bwd_row_states<3>(s);
+    case 4: return scan_bwd_row_states<4>(s);
+    default: return scan_bwd_row_states<0>(s);
+  }
 }
 
 template <int NV>
