@@ -25,6 +25,7 @@
 #include <vector>
 
 #include "premamba/events.hpp"
+#include "premamba/streak_rain.hpp"
 
 namespace premamba::sim {
 
@@ -365,6 +366,18 @@ enum class LabelRule {
 };
 LabelRule parse_label_rule(const std::string& name);  // "membership", "composite"
 
+/// Which model makes the rain (issue 33: a second generator family for cross-generator tests).
+enum class RainGenerator {
+  /// Particles in a 3D volume rendered into frames, through ESIM (ParticleField, EventSimulator).
+  Physics,
+  /// Event-space streaks of drop trajectories with per-sequence domain randomisation
+  /// (streak_rain.hpp); no frames. Membership labels only; over a recording it also adds the
+  /// draw's sensor noise (shot noise, leak, hot pixels) to the background, labelled background.
+  Streak,
+};
+RainGenerator parse_rain_generator(const std::string& name);  // "physics", "streak"
+std::string rain_generator_name(RainGenerator g);
+
 struct SimulateOptions {
   PinholeCamera camera;  // sensor size and the particles' camera (460x352, 60 degree FOV)
   SceneKind scene = SceneKind::Drive;
@@ -377,6 +390,11 @@ struct SimulateOptions {
   double speed = 1;
   std::vector<double> rates_mm_h = {5, 20, 50, 80, 125, 150};
   ParticleKind particle = ParticleKind::Rain;
+  RainGenerator generator = RainGenerator::Physics;
+  /// The streak generator's ranges; each sequence (a recording segment, or the video) draws its
+  /// StreakDraw from them once, shared by the intensity runs (one camera in different rains).
+  /// `particle` = Snow sets streak.snow.
+  StreakRanges streak;
   /// rate_mm_h and kind are set per run from the fields above; for the Drive scene wind_z_mps
   /// defaults to -10 (the camera drives forward at about 10 m/s) unless set here.
   ParticleOptions particles;
@@ -421,14 +439,16 @@ struct SimulateOptions {
 struct SimulatedRun {
   double rate_mm_h = 0;
   uint64_t events = 0, rain = 0, background = 0;
-  uint64_t collisions = 0;    // Membership: rain events labelled background by coincidence
-  uint64_t suspect_bg = 0;    // Composite: background-labelled events with no clean event of
-                              // the same polarity at the pixel within one frame interval
-  uint64_t suspect_rain = 0;  // Composite: rain-labelled events that have one
-  uint64_t particles = 0;     // simulated particles (after culling)
-  uint64_t late = 0;          // background recordings: events dropped for arriving late
-  double seconds = 0;         // wall time of the run
-  double simulated_s = 0;     // simulated time (the recordings' used lengths for backgrounds)
+  uint64_t collisions = 0;         // Membership: rain events labelled background by coincidence
+  uint64_t suspect_bg = 0;         // Composite: background-labelled events with no clean event of
+                                   // the same polarity at the pixel within one frame interval
+  uint64_t suspect_rain = 0;       // Composite: rain-labelled events that have one
+  uint64_t particles = 0;          // simulated particles (after culling)
+  uint64_t late = 0;               // background recordings: events dropped for arriving late
+  uint64_t noise = 0;              // streak generator over recordings: sensor noise events added
+  std::vector<std::string> draws;  // streak generator: each sequence's StreakDraw::json()
+  double seconds = 0;              // wall time of the run
+  double simulated_s = 0;          // simulated time (the recordings' used lengths for backgrounds)
 };
 
 /// A frame pair and the events around it, for the preview picture.

@@ -14,7 +14,7 @@ namespace {
 
 struct SimulateFlags {
   std::string out, rain = "5,20,50,80,125,150", scene = "drive", images, labels = "membership",
-                   size = "460x352", window = "100ms", recordings;
+                   size = "460x352", window = "100ms", recordings, generator = "physics";
   double duration = 10, fps = 30, frame_rate = 0, contrast = 0.2, sigma = 0.03, refractory_us = 100,
          shot_noise_hz = 0, leak_hz = 0, wind = 0, alpha_threshold = 0.02, shake = 0, speed = 1;
   std::string drop_size = "0.5,6";
@@ -93,6 +93,11 @@ void register_simulate(CLI::App& app, Command& run) {
   cmd->add_option("--recordings", f->recordings,
                   "also write one labelled recording per intensity, <out>/recordings/<R>mm.EXT "
                   "(EXT: npz, npy, h5, txt, raw, dat, aedat4)");
+  cmd->add_option("--generator", f->generator,
+                  "rain model: physics (particles rendered into frames through ESIM) or streak "
+                  "(event-space drop trajectories with per-sequence random camera, rain and "
+                  "sensor; docs/generators.md)")
+      ->capture_default_str();
   cmd->add_option("--seed", f->seed, "seed of the scene, the particles and the sensor")
       ->capture_default_str();
   cmd->add_flag("-q,--quiet", f->quiet, "no progress line and no table");
@@ -120,6 +125,7 @@ void register_simulate(CLI::App& app, Command& run) {
         o.particles.d_max_mm = *hi;
       }
       o.labels = sim::parse_label_rule(f->labels);
+      o.generator = sim::parse_rain_generator(f->generator);
       o.alpha_threshold = f->alpha_threshold;
       o.duration_s = f->duration;
       o.frame_rate_hz = f->frame_rate;

@@ -171,12 +171,37 @@ std::vector<SimulatedRun> simulate_over_recordings(const SimulateOptions& opt,
     if (progress) progress(std::min(1.0, work / total_work), events_so_far);
   };
 
+  const bool streak = opt.generator == RainGenerator::Streak;
+  std::vector<StreakDraw> draws;  // streak: one per segment, for every intensity
+  for (size_t si = 0; streak && si < segments.size(); ++si) draws.push_back(streak_draw(opt, si));
+  // The streak draw's sensor noise over segment si, regenerated identically on every pass.
+  const auto noise_source = [&](size_t si) {
+    const Segment& s = segments[si];
+    return std::make_unique<StreakRain>(s.geometry.width, s.geometry.height, 1.0, draws[si],
+                                        streak_noise_seed(opt.seed, si));
+  };
+  // The recording's next window, with the draw's noise merged in (streak).
+  const auto next_clean = [&](SegmentWindows& bg, StreakRain* noise, int64_t w, uint64_t& late,
+                              uint64_t* noise_count) {
+    EventBuffer clean = bg.next(late);
+    if (!noise) return clean;
+    EventBuffer extra;
+    extra.geometry = clean.geometry;
+    noise->emit_noise(w * opt.window_us, (w + 1) * opt.window_us, extra);
+    if (noise_count) *noise_count += extra.size();
+    EventBuffer merged = merge_by_time(clean, extra);
+    merged.geometry = clean.geometry;
+    return merged;
+  };
+
   // raw_data: the recordings' windows, once.
-  for (const auto& s : segments) {
+  for (size_t si = 0; si < segments.size(); ++si) {
+    const Segment& s = segments[si];
     SegmentWindows bg(s, opt.window_us);
+    std::unique_ptr<StreakRain> noise = streak ? noise_source(si) : nullptr;
     uint64_t late = 0;
     for (int64_t w = 0; w < s.windows; ++w) {
-      EventBuffer clean = bg.next(late);
+      EventBuffer clean = next_clean(bg, noise.get(), w, late, nullptr);
       events_so_far += clean.size();
       shift_times(clean, s.first_window * opt.window_us);
       if (sink.clean_window) sink.clean_window(s.first_window + w, clean);
@@ -202,6 +227,14 @@ std::vector<SimulatedRun> simulate_over_recordings(const SimulateOptions& opt,
       cam.focus_m = opt.camera.focus_m;
       const ParticleOptions po = run_particles(opt, run.rate_mm_h, 0.0, opt.particles);
       ParticleField field(cam, po, mix(particle_seed(opt.seed, ri), si));
+      std::unique_ptr<StreakRain> rain_streaks, noise;
+      int64_t streak_until = 0;
+      if (streak) {
+        rain_streaks = std::make_unique<StreakRain>(W, H, run.rate_mm_h, draws[si],
+                                                    streak_seed(opt.seed, si, ri));
+        noise = noise_source(si);
+        run.draws.push_back(draws[si].json());
+      }
       EventSimulator esim(W, H, eo, mix(esim_seed(opt.seed), si));
       const std::vector<float> grey(size_t(W) * size_t(H), float(opt.background_level));
       std::vector<float> rainy(grey.size()), alpha(grey.size());
@@ -223,7 +256,7 @@ std::vector<SimulatedRun> simulate_over_recordings(const SimulateOptions& opt,
         while (next_window < s.windows && (next_window + 1) * opt.window_us <= upto_us) {
           const int64_t b = (next_window + 1) * opt.window_us;
           const size_t end = lower_bound_time(pending, b);
-          const EventBuffer clean = bg.next(run.late);
+          const EventBuffer clean = next_clean(bg, noise.get(), next_window, run.late, &run.noise);
           EventBuffer labelled = membership_window(clean, pending.slice(0, end), run);
           pending = pending.slice(end, pending.size());
           if (preview_us >= 0) {
@@ -237,17 +270,25 @@ std::vector<SimulatedRun> simulate_over_recordings(const SimulateOptions& opt,
         }
       };
       for (int64_t k = 0; k < frames; ++k) {
-        field.advance_to(double(k) / rate);
         const size_t before = pending.size();
-        field.render(grey.data(), rainy.data(), alpha.data());
-        esim.add_frame(frame_us(k), rainy.data(), pending);
-        if (k == preview_k) preview_alpha = alpha;
+        if (rain_streaks) {
+          rain_streaks->emit(streak_until, frame_us(k) + 1, pending);
+          streak_until = frame_us(k) + 1;
+          if (k == preview_k) preview_alpha.assign(grey.size(), 0.f);  // no frames to show
+        } else {
+          field.advance_to(double(k) / rate);
+          field.render(grey.data(), rainy.data(), alpha.data());
+          esim.add_frame(frame_us(k), rainy.data(), pending);
+          if (k == preview_k) preview_alpha = alpha;
+        }
         events_so_far += pending.size() - before;
         flush(frame_us(k) + 1);
         tick(1);
       }
+      if (rain_streaks && streak_until < s.windows * opt.window_us)
+        rain_streaks->emit(streak_until, s.windows * opt.window_us, pending);
       flush(s.windows * opt.window_us);
-      run.particles += field.particles().size();
+      run.particles += rain_streaks ? rain_streaks->drops() : field.particles().size();
       run.simulated_s += double(s.t_end - s.t_begin) * 1e-6;
       if (preview_us >= 0) {
         // The recording's events around the preview time as a picture, the rain composited

@@ -43,6 +43,7 @@ void write_summary(const SimulateOptions& o, const std::vector<SimulatedRun>& ru
   }
   js["scene"] = source;
   js["particle"] = o.particle == ParticleKind::Snow ? "snow" : "rain";
+  js["generator"] = rain_generator_name(o.generator);
   js["labels"] = label_rule_name(o.labels);
   if (o.backgrounds.empty())  // else each recording's own size
     js["sensor"] = {{"width", o.camera.width}, {"height", o.camera.height}};
@@ -66,6 +67,10 @@ void write_summary(const SimulateOptions& o, const std::vector<SimulatedRun>& ru
                          {"late_background_events", r.late},
                          {"seconds", r.seconds},
                          {"simulated_s", r.simulated_s}};
+    if (o.generator == RainGenerator::Streak) {
+      jr["noise_events"] = r.noise;
+      for (const auto& d : r.draws) jr["draws"].push_back(nlohmann::json::parse(d));
+    }
     if (o.labels == LabelRule::Membership)
       jr["collisions"] = r.collisions;
     else

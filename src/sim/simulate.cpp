@@ -55,6 +55,14 @@ ParticleOptions run_particles(const SimulateOptions& opt, double rate_mm_h, doub
 using detail::lower_bound_time;
 using detail::mix;
 
+RainGenerator parse_rain_generator(const std::string& name) {
+  if (name == "physics") return RainGenerator::Physics;
+  if (name == "streak") return RainGenerator::Streak;
+  throw std::invalid_argument("generator '" + name + "' (expected physics or streak)");
+}
+std::string rain_generator_name(RainGenerator g) {
+  return g == RainGenerator::Streak ? "streak" : "physics";
+}
 LabelRule parse_label_rule(const std::string& name) {
   if (name == "membership") return LabelRule::Membership;
   if (name == "composite") return LabelRule::Composite;
@@ -114,6 +122,8 @@ void check_options(const SimulateOptions& o) {
     bad("sensor size " + std::to_string(o.camera.width) + "x" + std::to_string(o.camera.height));
   if (!(o.speed > 0) || !std::isfinite(o.speed))
     bad("playback speed must be > 0 and finite, got " + std::to_string(o.speed));
+  if (o.generator == RainGenerator::Streak && o.labels != LabelRule::Membership)
+    bad("the streak generator takes membership labels only (it renders no frames)");
   if (!o.backgrounds.empty()) {
     if (o.speed != 1)
       bad("a recording background plays at its own speed (--speed is for scenes and images)");
@@ -225,6 +235,14 @@ std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationS
     // The camera drives forward (at about 10 m/s, times the playback speed).
     if (driving && po.wind_z_mps == 0) po.wind_z_mps = -10 * opt.speed;
     ParticleField field(cam, po, detail::particle_seed(opt.seed, ri));
+    std::unique_ptr<StreakRain> streak;
+    int64_t streak_until = 0;
+    if (opt.generator == RainGenerator::Streak) {
+      const StreakDraw draw = detail::streak_draw(opt, 0);
+      streak = std::make_unique<StreakRain>(W, H, run.rate_mm_h, draw,
+                                            detail::streak_seed(opt.seed, 0, ri));
+      run.draws.push_back(draw.json());
+    }
     EsimOptions eo = opt.esim;
     if (opt.labels == LabelRule::Membership)
       eo.shot_noise_hz = eo.leak_hz = 0;  // noise is
@@ -275,9 +293,13 @@ std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationS
 
     for (int64_t k = 0; k < frames; ++k) {
       const double t = double(k) / rate;
-      field.advance_to(t);
+      if (!streak) field.advance_to(t);
       const size_t before = pending.size();
-      if (opt.labels == LabelRule::Membership) {
+      if (streak) {
+        streak->emit(streak_until, frame_us(k) + 1, pending);
+        streak_until = frame_us(k) + 1;
+        if (k == preview_k) pv.rainy = preview_base.clean;  // no frames: the clean one
+      } else if (opt.labels == LabelRule::Membership) {
         field.render(uniform.data(), rainy.data(), alpha.data());
         esim.add_frame(frame_us(k), rainy.data(), pending);
         if (k == preview_k) {  // what a camera would see, for the picture only
@@ -310,8 +332,10 @@ std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationS
       flush(frame_us(k) + 1);
       tick();
     }
+    if (streak && streak_until < windows * opt.window_us)
+      streak->emit(streak_until, windows * opt.window_us, pending);
     flush(windows * opt.window_us);
-    run.particles = field.particles().size();
+    run.particles = streak ? streak->drops() : field.particles().size();
     run.simulated_s = double(end_us) * 1e-6;
     run.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_run).count();
     if (sink.preview) sink.preview(pv);

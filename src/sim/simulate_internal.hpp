@@ -46,6 +46,20 @@ EventBuffer membership_window(const EventBuffer& clean, const EventBuffer& rain,
 ParticleOptions run_particles(const SimulateOptions& opt, double rate_mm_h, double p90,
                               ParticleOptions po);
 
+/// The streak generator's draw of sequence `sequence` (same for every intensity run).
+inline StreakDraw streak_draw(const SimulateOptions& opt, size_t sequence) {
+  StreakRanges r = opt.streak;
+  r.snow = r.snow || opt.particle == ParticleKind::Snow;
+  return StreakDraw::draw(r, mix(opt.seed, 0x5D0000u + sequence));
+}
+/// Seed of the streak rain of sequence `sequence` in intensity run `run`, and of its noise.
+inline uint64_t streak_seed(uint64_t seed, size_t sequence, size_t run) {
+  return mix(mix(seed, 0x5E0000u + sequence), run);
+}
+inline uint64_t streak_noise_seed(uint64_t seed, size_t sequence) {
+  return mix(seed, 0x5F0000u + sequence);
+}
+
 /// Simulation over real recordings (SimulateOptions::backgrounds), background.cpp.
 std::vector<SimulatedRun> simulate_over_recordings(const SimulateOptions& opt,
                                                    const SimulationSink& sink,
