@@ -382,7 +382,7 @@ TEST(Cli, CalibrateStoresAThresholdThatDerainAndEvalUse) {
   EXPECT_NE(r.out.find("rule        adaptive"), std::string::npos) << r.out;
   EXPECT_NE(derain(adaptive, "", "ad.npz").find(", adaptive)"), std::string::npos);
   derain(shipped, "--threshold 0.1 --threshold-rule adaptive", "ad_given.npz");
-  derain(shipped, "--threshold 0.1", "fixed_01.npz");
+  derain(shipped, "--threshold 0.1 --threshold-rule fixed", "fixed_01.npz");
   const EventBuffer ad = read_events(dir.file("ad.npz"));
   EXPECT_EQ(ad.t, read_events(dir.file("ad_given.npz")).t);
   EXPECT_GT(ad.size(), read_events(dir.file("fixed_01.npz")).size());  // it keeps more

@@ -6,6 +6,7 @@
 
 #include <fmt/format.h>
 
+#include "premamba/checkpoint.hpp"
 #include "premamba/evaluation.hpp"
 #include "test_support.hpp"
 
@@ -181,6 +182,9 @@ TEST(Evaluation, CalibrationAveragesTheSetsScoredByTheModelPass) {
   o.model = premamba::testing::source_dir() + "/models/premamba_sim.pth";
   o.limit = 2;
   o.thresholds = {0.3, 0.7};
+  // The rows of a calibration are the fixed rule's; score the model the same way (the shipped
+  // model carries its own, adaptive, rule).
+  o.threshold_rule = ThresholdRule::Fixed;
   const std::string street = o.data;
   const Calibration c = calibrate_threshold(o, calibration({street, street}, 0.0));
   ASSERT_EQ(c.rows.size(), 2u);
@@ -221,11 +225,11 @@ TEST(Evaluation, CalibrationAveragesTheSetsScoredByTheModelPass) {
   EXPECT_EQ(calibrate_threshold(o, calibration({street}, 0.0, RuleChoice::Adaptive)).rule,
             ThresholdRule::Adaptive);
   EXPECT_THROW(parse_rule_choice("best"), std::invalid_argument);
-  // No thresholds given: the model's calibrated one (none here: 0.5) is what eval scores.
+  // No thresholds given: the model's calibrated one (0.5 when it has none) is what eval scores.
   o.thresholds.clear();
   const std::vector<MethodResult> plain = Evaluation(o).score_model();
   ASSERT_EQ(plain.size(), 1u);
-  EXPECT_EQ(plain[0].threshold, 0.5);
+  EXPECT_EQ(plain[0].threshold, load_checkpoint(o.model).threshold.value_or(0.5));
   EXPECT_EQ(plain[0].method, "model");
 }
 
@@ -243,6 +247,7 @@ TEST(Evaluation, DryRecordingsAreAllBackgroundAndBoundTheCalibration) {
   o.model = premamba::testing::source_dir() + "/models/premamba_sim.pth";
   o.limit = 2;
   o.thresholds = {0.3, 0.7};
+  o.threshold_rule = ThresholdRule::Fixed;  // as the calibration's rows below
   const std::string labelled = o.data;
   o.data = raw;
   o.dry = true;

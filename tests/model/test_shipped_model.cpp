@@ -48,20 +48,29 @@ Confusion derain_with_the_shipped_model(const std::string& path) {
   return confusion(label, removed);
 }
 
-// Quality floors of the shipped model (issue 14, item 26: its quality was not tested at all), a
-// little under what it measures (docs/results.md: on the shipped labelled sample SR 0.762,
-// NR 0.671, DA 0.717; on the dry pedestrians recording it keeps only 57 % of the events, the
-// shortfall issue 12 is about). A model that ships must keep at least these; the floors rise
-// with the next one.
+// Quality floors of the shipped model, a little under what it measures (issue 33: the phase-3j
+// model, results/general_phase3j/model_calibrated.pth, threshold 0.8 adaptive; on the shipped
+// labelled sample SR 0.936, NR 0.900, DA 0.918). The previous default (SR 0.749, NR 0.688, DA 0.719
+// here) fails these floors.
 TEST(ShippedModel, KeepsItsMeasuredQuality) {
   const Score sample = official_score(derain_with_the_shipped_model(
       std::string(PREMAMBA_SOURCE_DIR) + "/samples/rainy_street_labelled.npz"));
-  EXPECT_GE(sample.sr, 0.74);
-  EXPECT_GE(sample.nr, 0.64);
-  EXPECT_GE(sample.da, 0.70);
-  const Confusion dry = derain_with_the_shipped_model(testing::real_data("evt3_pedestrians.raw"));
-  ASSERT_EQ(dry.rain_kept + dry.rain_removed, 0u);
-  EXPECT_GE(double(dry.bg_kept) / double(dry.events()), 0.55);
+  EXPECT_GE(sample.sr, 0.92);
+  EXPECT_GE(sample.nr, 0.88);
+  EXPECT_GE(sample.da, 0.90);
+}
+
+// The ship rule's first half (issue 33): a default never deletes a rain-free scene. It keeps
+// >= 0.98 of every dry real recording in ../shared at its shipped threshold (the previous default
+// kept 0.44 of evt3_1280x720 and 0.57 of evt3_pedestrians).
+TEST(ShippedModel, KeepsEveryDryRecordingOfTheSharedData) {
+  for (const char* name : {"dvxplorer_320x240.aedat4", "evt3_1280x720.raw", "evt3_pedestrians.raw",
+                           "ncars_sample.dat"}) {
+    const Confusion dry = derain_with_the_shipped_model(testing::real_data(name));
+    ASSERT_EQ(dry.rain_kept + dry.rain_removed, 0u) << name;
+    ASSERT_GT(dry.events(), 1000u) << name;
+    EXPECT_GE(double(dry.bg_kept) / double(dry.events()), 0.98) << name;
+  }
 }
 
 }  // namespace

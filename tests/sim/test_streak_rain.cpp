@@ -3,7 +3,9 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <fstream>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <set>
 #include <tuple>
 
@@ -352,4 +354,36 @@ TEST(StreakRain, SimulationLabelsEveryStreakEventRainAndEveryRecordedEventBackgr
   }
   for (const Key& k : bg_left) EXPECT_TRUE(rain_keys.count(k)) << "only collisions remain";
   EXPECT_EQ(bg_left.size(), runs[0].collisions);
+}
+
+TEST(StreakRain, LayoutRecordsTheGeneratorAndEachSequencesDraw) {
+  premamba::testing::TempDir dir;
+  const std::string a = dir.file("a.npz"), b = dir.file("b.npz");
+  EventBuffer ea = premamba::testing::random_events(3000, 64, 48, 1),
+              eb = premamba::testing::random_events(3000, 96, 64, 2);
+  ea.geometry = {64, 48};
+  eb.geometry = {96, 64};
+  write_events(a, ea);
+  write_events(b, eb);
+  SimulateOptions o;
+  o.backgrounds = {a, b};
+  o.rates_mm_h = {20, 80};
+  o.generator = parse_rain_generator("streak");
+  o.duration_s = 0.2;
+  simulate_layout(o, dir.file("out"));
+  std::ifstream f(dir.file("out/summary.json"));
+  const nlohmann::json j = nlohmann::json::parse(f);
+  EXPECT_EQ(j.at("generator"), "streak");
+  ASSERT_EQ(j.at("runs").size(), 2u);
+  for (const auto& run : j.at("runs")) {
+    ASSERT_EQ(run.at("draws").size(), 2u);  // one per recording
+    EXPECT_NE(run.at("draws")[0], run.at("draws")[1]);
+    EXPECT_TRUE(run.contains("noise_events"));
+  }
+  // One camera per recording for every intensity.
+  EXPECT_EQ(j.at("runs")[0].at("draws"), j.at("runs")[1].at("draws"));
+  EXPECT_THROW(parse_rain_generator("esim"), std::invalid_argument);
+  o.labels = LabelRule::Composite;
+  o.backgrounds.clear();
+  EXPECT_THROW(simulate_layout(o, dir.file("out2")), std::invalid_argument);
 }
