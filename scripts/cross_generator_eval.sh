@@ -15,8 +15,10 @@ R=${OUT:-results/xgen}
 THREADS=${THREADS:-2}
 LIMIT=${LIMIT:-4}
 source "$(dirname "$0")/real_extra.sh"
-declare -A MODELS=([shipped]=models/premamba_sim.pth
-  [phase3j]=results/general_phase3j/model_calibrated.pth
+# The default before issue 33 (git history; it is not kept as a file).
+PREVIOUS=${PREVIOUS:-$D/previous_default.pth}
+[ -f "$PREVIOUS" ] || git show 74ea0a5:models/premamba_sim.pth > "$PREVIOUS"
+declare -A MODELS=([shipped]=models/premamba_sim.pth [previous]=$PREVIOUS
   [official]=../shared/weights/premamba_synthetic_official.pth)
 [ -n "${NEW:-}" ] && MODELS[new]=$NEW
 SETS=${SETS:-"val_streak test_streak_real test_streak_snow test_physics_real"}

@@ -426,6 +426,12 @@ struct SimulateOptions {
   std::vector<std::string> backgrounds;
   double background_start_s = 0;
   double background_level = 0.25;
+  /// Augmentations of a recording background (issue 33): played `background_speed` times as
+  /// fast (its times divided by it: a faster scene, a denser stream), and thinned to a share
+  /// `background_keep` of its events (each kept or not by a hash of the seed, the recording and
+  /// the event's place in it, so every pass keeps the same ones). Flips are the trainer's.
+  double background_speed = 1;
+  double background_keep = 1;
 
   /// Throws OptionError (std::invalid_argument) naming the option and its value: a rain rate
   /// (`rain`) that is not a

@@ -77,9 +77,10 @@ struct StreakDraw {
   std::string json() const;  // one JSON object, the fields by name (summary.json)
 };
 
-/// Drops per second over a sensor of `width` x `height` at `rate_mm_h`, before density_scale:
-/// proportional to the rate^0.6 and to the sensor's area (3,000 /s at 50 mm/h on 346 x 260).
-double streak_drops_per_s(double rate_mm_h, int width, int height);
+/// Visible drops per second in the view at `rate_mm_h`, before density_scale: 3,000 at 50 mm/h,
+/// proportional to the rate^0.6. The same for every sensor size: a sensor with more pixels sees
+/// the same drops through the same field of view, each over more pixels.
+double streak_drops_per_s(double rate_mm_h);
 
 /// The rain of one sequence, emitted window after window. Deterministic for (draw, seed) and
 /// independent of how the time axis is cut into emit() calls.

@@ -21,7 +21,7 @@ struct SimulateFlags {
   bool snow = false, quiet = false;
   uint64_t seed = 1;
   std::vector<std::string> backgrounds;
-  double background_start = 0, background_level = 0.25;
+  double background_start = 0, background_level = 0.25, background_speed = 1, background_keep = 1;
 };
 
 /// "5,20,50" -> rain rates in mm/h (SimulateOptions::validate checks their range).
@@ -66,6 +66,13 @@ void register_simulate(CLI::App& app, Command& run) {
   cmd->add_option("--background-level", f->background_level,
                   "linear grey the rain layer is rendered over for a recording background (with "
                   "--contrast, it sets the rain events' contrast)")
+      ->capture_default_str();
+  cmd->add_option("--background-speed", f->background_speed,
+                  "play each background recording this many times as fast (augmentation)")
+      ->capture_default_str();
+  cmd->add_option("--background-keep", f->background_keep,
+                  "keep this share of each background recording's events, chosen at random "
+                  "(rate thinning, augmentation)")
       ->capture_default_str();
   cmd->add_option("--fps", f->fps, "frame rate of --images")->capture_default_str();
   cmd->add_option("--size", f->size, "sensor size of the procedural scenes")->capture_default_str();
@@ -139,6 +146,8 @@ void register_simulate(CLI::App& app, Command& run) {
       o.backgrounds = f->backgrounds;
       o.background_start_s = f->background_start;
       o.background_level = f->background_level;
+      o.background_speed = f->background_speed;
+      o.background_keep = f->background_keep;
 
       Progress prog("simulating", stderr_is_terminal() && !f->quiet);
       const auto runs = sim::simulate_layout(

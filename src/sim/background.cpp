@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <functional>
 #include <limits>
 #include <stdexcept>
 
@@ -26,6 +27,16 @@ struct Segment {
   int64_t t_begin = 0, t_end = 0;  // used times [t_begin, t_end), the file's clock
   int64_t first_window = 0;        // global index of the segment's first window
   int64_t windows = 0;
+  double speed = 1, keep = 1;  // SimulateOptions::background_speed, background_keep
+  uint64_t seed = 0;           // of the thinning
+  /// Segment time of a file time in [t_begin, t_end).
+  int64_t played(int64_t t) const {
+    return speed == 1 ? t - t_begin : int64_t(std::floor(double(t - t_begin) / speed));
+  }
+  /// Whether the segment keeps the `ordinal`-th event of the file (0-based, in file order).
+  bool kept(uint64_t ordinal) const {
+    return keep >= 1 || double(mix(seed, ordinal) >> 11) * 0x1.0p-53 < keep;
+  }
 };
 
 Segment measure(const std::string& path, const SimulateOptions& opt) {
@@ -60,10 +71,15 @@ Segment measure(const std::string& path, const SimulateOptions& opt) {
                                 std::to_string(opt.background_start_s) +
                                 " s lies beyond the recording's end (its events span " +
                                 std::to_string(span_us * 1e-6) + " s)");
-  const double length_us = std::min(span_us - start_us, std::round(opt.duration_s * 1e6));
+  // The file's time that fills duration_s when played background_speed times as fast.
+  const double length_us =
+      std::min(span_us - start_us, std::round(opt.duration_s * 1e6 * opt.background_speed));
   s.t_begin = t_min + int64_t(start_us);
   s.t_end = s.t_begin + std::max<int64_t>(1, int64_t(length_us));
-  s.windows = (s.t_end - s.t_begin + opt.window_us - 1) / opt.window_us;
+  s.speed = opt.background_speed;
+  s.keep = opt.background_keep;
+  s.seed = mix(opt.seed, std::hash<std::string>{}(path));
+  s.windows = (s.played(s.t_end - 1) + opt.window_us) / opt.window_us;
   return s;
 }
 
@@ -115,8 +131,9 @@ class SegmentWindows {
     }
     for (size_t i = 0; i < chunk_.size(); ++i) {
       const int64_t t = chunk_.t[i];
-      if (t < seg_.t_begin || t >= seg_.t_end) continue;
-      held_.push_back(chunk_.x[i], chunk_.y[i], t - seg_.t_begin, chunk_.p[i]);
+      const uint64_t ordinal = ordinal_++;
+      if (t < seg_.t_begin || t >= seg_.t_end || !seg_.kept(ordinal)) continue;
+      held_.push_back(chunk_.x[i], chunk_.y[i], seg_.played(t), chunk_.p[i]);
     }
     return true;
   }
@@ -126,6 +143,7 @@ class SegmentWindows {
   std::unique_ptr<EventReader> reader_;
   EventBuffer chunk_, held_;
   int64_t next_ = 0;
+  uint64_t ordinal_ = 0;  // events of the file read so far
   bool done_ = false;
 };
 
@@ -160,7 +178,8 @@ std::vector<SimulatedRun> simulate_over_recordings(const SimulateOptions& opt,
   const double rate = opt.frame_rate_hz > 0 ? opt.frame_rate_hz : 1000.0;
   auto frame_us = [&](int64_t k) { return int64_t(std::llround(double(k) * 1e6 / rate)); };
   auto frames_of = [&](const Segment& s) {
-    return std::max<int64_t>(2, int64_t(std::ceil(double(s.t_end - s.t_begin) * 1e-6 * rate)));
+    return std::max<int64_t>(2,
+                             int64_t(std::ceil(double(s.played(s.t_end - 1) + 1) * 1e-6 * rate)));
   };
   double total_work = 0, work = 0;
   for (const auto& s : segments)
@@ -243,12 +262,13 @@ std::vector<SimulatedRun> simulate_over_recordings(const SimulateOptions& opt,
       pending.geometry = s.geometry;
       const int64_t frames = frames_of(s);
       const int64_t preview_k =
-          si == 0 ? std::clamp<int64_t>(
-                        std::llround((opt.preview_s >= 0 ? opt.preview_s
-                                                         : double(s.t_end - s.t_begin) * 5e-7) *
-                                     rate),
-                        1, frames - 1)
-                  : -1;
+          si == 0
+              ? std::clamp<int64_t>(
+                    std::llround((opt.preview_s >= 0 ? opt.preview_s
+                                                     : double(s.played(s.t_end - 1) + 1) * 5e-7) *
+                                 rate),
+                    1, frames - 1)
+              : -1;
       const int64_t preview_us = preview_k >= 0 ? frame_us(preview_k) : -1, half = 10000;
       std::vector<float> preview_alpha;  // the rain layer's opacity at preview_k
       int64_t next_window = 0;
@@ -289,7 +309,7 @@ std::vector<SimulatedRun> simulate_over_recordings(const SimulateOptions& opt,
         rain_streaks->emit(streak_until, s.windows * opt.window_us, pending);
       flush(s.windows * opt.window_us);
       run.particles += rain_streaks ? rain_streaks->drops() : field.particles().size();
-      run.simulated_s += double(s.t_end - s.t_begin) * 1e-6;
+      run.simulated_s += double(s.played(s.t_end - 1) + 1) * 1e-6;
       if (preview_us >= 0) {
         // The recording's events around the preview time as a picture, the rain composited
         // over it with the opacity of the preview frame (radiance as over the grey).

@@ -54,6 +54,8 @@ void write_summary(const SimulateOptions& o, const std::vector<SimulatedRun>& ru
   js["drop_size_mm"] = {o.particles.d_min_mm, o.particles.d_max_mm};
   js["wind_mps"] = o.particles.wind_x_mps;
   js["window_us"] = o.window_us;
+  if (!o.backgrounds.empty())
+    js["background_augment"] = {{"speed", o.background_speed}, {"keep", o.background_keep}};
   for (const auto& r : runs) {
     const double secs = std::max(r.simulated_s, 1e-9);
     nlohmann::json jr = {{"rate_mm_h", r.rate_mm_h},

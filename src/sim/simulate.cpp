@@ -135,6 +135,10 @@ void check_options(const SimulateOptions& o) {
       bad("background start must be >= 0 s, got " + std::to_string(o.background_start_s));
     if (!(o.background_level > 0 && o.background_level <= 1))
       bad("background level must be in (0, 1], got " + std::to_string(o.background_level));
+    if (!(o.background_speed >= 0.01 && o.background_speed <= 100))
+      bad("background speed must be in [0.01, 100], got " + std::to_string(o.background_speed));
+    if (!(o.background_keep > 0 && o.background_keep <= 1))
+      bad("background keep share must be in (0, 1], got " + std::to_string(o.background_keep));
   }
 }
 

@@ -45,9 +45,8 @@ double brandes_fall_speed(double d_mm) {
 
 }  // namespace
 
-double streak_drops_per_s(double rate_mm_h, int width, int height) {
-  return 3000.0 * std::pow(std::max(rate_mm_h, 0.0) / 50.0, 0.6) * double(width) * double(height) /
-         (346.0 * 260.0);
+double streak_drops_per_s(double rate_mm_h) {
+  return 3000.0 * std::pow(std::max(rate_mm_h, 0.0) / 50.0, 0.6);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -186,7 +185,7 @@ StreakRain::StreakRain(int width, int height, double rate_mm_h, const StreakDraw
     bad("rate", "must be > 0 mm/h, got " + std::to_string(rate_mm_h));
   d_.validate();
   focal_px_ = 0.5 * double(width) / std::tan(0.5 * d_.fov_deg * kPi / 180.0);
-  drops_per_s_ = streak_drops_per_s(rate_mm_h, width, height) * d_.density_scale;
+  drops_per_s_ = streak_drops_per_s(rate_mm_h) * d_.density_scale;
   tau_s_ = 1.0 / (2 * kPi * d_.cutoff_hz);
   const size_t npix = size_t(width) * size_t(height);
   mismatch_.resize(2 * npix);

@@ -3,8 +3,11 @@
 // bad backgrounds are handled, and the layout written by the CLI reads back with the same labels.
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <filesystem>
 #include <map>
+#include <set>
+#include <tuple>
 
 #include "premamba/eventrain.hpp"
 #include "premamba/io.hpp"
@@ -216,4 +219,41 @@ TEST(SimulateBackground, CommandOverARealRecordingWritesTheLayout) {
               real_data("evt3_pedestrians.raw") + " --duration 0.1 --rain 10 --recordings npz");
   EXPECT_NE(mixed.code, 0);
   EXPECT_NE(mixed.out.find("different sensor sizes"), std::string::npos) << mixed.out;
+}
+
+TEST(SimulateBackground, SpeedAndThinningAugmentTheRecordingTheSameWayInEveryPass) {
+  TempDir dir;
+  const std::string a = dir.file("a.npz");
+  const EventBuffer ev = recording(0.4, 120, 90, 5000, 3);  // 4 windows as recorded
+  write_events(a, ev);
+  SimulateOptions o = over({a}, {30, 90});
+  o.background_keep = 0.5;
+  o.background_speed = 2;  // 0.4 s played in 0.2 s: 2 windows
+  const Windows w = run_sim(o);
+  ASSERT_EQ(w.clean.size(), 2u);
+  EventBuffer clean;
+  for (const auto& [i, e] : w.clean) clean.append(e);
+  // About half of the events, each at half its time since the first.
+  const double n = double(ev.size());
+  EXPECT_NEAR(double(clean.size()), n / 2, 5 * std::sqrt(n / 4));
+  std::multiset<std::tuple<int, int, int64_t, int>> want, got;
+  for (size_t i = 0; i < ev.size(); ++i)
+    want.insert({ev.x[i], ev.y[i], (ev.t[i] - 5000) / 2, ev.p[i]});
+  for (size_t i = 0; i < clean.size(); ++i) {
+    const auto k = std::make_tuple(int(clean.x[i]), int(clean.y[i]), clean.t[i], int(clean.p[i]));
+    ASSERT_TRUE(want.count(k)) << "not a recorded event at half its time";
+    got.insert(k);
+  }
+  // Every intensity run has exactly the raw_data events as its background (the same thinning).
+  for (const auto& [rate, windows] : w.run) {
+    const EventBuffer bg = background_of(windows, 0, 1, 0);
+    std::multiset<std::tuple<int, int, int64_t, int>> run_bg;
+    for (size_t i = 0; i < bg.size(); ++i) run_bg.insert({bg.x[i], bg.y[i], bg.t[i], bg.p[i]});
+    EXPECT_EQ(run_bg, got) << rate << " mm/h";
+  }
+  o.background_keep = 0;
+  EXPECT_THROW(run_sim(o), std::invalid_argument);
+  o.background_keep = 1;
+  o.background_speed = 0;
+  EXPECT_THROW(run_sim(o), std::invalid_argument);
 }
