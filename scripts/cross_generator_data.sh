@@ -49,6 +49,7 @@ add test_physics_real --background "${heldout_sensors[*]}" --seed 433 --rain $TE
 run_one() {
   local name=$1
   shift
+  [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $name "* ]] && return 0  # ONLY="set ...": just those
   [ -d "$D/$name/sythetic" ] && return 0
   echo "simulate $name"
   # shellcheck disable=SC2068

@@ -28,7 +28,7 @@ for set in $SETS; do
     out="$R/$set/$name"
     [ -f "$out/results.json" ] && continue
     model=${MODELS[$name]}
-    own=$($S model-info --no-flops "$model" | awk '/^threshold/ {print $2}')
+    own=$($S model-info --no-flops "$model" | awk '/^threshold/ && $2 ~ /^[0-9.]+$/ {print $2}')
     thresholds=${own:-0.5}
     for t in 0.1 0.2 0.3 0.4 0.5 0.6 0.7 0.8 0.9; do
       [ "$t" = "${own:-0.5}" ] || thresholds="$thresholds,$t"

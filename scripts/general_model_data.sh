@@ -80,6 +80,7 @@ add test_real --background "$REAL/evt3_1280x720.raw" "$REAL/evt3_pedestrians.raw
 run_one() {
   local name=$1
   shift
+  [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $name "* ]] && return 0  # ONLY="set ...": just those
   [ -d "$D/$name/sythetic" ] || [ -d "$D/$name/composite_10mm" ] && return 0
   echo "simulate $name $*"
   $S --threads 1 simulate -q -o "$D/$name.tmp" "$@" > "$D/$name.log" 2>&1

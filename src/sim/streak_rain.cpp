@@ -273,21 +273,19 @@ void StreakRain::blob_events(const Blob& b, EventBuffer& out) const {
               y1 = std::min(height_ - 1, int(std::ceil(b.y0 + reach)));
     for (int y = y0; y <= y1; ++y)
       for (int x = x0; x <= x1; ++x) pixel(x, y);
-  } else if (std::fabs(uy) >= std::fabs(ux)) {  // rows: the path's x at each row
-    const double half = reach / std::fabs(uy);
-    for (int y = 0; y < height_; ++y) {
-      const double xc = b.x0 + (y + 0.5 - b.y0) * ux / uy - 0.5;
-      const int x0 = std::max(0, int(std::floor(xc - half))),
-                x1 = std::min(width_ - 1, int(std::ceil(xc + half)));
-      for (int x = x0; x <= x1; ++x) pixel(x, y);
-    }
-  } else {  // columns
-    const double half = reach / std::fabs(ux);
-    for (int x = 0; x < width_; ++x) {
-      const double yc = b.y0 + (x + 0.5 - b.x0) * uy / ux - 0.5;
-      const int y0 = std::max(0, int(std::floor(yc - half))),
-                y1 = std::min(height_ - 1, int(std::ceil(yc + half)));
-      for (int y = y0; y <= y1; ++y) pixel(x, y);
+  } else {
+    // Along the path's major axis (rows when it falls more than it drifts): on each line of that
+    // axis, the path's position on the other one and the pixels within reach of it.
+    const bool by_rows = std::fabs(uy) >= std::fabs(ux);
+    const double um = by_rows ? uy : ux, un = by_rows ? ux : uy;
+    const double cm = by_rows ? b.y0 : b.x0, cn = by_rows ? b.x0 : b.y0;
+    const int lines = by_rows ? height_ : width_, across = by_rows ? width_ : height_;
+    const double half = reach / std::fabs(um);
+    for (int m = 0; m < lines; ++m) {
+      const double c = cn + (m + 0.5 - cm) * un / um - 0.5;
+      const int n0 = std::max(0, int(std::floor(c - half))),
+                n1 = std::min(across - 1, int(std::ceil(c + half)));
+      for (int n = n0; n <= n1; ++n) by_rows ? pixel(n, m) : pixel(m, n);
     }
   }
 }
