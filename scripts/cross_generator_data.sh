@@ -31,8 +31,7 @@ train_sensors=("$REAL/dvxplorer_320x240.aedat4" "$REAL/ncars_sample.dat" "${extr
 heldout_sensors=("$REAL/evt3_1280x720.raw" "$REAL/evt3_pedestrians.raw" "$EXTRA/atis_rotating.aedat4"
   "$EXTRA/dvs128_building.npy")
 mkdir -p "$D"
-jobs_list=()
-add() { jobs_list+=("$*"); }
+source "$(dirname "$0")/sim_jobs.sh"
 # Training (streak): every sequence draws its own camera, rain and sensor.
 add train_streak_real --generator streak --background "${train_sensors[*]}" --seed 411 --rain $TRAIN_RATES
 add train_streak_real_b --generator streak --background "${train_sensors[*]}" --seed 412 --rain 10,40,100,200
@@ -46,26 +45,5 @@ add test_streak_real --generator streak --background "${heldout_sensors[*]}" --s
 add test_streak_snow --generator streak --background "${heldout_sensors[*]}" --seed 432 --rain 5,20,50 --snow
 add test_physics_real --background "${heldout_sensors[*]}" --seed 433 --rain $TEST_RATES
 
-run_one() {
-  local name=$1
-  shift
-  [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $name "* ]] && return 0  # ONLY="set ...": just those
-  [ -d "$D/$name/sythetic" ] && return 0
-  echo "simulate $name"
-  # shellcheck disable=SC2068
-  $S --threads 1 simulate -q -o "$D/$name.tmp" $@ > "$D/$name.log" 2>&1
-  rm -rf "$D/$name"
-  mv "$D/$name.tmp" "$D/$name"
-}
-running=0
-for job in "${jobs_list[@]}"; do
-  # shellcheck disable=SC2086
-  run_one $job &
-  running=$((running + 1))
-  if [ "$running" -ge "$JOBS" ]; then
-    wait -n
-    running=$((running - 1))
-  fi
-done
-wait
+run_jobs
 echo "data in $D"

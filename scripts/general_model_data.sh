@@ -15,8 +15,7 @@ TRAIN_RATES=1,10,25,40,60,100,175,200  # the official training intensities
 TEST_RATES=5,20,50,80,125,150          # the official test / validation ones and more
 mkdir -p "$D"
 
-jobs_list=()
-add() { jobs_list+=("$*"); }  # NAME then simulate's options
+source "$(dirname "$0")/sim_jobs.sh"
 
 # Training (name, then options).
 add train_drive --scene drive --seed 101 --size 346x260 --duration 1.5 --rain $TRAIN_RATES
@@ -77,26 +76,5 @@ add test_fast --scene fast --seed 305 --size 346x260 --duration 1 --rain $TEST_R
 add test_snow --scene slide --seed 306 --size 346x260 --duration 1 --rain 5,20,50 --snow
 add test_real --background "$REAL/evt3_1280x720.raw" "$REAL/evt3_pedestrians.raw" --seed 307 --rain $TEST_RATES
 
-run_one() {
-  local name=$1
-  shift
-  [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" $name "* ]] && return 0  # ONLY="set ...": just those
-  [ -d "$D/$name/sythetic" ] || [ -d "$D/$name/composite_10mm" ] && return 0
-  echo "simulate $name $*"
-  $S --threads 1 simulate -q -o "$D/$name.tmp" "$@" > "$D/$name.log" 2>&1
-  rm -rf "$D/$name"
-  mv "$D/$name.tmp" "$D/$name"
-}
-
-running=0
-for job in "${jobs_list[@]}"; do
-  # shellcheck disable=SC2086
-  run_one $job &
-  running=$((running + 1))
-  if [ "$running" -ge "$JOBS" ]; then
-    wait -n
-    running=$((running - 1))
-  fi
-done
-wait
+run_jobs
 echo "data in $D"

@@ -34,14 +34,17 @@ def test_probabilities_equal_the_clis(street, cli, tmp_path, mode):
         np.testing.assert_array_equal(clean[name], cli_clean[name])
     assert 0 < len(clean) < len(ev)
     rain = d.is_rain(ev, size)
-    np.testing.assert_array_equal(rain, prob > 0.5)
     assert len(d.derain(ev, size, rain=True)) == rain.sum()
+    assert len(clean) + rain.sum() == len(ev)
+    # Under the fixed rule the decision is the probability against the threshold.
+    fixed = premamba.Derainer(mode=mode, threshold=0.5, threshold_rule="fixed")
+    np.testing.assert_array_equal(fixed.is_rain(ev, size), prob > 0.5)
 
 
 def test_push_in_chunks_equals_the_whole(street):
     ev, size = street
     whole = premamba.Derainer().rain_probability(ev, size)
-    d = premamba.Derainer()
+    d = premamba.Derainer(threshold=0.5, threshold_rule="fixed")
     parts = [d.push(ev[i:i + 7919], size) for i in range(0, len(ev), 7919)]
     parts.append(d.finish())
     got = np.concatenate(parts)
@@ -65,8 +68,9 @@ def test_a_calibrated_models_threshold_is_the_default(street, cli, samples, tmp_
     cal = tmp_path / "cal.pth"
     cli("calibrate", "-q", "--limit", "1", "--threshold", "0.25", "--min-sr", "0", "--rule",
         "fixed", samples / "rainy_street_labelled.npz", "--out", cal)
-    plain = premamba.Derainer()
-    assert plain.options["threshold"] == 0.5 and plain.options["model_threshold"] is None
+    plain = premamba.Derainer()  # the shipped model is calibrated: its threshold is the default
+    assert plain.options["model_threshold"] == 0.8
+    assert plain.options["threshold"] == 0.8 and plain.options["threshold_rule"] == "adaptive"
     d = premamba.Derainer(model=cal)
     assert d.options["threshold"] == 0.25 and d.options["model_threshold"] == 0.25
     prob = d.rain_probability(ev, size)
