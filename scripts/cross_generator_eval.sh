@@ -48,25 +48,30 @@ done
 count() { $S info "$1" | awk '/^events/ {print $2}'; }
 dry=("$REAL"/{dvxplorer_320x240.aedat4,evt3_1280x720.raw,evt3_pedestrians.raw,ncars_sample.dat})
 dry+=("${extra_train[@]/#/$EXTRA/}" "${extra_test[@]/#/$EXTRA/}")
-names=$(printf '%s\n' "${!MODELS[@]}" | sort | tr '\n' ' ')
-if [ ! -f "$R/dry.json" ] || [ -n "${NEW:-}" ]; then
-  echo "{" > "$R/dry.json.tmp"
-  first=1
-  for path in "${dry[@]}"; do
-    n=$(count "$path")
-    for name in $names; do
-      tmp=$(mktemp -d)
-      $S --threads "$THREADS" derain "$path" "$tmp/kept.npz" --model "${MODELS[$name]}" -q
-      k=$(count "$tmp/kept.npz")
-      rm -rf "$tmp"
-      [ $first = 1 ] || echo "," >> "$R/dry.json.tmp"
-      first=0
-      printf '"%s|%s": [%s, %s]' "$(basename "$path")" "$name" "$k" "$n" >> "$R/dry.json.tmp"
-    done
+# One file per (model, recording), $R/dry/<model>/<recording>: "kept events"; dry.json from them.
+for path in "${dry[@]}"; do
+  rec=$(basename "$path")
+  for name in "${!MODELS[@]}"; do
+    f="$R/dry/$name/$rec"
+    [ -f "$f" ] && continue
+    mkdir -p "$R/dry/$name"
+    tmp=$(mktemp -d)
+    $S --threads "$THREADS" derain "$path" "$tmp/kept.npz" --model "${MODELS[$name]}" -q
+    echo "$(count "$tmp/kept.npz") $(count "$path")" > "$f.tmp"
+    mv "$f.tmp" "$f"
+    rm -rf "$tmp"
   done
-  echo "}" >> "$R/dry.json.tmp"
-  mv "$R/dry.json.tmp" "$R/dry.json"
-fi
+done
+/usr/bin/python3 - "$R" <<'PY'
+import json, os, sys
+root = os.path.join(sys.argv[1], "dry")
+out = {}
+for name in sorted(os.listdir(root)):
+    for rec in sorted(os.listdir(os.path.join(root, name))):
+        kept, events = open(os.path.join(root, name, rec)).read().split()
+        out[f"{rec}|{name}"] = [int(kept), int(events)]
+json.dump(out, open(os.path.join(sys.argv[1], "dry.json"), "w"), indent=1)
+PY
 /usr/bin/python3 tools/cross_generator_summary.py "$R" > "$R/summary.md.tmp"
 mv "$R/summary.md.tmp" "$R/summary.md"
 cat "$R/summary.md"
