@@ -161,6 +161,10 @@ def main():
             tag = " (ship rule)" if r in SHIP_DRY else " (training recording)"
             print(f"| {r}{tag} | " + " | ".join(cells) + " |")
         print("\n## Ship rule\n")
+        print("(a) counts the recordings marked (ship rule); (b) here is the mean over this "
+              "matrix's test sets only: the full held-out list of issue 33 also has the test "
+              "sets of scripts/general_model_data.sh. A model that deletes a training recording "
+              "(rain-free too) is not shipped either (docs/results.md).\n")
         shipped_mean = summary.get("shipped", {}).get("val-chosen", (None, None))[1]
         for m in dms:
             a_ok = worst[m] >= 0.98
