@@ -2,6 +2,7 @@
 
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -113,3 +114,41 @@ def test_simulate_writes_what_the_cli_writes(cli, tmp_path):
     assert summary["runs"][0]["rain"] == runs[0]["rain"]
     with pytest.raises(ValueError, match="whole number"):
         premamba.simulate(tmp_path / "bad", rain=[2.5], duration=0.1, sensor_size=(32, 24))
+
+
+def _write(path, obj):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(obj))
+
+
+def _model(threshold_rows):
+    return {"dry": False, "methods": [
+        {"method": f"model@{t}", "threshold": t,
+         "groups": {"all": {"SR": sr, "NR": nr, "DA": (sr + nr) / 2, "pooled_DA": (sr + nr) / 2}}}
+        for t, sr, nr in threshold_rows]}
+
+
+def test_cross_generator_summary_chooses_on_validation_and_reads_off_the_tests(tmp_path):
+    # The threshold and the filter parameters come from val_streak (the best DA with SR >= 0.95),
+    # the test figures at that same threshold / parameter; the test set's own sweep is only the
+    # upper-bound row.
+    import subprocess
+    import sys
+    tool = Path(__file__).resolve().parents[2] / "tools" / "cross_generator_summary.py"
+    r = tmp_path
+    _write(r / "val_streak/m/results.json",
+           _model([(0.5, 0.99, 0.1), (0.3, 0.96, 0.5), (0.1, 0.90, 0.9)]))
+    _write(r / "test_streak_real/m/results.json",
+           _model([(0.5, 0.98, 0.2), (0.3, 0.93, 0.4), (0.1, 0.80, 0.99)]))
+    roc = lambda pts: {"baf": [{"dt_us": d, "removed_background": 1 - sr, "removed_rain": nr}
+                               for d, sr, nr in pts]}
+    _write(r / "val_streak/filters/roc.json", roc([(100, 0.5, 0.9), (1000, 0.97, 0.3)]))
+    _write(r / "test_streak_real/filters/roc.json", roc([(100, 0.6, 0.95), (1000, 0.96, 0.2)]))
+    out = subprocess.run([sys.executable, str(tool), str(r)], check=True, capture_output=True,
+                         text=True).stdout
+    assert "| m | 0.5 (own) | 0.980 / 0.200 / 0.590 | 0.590 |" in out
+    # 0.3 is val's best DA with SR >= 0.95 (0.1 has the best DA but SR 0.90).
+    assert "| m | 0.3 (val-chosen) | 0.930 / 0.400 / 0.665 | 0.665 |" in out
+    # baf at dt_us 1000 (val's only point with SR >= 0.95), read off the test sweep.
+    assert "| baf | dt_us=1000 | 0.960 / 0.200 / 0.580 |" in out
+    assert "upper bound) | | baf: 0.600 / 0.950 / 0.775 |" in out
