@@ -69,6 +69,11 @@ py::dict run_dict(const sim::SimulatedRun& r) {
   d["late_background_events"] = r.late;
   d["seconds"] = r.seconds;
   d["simulated_s"] = r.simulated_s;
+  d["noise_events"] = r.noise;
+  py::list draws;  // the streak generator's per-sequence draws (StreakDraw::json)
+  const py::object loads = py::module_::import("json").attr("loads");
+  for (const auto& j : r.draws) draws.append(loads(j));
+  d["draws"] = draws;
   return d;
 }
 
@@ -137,7 +142,8 @@ void bind_tools(py::module_& m) {
          double duration, const py::object& sensor_size, uint64_t seed, bool snow,
          const py::object& background, double background_start, double background_level,
          const std::string& labels, int64_t window_us, double contrast, double wind, double shake,
-         std::pair<double, double> drop_size, const py::object& recordings) {
+         std::pair<double, double> drop_size, const py::object& recordings,
+         const std::string& generator, double background_speed, double background_keep) {
         sim::SimulateOptions o;
         const Geometry g = geometry_from_python(sensor_size);
         if (!g.known()) throw py::value_error("sensor_size: expected (width, height)");
@@ -156,6 +162,9 @@ void bind_tools(py::module_& m) {
         }
         o.background_start_s = background_start;
         o.background_level = background_level;
+        o.background_speed = background_speed;
+        o.background_keep = background_keep;
+        o.generator = sim::parse_rain_generator(generator);
         o.labels = sim::parse_label_rule(labels);
         o.window_us = window_us;
         o.esim.c_pos = o.esim.c_neg = contrast;
@@ -182,9 +191,11 @@ void bind_tools(py::module_& m) {
       py::arg("labels") = "membership", py::arg("window_us") = 100000, py::arg("contrast") = 0.2,
       py::arg("wind") = 0.0, py::arg("shake") = 0.0,
       py::arg("drop_size") = std::pair<double, double>{0.5, 6.0},
-      py::arg("recordings") = py::none(),
+      py::arg("recordings") = py::none(), py::arg("generator") = "physics",
+      py::arg("background_speed") = 1.0, py::arg("background_keep") = 1.0,
       "simulated rain (or snow) in the EventRain-27K layout under `out` (premamba simulate); "
-      "returns one dict of figures per intensity");
+      "generator: 'physics' or 'streak' (docs/generators.md); returns one dict of figures per "
+      "intensity (with each sequence's draw for the streak generator)");
 }
 
 }  // namespace premamba::python

@@ -116,6 +116,25 @@ def test_simulate_writes_what_the_cli_writes(cli, tmp_path):
         premamba.simulate(tmp_path / "bad", rain=[2.5], duration=0.1, sensor_size=(32, 24))
 
 
+def test_simulate_takes_the_streak_generator_as_the_cli_does(cli, samples, tmp_path):
+    bg = samples / "rainy_street.raw"
+    runs = premamba.simulate(tmp_path / "py", rain=[60], background=bg, duration=0.2, seed=3,
+                             generator="streak", background_keep=0.5)
+    cli("simulate", "--out", tmp_path / "cli", "--rain", "60", "--background", bg, "--duration",
+        "0.2", "--seed", "3", "--generator", "streak", "--background-keep", "0.5", "-q")
+    assert runs[0]["rain"] > 0 and runs[0]["noise_events"] > 0
+    assert len(runs[0]["draws"]) == 1 and "threshold_on" in runs[0]["draws"][0]
+    summary = json.loads((tmp_path / "cli" / "summary.json").read_text())
+    assert summary["generator"] == "streak"
+    assert summary["runs"][0]["draws"] == runs[0]["draws"]
+    for rel in sorted(p.relative_to(tmp_path / "py") for p in (tmp_path / "py").rglob("*.npz")):
+        a, _ = premamba.read(tmp_path / "py" / rel)
+        b, _ = premamba.read(tmp_path / "cli" / rel)
+        np.testing.assert_array_equal(a["t"], b["t"])
+    with pytest.raises(ValueError, match="generator"):
+        premamba.simulate(tmp_path / "bad", rain=[10], duration=0.1, generator="esim")
+
+
 def _write(path, obj):
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(obj))
