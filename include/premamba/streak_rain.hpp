@@ -91,6 +91,10 @@ class StreakRain {
   /// Appends to `rain` the rain events with times in [t0, t1), sorted by time; t0 must be the
   /// previous call's t1 (0 for the first). The buffer's label column is not touched.
   void emit(int64_t t0, int64_t t1, EventBuffer& rain);
+  /// emit() from where the last call ended up to t1; nothing when t1 is not later.
+  void emit_until(int64_t t1, EventBuffer& rain) {
+    if (t1 > emitted_until_) emit(emitted_until_, t1, rain);
+  }
   /// Appends the sensor's own noise events of [t0, t1) (shot noise, leak, hot pixels), sorted
   /// by time: background, not rain. t0 must be the previous call's t1.
   void emit_noise(int64_t t0, int64_t t1, EventBuffer& noise);

@@ -16,6 +16,7 @@
 #include <nlohmann/json.hpp>
 #include <numeric>
 #include <stdexcept>
+#include <tuple>
 
 #include "sim/simulate_internal.hpp"
 
@@ -414,13 +415,17 @@ void StreakRain::emit(int64_t t0, int64_t t1, EventBuffer& rain) {
   // A blob's events never come before its start, jitter included (add_blob), so every blob
   // that can put an event before t1 has started before t1.
   spawn_until(double(t1));
-  // The pending events before t1 in time order (stable: generation order at equal times), then
-  // the refractory period per pixel over everything emitted so far.
+  // The pending events before t1 in (t, y, x, p) order, then the refractory period per pixel
+  // over everything emitted so far. The order is the events' own, not the order they were
+  // generated in (which depends on where time was cut: drops and lens drops are spawned in
+  // separate loops), so events at the same time come out the same whatever the cuts.
   EventBuffer& p = pending_;
   std::vector<size_t> now;
   for (size_t i = 0; i < p.size(); ++i)
     if (p.t[i] < t1) now.push_back(i);
-  std::stable_sort(now.begin(), now.end(), [&](size_t a, size_t b) { return p.t[a] < p.t[b]; });
+  std::sort(now.begin(), now.end(), [&](size_t a, size_t b) {
+    return std::tie(p.t[a], p.y[a], p.x[a], p.p[a]) < std::tie(p.t[b], p.y[b], p.x[b], p.p[b]);
+  });
   rain.reserve(rain.size() + now.size());
   const auto refractory = int64_t(std::llround(d_.refractory_us));
   for (size_t i : now) {

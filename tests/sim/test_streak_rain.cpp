@@ -203,6 +203,23 @@ TEST(StreakRain, EmissionDoesNotDependOnHowTimeIsCut) {
   EXPECT_GE(a.t.front(), 0);
   EXPECT_LT(a.t.back(), 300000);
   EXPECT_THROW(pieces.emit(0, 10, b), std::invalid_argument);  // not where the last one ended
+  // Events at the same microsecond (dense rain and lens drops on a small sensor, no jitter),
+  // cut every millisecond as the simulator's frames once did against one window: the same
+  // events in the same order, also where the refractory period keeps one of two.
+  d.jitter_us = 0;
+  d.density_scale = 3;
+  d.lens_drops_per_s = 20;
+  StreakRain one(40, 30, 200, d, 5), ms(40, 30, 200, d, 5);
+  EventBuffer c, e;
+  one.emit_until(100000, c);
+  for (int64_t t1 = 1000; t1 <= 100000; t1 += 1000) ms.emit_until(t1, e);
+  size_t ties = 0;
+  for (size_t i = 1; i < c.size(); ++i) ties += c.t[i] == c.t[i - 1];
+  ASSERT_GT(ties, 100u);
+  EXPECT_EQ(c.t, e.t);
+  EXPECT_EQ(c.x, e.x);
+  EXPECT_EQ(c.y, e.y);
+  EXPECT_EQ(c.p, e.p);
 }
 
 TEST(StreakRain, RefractoryPeriodHoldsPerPixel) {
