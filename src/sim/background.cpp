@@ -247,7 +247,6 @@ std::vector<SimulatedRun> simulate_over_recordings(const SimulateOptions& opt,
       const ParticleOptions po = run_particles(opt, run.rate_mm_h, 0.0, opt.particles);
       ParticleField field(cam, po, mix(particle_seed(opt.seed, ri), si));
       std::unique_ptr<StreakRain> rain_streaks, noise;
-      int64_t streak_until = 0;
       if (streak) {
         rain_streaks = std::make_unique<StreakRain>(W, H, run.rate_mm_h, draws[si],
                                                     streak_seed(opt.seed, si, ri));
@@ -292,8 +291,8 @@ std::vector<SimulatedRun> simulate_over_recordings(const SimulateOptions& opt,
       for (int64_t k = 0; k < frames; ++k) {
         const size_t before = pending.size();
         if (rain_streaks) {
-          rain_streaks->emit(streak_until, frame_us(k) + 1, pending);
-          streak_until = frame_us(k) + 1;
+          // Up to the last window boundary that flush() below reaches (as in simulate.cpp).
+          rain_streaks->emit_until((frame_us(k) + 1) / opt.window_us * opt.window_us, pending);
           if (k == preview_k) preview_alpha.assign(grey.size(), 0.f);  // no frames to show
         } else {
           field.advance_to(double(k) / rate);
@@ -305,8 +304,7 @@ std::vector<SimulatedRun> simulate_over_recordings(const SimulateOptions& opt,
         flush(frame_us(k) + 1);
         tick(1);
       }
-      if (rain_streaks && streak_until < s.windows * opt.window_us)
-        rain_streaks->emit(streak_until, s.windows * opt.window_us, pending);
+      if (rain_streaks) rain_streaks->emit_until(s.windows * opt.window_us, pending);
       flush(s.windows * opt.window_us);
       run.particles += rain_streaks ? rain_streaks->drops() : field.particles().size();
       run.simulated_s += double(s.played(s.t_end - 1) + 1) * 1e-6;

@@ -240,7 +240,6 @@ std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationS
     if (driving && po.wind_z_mps == 0) po.wind_z_mps = -10 * opt.speed;
     ParticleField field(cam, po, detail::particle_seed(opt.seed, ri));
     std::unique_ptr<StreakRain> streak;
-    int64_t streak_until = 0;
     if (opt.generator == RainGenerator::Streak) {
       const StreakDraw draw = detail::streak_draw(opt, 0);
       streak = std::make_unique<StreakRain>(W, H, run.rate_mm_h, draw,
@@ -300,8 +299,9 @@ std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationS
       if (!streak) field.advance_to(t);
       const size_t before = pending.size();
       if (streak) {
-        streak->emit(streak_until, frame_us(k) + 1, pending);
-        streak_until = frame_us(k) + 1;
+        // Up to the last window boundary that flush() below reaches: its result does not
+        // depend on the cuts, and each call scans every pending event.
+        streak->emit_until((frame_us(k) + 1) / opt.window_us * opt.window_us, pending);
         if (k == preview_k) pv.rainy = preview_base.clean;  // no frames: the clean one
       } else if (opt.labels == LabelRule::Membership) {
         field.render(uniform.data(), rainy.data(), alpha.data());
@@ -336,8 +336,7 @@ std::vector<SimulatedRun> simulate(const SimulateOptions& opt, const SimulationS
       flush(frame_us(k) + 1);
       tick();
     }
-    if (streak && streak_until < windows * opt.window_us)
-      streak->emit(streak_until, windows * opt.window_us, pending);
+    if (streak) streak->emit_until(windows * opt.window_us, pending);
     flush(windows * opt.window_us);
     run.particles = streak ? streak->drops() : field.particles().size();
     run.simulated_s = double(end_us) * 1e-6;
