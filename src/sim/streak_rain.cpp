@@ -239,7 +239,6 @@ void StreakRain::blob_events(const Blob& b, EventBuffer& out) const {
   // The low-pass' peak: the bump's area over tau for a short bump (s_t0 sqrt(2 pi) / tau), the
   // bump itself for a long one.
   const double keep = 1 / std::sqrt(1 + tau_s_ * tau_s_ / (2 * kPi * s_t0 * s_t0));
-  const size_t npix = size_t(width_) * size_t(height_);
   const auto pixel = [&](int x, int y) {
     const double px = x + 0.5 - b.x0, py = y + 0.5 - b.y0;
     const double along = px * ux + py * uy, lateral = px * uy - py * ux;
@@ -249,10 +248,7 @@ void StreakRain::blob_events(const Blob& b, EventBuffer& out) const {
     const size_t pi = size_t(y) * size_t(width_) + size_t(x);
     const bool bright = b.amplitude > 0;
     // The first edge's polarity is the drop's sign; its threshold and the way back's.
-    const double th_up =
-        (bright ? d_.threshold_on : d_.threshold_off) * double(mismatch_[(bright ? npix : 0) + pi]);
-    const double th_down =
-        (bright ? d_.threshold_off : d_.threshold_on) * double(mismatch_[(bright ? 0 : npix) + pi]);
+    const double th_up = threshold(x, y, bright), th_down = threshold(x, y, !bright);
     if (a < 0.1 * th_up) return;
     const double r0 = -th_up * uniform01(mix(b.key, pi));
     const uint8_t p_up = bright ? 1 : 0, p_down = bright ? 0 : 1;
