@@ -51,13 +51,15 @@ dry+=("${extra_train[@]/#/$EXTRA/}" "${extra_test[@]/#/$EXTRA/}")
 # One file per (model, recording), $R/dry/<model>/<recording>: "kept events"; dry.json from them.
 for path in "${dry[@]}"; do
   rec=$(basename "$path")
+  n=""  # the recording's events, counted once when some model needs them
   for name in "${!MODELS[@]}"; do
     f="$R/dry/$name/$rec"
     [ -f "$f" ] && continue
+    [ -n "$n" ] || n=$(count "$path")
     mkdir -p "$R/dry/$name"
     tmp=$(mktemp -d)
     $S --threads "$THREADS" derain "$path" "$tmp/kept.npz" --model "${MODELS[$name]}" -q
-    echo "$(count "$tmp/kept.npz") $(count "$path")" > "$f.tmp"
+    echo "$(count "$tmp/kept.npz") $n" > "$f.tmp"
     mv "$f.tmp" "$f"
     rm -rf "$tmp"
   done
