@@ -3,6 +3,8 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <set>
+#include <string>
 #include <type_traits>
 
 #include "premamba/error.hpp"
@@ -250,8 +252,11 @@ NpyArray parse_npy_header(const uint8_t* b, size_t n, uint64_t total, const std:
   NpyArray a;
   bool have_descr = false, have_shape = false, fortran = false;
   lit.expect('{');
+  std::set<std::string> seen;
   while (!lit.accept('}')) {
     const std::string key = lit.str();
+    // A second 'descr' would add fields to the first one's with offsets past its records.
+    if (!seen.insert(key).second) lit.fail("each key once, got a second '" + key + "'");
     lit.expect(':');
     if (key == "descr") {
       have_descr = true;

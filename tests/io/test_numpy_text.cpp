@@ -159,6 +159,16 @@ TEST(Npy, MalformedHeaderAndTruncation) {
   put_text(dir.file("magic.npy"), "\x93NUMPZ" + s.substr(6));
   EXPECT_NE(read_error(dir.file("magic.npy")).find("byte 0: not a .npy array"), std::string::npos)
       << read_error(dir.file("magic.npy"));
+  // A second 'descr' (found by the fuzzer: its fields were added to the first one's, whose
+  // offsets lie past the second one's records, and the reader read beyond the buffer).
+  std::string twice = s;
+  const size_t at = twice.find("'fortran_order': False");
+  ASSERT_NE(at, std::string::npos);
+  twice.replace(at, 22, "'descr': '|u1'        ");
+  put_text(dir.file("twice.npy"), twice);
+  EXPECT_NE(read_error(dir.file("twice.npy")).find("each key once, got a second 'descr'"),
+            std::string::npos)
+      << read_error(dir.file("twice.npy"));
 }
 
 TEST(Text, SecondsAndMicrosecondsAutoDetectedWithHeaderAndLabels) {
