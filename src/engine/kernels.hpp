@@ -10,6 +10,7 @@
 #pragma once
 
 #include <cstdint>
+#include <utility>
 
 namespace premamba::engine {
 
@@ -59,6 +60,9 @@ struct MssmLayout {
 /// Work buffers of one MS3M forward, by serialized position. Buffers may share storage with
 /// one that is dead by then (mssm_fused.cpp: U over SF, DT over P's lx columns), hence the
 /// strides.
+constexpr int64_t kScanStates = 16;  // d_state of every MS3M (the only N ScanBwdRows runs)
+constexpr int64_t kScanChunk = 16;   // steps the scan's backward recomputes from a checkpoint
+
 struct MssmBuffers {
   float* P = nullptr;   // [n, 3Dp] x | z | lx
   float* SF = nullptr;  // [n, Dp] SiLU(conv1d_single(x)) of the single sequences
@@ -68,6 +72,11 @@ struct MssmBuffers {
   float* DT = nullptr;  // [n, ld_dt] softplus(dt_proj(x_dbl[:R]) + bias), Dp columns
   int64_t ld_dt = 0;    // row stride of DT, elements
   float* BC = nullptr;  // [n, 2N] B | C of every step
+  // Training only (null in inference): the states before every kScanChunk-th step of each
+  // sequence, [chunks, N, Dp] with sequence b's chunks from ckpt_begin[b], for the backward
+  // (ScanBwdRowsTask::ckpt).
+  float* ckpt = nullptr;
+  const int64_t* ckpt_begin = nullptr;  // [B + 1]
 };
 
 /// Prepared STDF embedding (stdf.hpp), B = 1: Conv1d k3 pad 1 without bias everywhere.
@@ -120,6 +129,45 @@ struct ScanBwdRow {
   float* sig_z = nullptr;      // work [L] sigmoid(z), when z
 };
 
+/// The selective scan's backward over point-major rows (training: ops/mssm_train_cpu.cpp drives
+/// it, selective_scan_bwd_ref is the definition): rows [lo, hi) of one sequence, channels
+/// [c0, c0 + W) as the vector lanes and the kScanStates states as independent chains, as the
+/// forward's mssm_scan. The gate SiLU(z) and softplus(delta + bias) are always on (MS3M).
+struct ScanBwdRows {
+  int64_t ld = 0;                    // row stride of u, delta, dout, du, ddelta, elements
+  const float* u = nullptr;          // [n, ld]
+  const float* delta = nullptr;      // [n, ld] before bias and softplus
+  const float* dout = nullptr;       // [n, ld] gradient of y * SiLU(z)
+  const float* z = nullptr;          // [n, ld_z]
+  int64_t ld_z = 0;
+  const float* BC = nullptr;         // [n, ld_bc]: B in [0, 16), C in [16, 32)
+  int64_t ld_bc = 0;
+  const float* A = nullptr;          // [16, ld_A] A transposed (channels contiguous)
+  int64_t ld_A = 0;
+  const float* bias = nullptr;       // [>= c0 + W] delta_bias
+  const float* skip = nullptr;       // [>= c0 + W] D
+  float* du = nullptr;               // [n, ld] out (=)
+  float* ddelta = nullptr;           // [n, ld] out (=), gradient of delta before bias
+  float* dz = nullptr;               // [n, ld_z] out (=)
+};
+/// Outputs of one (sequence, channel vector) task of ScanBwdRows, and its work space.
+struct ScanBwdRowsTask {
+  float* dBC = nullptr;      // [hi - lo, 32] out (=): dB | dC of each row, summed over the W lanes
+  double* dA = nullptr;      // [16, W] out (=), summed over the rows in double
+  double* dD = nullptr;      // [W] out (=)
+  double* dbias = nullptr;   // [W] out (=)
+  float* work = nullptr;     // scan_bwd_rows_work(hi - lo, W) floats
+  // The forward's checkpoints of this sequence (MssmBuffers::ckpt, offset to its first chunk
+  // and to c0), state q of chunk c at ckpt[(c * 16 + q) * ld_ckpt]; null: the kernel makes
+  // them in its work space with one more forward pass.
+  const float* ckpt = nullptr;
+  int64_t ld_ckpt = 0;
+};
+inline int64_t scan_bwd_rows_work(int64_t len, int64_t width) {
+  const int64_t chunks = (len + kScanChunk - 1) / kScanChunk;
+  return (chunks + 2 * kScanChunk) * kScanStates * width + 2 * kScanChunk * width;
+}
+
 struct KernelTable {
   const char* name;  // "avx512", "avx2", "generic"
   int width;         // floats per vector
@@ -166,6 +214,9 @@ struct KernelTable {
   // Training kernels:
   /// The selective scan's backward for one channel (ScanBwdRow).
   void (*scan_bwd_row)(ScanBwdRow&);
+  /// The same over point-major rows [lo, hi), channels [c0, c0 + W) (ScanBwdRows).
+  void (*scan_bwd_rows)(const ScanBwdRows&, int64_t lo, int64_t hi, int64_t c0,
+                        const ScanBwdRowsTask&);
   /// A block of gathered pairs of the SubMConv3d weight gradient:
   /// tot[o, c] += double(sum_k G[k, o] X[k, c]) for k < m, the inner sum in float32 in k order;
   /// G [m, Coutq] (Coutq % 4 == 0), X [m, Cinp] (Cinp % W == 0), tot [Coutq, Cinp].

@@ -348,7 +348,7 @@ static void mssm_gate(const MssmParams& p, const MssmLayout& l, MssmBuffers& buf
 
 template <int NS>
 static void scan_states(const MssmParams& p, MssmBuffers& buf, int64_t lo, int64_t hi, int64_t c0,
-                        int64_t N) {
+                        int64_t N, float* ckpt) {
   constexpr int kMax = NS > 0 ? NS : 64;
   const int64_t n_states = NS > 0 ? NS : N;
   const int64_t Dp = p.Dp, ld = 3 * Dp;
@@ -365,6 +365,9 @@ static void scan_states(const MssmParams& p, MssmBuffers& buf, int64_t lo, int64
     const float* Bj = buf.BC + j * 2 * N;
     const float* Cj = Bj + N;
     const V dtu = dt * u;
+    if (ckpt && (j - lo) % kScanChunk == 0)
+      for (int64_t s = 0; s < n_states; ++s)
+        vstore(ckpt + (((j - lo) / kScanChunk) * N + s) * Dp + c0, h[s]);
     // y = D u + sum_s C_s h_s, in 4 partial sums (state s to partial s % 4, then added in
     // order): 4 short FMA chains per step instead of one of N.
     V y[4] = {Dsk * u, V{}, V{}, V{}};
@@ -380,10 +383,11 @@ static void scan_states(const MssmParams& p, MssmBuffers& buf, int64_t lo, int64
 static void mssm_scan(const MssmParams& p, const MssmLayout& l, MssmBuffers& buf, int64_t b,
                       int64_t c0) {
   const int64_t lo = l.batch_begin[b], hi = l.batch_begin[b + 1];
+  float* ckpt = buf.ckpt ? buf.ckpt + buf.ckpt_begin[b] * p.N * p.Dp : nullptr;
   if (p.N == 16)
-    scan_states<16>(p, buf, lo, hi, c0, 16);
+    scan_states<16>(p, buf, lo, hi, c0, 16, ckpt);
   else
-    scan_states<0>(p, buf, lo, hi, c0, p.N);
+    scan_states<0>(p, buf, lo, hi, c0, p.N, ckpt);
 }
 
 static void mssm_output(const MssmParams& p, const MssmLayout& l, const MssmBuffers& buf,
@@ -574,13 +578,15 @@ static void dense(const float* in, int64_t ldi, DenseArgs d, float* out, int64_t
   }
 }
 
-/// y[i] = f(x[i]) for i < n, W at a time, the last vector through a zero-filled copy (no read
-/// or write past n).
+/// y[i] = f(x[i]) for i < n, W at a time, a last partial vector through a zero-filled copy (no
+/// read or write past n).
 template <class F>
 static inline void map_rows(const float* x, float* y, int64_t n, F f) {
-  for (int64_t i = 0; i < n; i += W) {
+  int64_t i = 0;
+  for (; i + W <= n; i += W) vstore(y + i, f(vload(x + i)));
+  if (i < n) {
     float in[W] = {}, res[W];
-    const int64_t m = imin(W, n - i);
+    const int64_t m = n - i;
     std::memcpy(in, x + i, size_t(m) * sizeof(float));
     vstore(res, f(vload(in)));
     std::memcpy(y + i, res, size_t(m) * sizeof(float));
@@ -756,6 +762,150 @@ static void scan_bwd_row(ScanBwdRow& s) {
   }
 }
 
+// ---------------------------------------------------------------------------------------------
+// Training: the selective scan's backward over point-major rows (ScanBwdRows), W channels as
+// the lanes and the 16 states as independent chains. A first pass keeps the states at the start
+// of every chunk of kScanChunk steps; then, chunk by chunk from the last, the chunk's states and
+// exp(dt A) are recomputed into a few KiB that stay in L1 / L2 and the adjoint runs back through
+// them. (The per-channel kernel above keeps [L, 16] rows of both, which go through L3 at training
+// lengths, and has one dependent chain per step.)
+
+/// Lane i of bit-reversed position i (log2 W bits): the order fold_levels leaves its sums in.
+static constexpr int bitrev_lane(int i) {
+  int r = 0;
+  for (int b = 1; b < W; b <<= 1, i >>= 1) r = (r << 1) | (i & 1);
+  return r;
+}
+/// Lane i of the folded pair (x, y) at half-width H: blocks of H lanes alternate between x's and
+/// y's blocks of 2H, each folded in two (its lower half plus its upper half).
+static constexpr int fold_lane(int H, int i) {
+  return 2 * H * (i / H / 2) + i % H + (i / H % 2 ? W : 0);
+}
+template <int H, size_t... I>
+static inline V fold_pair(V x, V y, std::index_sequence<I...>) {
+  return __builtin_shufflevector(x, y, fold_lane(H, int(I))...) +
+         __builtin_shufflevector(x, y, (fold_lane(H, int(I)) + H)...);
+}
+template <int H>
+static inline void fold_levels(V* p, int count) {
+  for (int i = 0; i < count / 2; ++i)
+    p[i] = fold_pair<H>(p[2 * i], p[2 * i + 1], std::make_index_sequence<W>{});
+  if constexpr (H > 1) fold_levels<H / 2>(p, count / 2);
+}
+/// The lane sums of W vectors as one vector: lane i = the sum of p[bitrev_lane(i)]'s lanes
+/// (so a caller that stores the vector of quantity q at p[bitrev_lane(q)] gets q's sum in lane
+/// q). W - 1 folds of two shuffles and an add instead of W horizontal sums. Overwrites p.
+static inline V sum_lanes(V* p) {
+  fold_levels<W / 2>(p, W);
+  return p[0];
+}
+
+static void scan_bwd_rows(const ScanBwdRows& s, int64_t lo, int64_t hi, int64_t c0,
+                          const ScanBwdRowsTask& task) {
+  constexpr int NS = int(kScanStates), K = int(kScanChunk), G = NS / W > 0 ? NS / W : 1;
+  static_assert(NS % W == 0, "the states fill whole vectors");
+  const int64_t len = hi - lo, chunks = (len + K - 1) / K, ld = s.ld;
+  float* own = task.work;               // [chunks, NS, W] the states before each chunk
+  float* hc = own + chunks * NS * W;    // [K, NS, W] the chunk's states
+  float* ac = hc + K * NS * W;          // [K, NS, W] the chunk's exp(dt A)
+  float* yc = ac + K * NS * W;          // [K, W] y before the gate
+  float* dtc = yc + K * W;              // [K, W] dt
+  V A[NS];
+  for (int q = 0; q < NS; ++q) A[q] = vload(s.A + q * s.ld_A + c0);
+  const V bias = vload(s.bias + c0), skip = vload(s.skip + c0);
+  // The states at every chunk start: the forward's, or from one more pass of its recurrence.
+  const float* ckpt = task.ckpt ? task.ckpt : own;
+  const int64_t ld_ck = task.ckpt ? task.ld_ckpt : W;
+  if (!task.ckpt) {
+    V h[NS] = {};
+    for (int64_t t = 0; t < len; ++t) {
+      const int64_t j = lo + t;
+      if (t % K == 0)
+        for (int q = 0; q < NS; ++q) vstore(own + ((t / K) * NS + q) * W, h[q]);
+      const V dt = vsoftplus(vload(s.delta + j * ld + c0) + bias);
+      const V dtu = dt * vload(s.u + j * ld + c0);
+      const float* Bj = s.BC + j * s.ld_bc;
+      for (int q = 0; q < NS; ++q) h[q] = vexp(dt * A[q]) * h[q] + dtu * vset(Bj[q]);
+    }
+  }
+  V carry[NS] = {};
+  double dA[NS * W] = {}, dD[W] = {}, dbias[W] = {};
+  for (int64_t c = chunks - 1; c >= 0; --c) {
+    const int64_t t0 = c * K, steps = imin(K, len - t0);
+    // The chunk's states, exp(dt A), dt and y, recomputed from its checkpoint.
+    {
+      V h[NS];
+      for (int q = 0; q < NS; ++q) h[q] = vload(ckpt + (c * NS + q) * ld_ck);
+      for (int64_t k = 0; k < steps; ++k) {
+        const int64_t j = lo + t0 + k;
+        const V u = vload(s.u + j * ld + c0);
+        const V dt = vsoftplus(vload(s.delta + j * ld + c0) + bias);
+        const V dtu = dt * u;
+        const float* Bj = s.BC + j * s.ld_bc;
+        const float* Cj = Bj + NS;
+        V y[4] = {skip * u, V{}, V{}, V{}};
+        for (int q = 0; q < NS; ++q) {
+          const V a = vexp(dt * A[q]);
+          h[q] = a * h[q] + dtu * vset(Bj[q]);
+          vstore(ac + (k * NS + q) * W, a);
+          vstore(hc + (k * NS + q) * W, h[q]);
+          y[q & 3] += vset(Cj[q]) * h[q];
+        }
+        vstore(yc + k * W, (y[0] + y[1]) + (y[2] + y[3]));
+        vstore(dtc + k * W, dt);
+      }
+    }
+    V dA_c[NS] = {}, dD_c = V{}, dbias_c = V{};
+    for (int64_t k = steps - 1; k >= 0; --k) {
+      const int64_t j = lo + t0 + k;
+      const V u = vload(s.u + j * ld + c0), dt = vload(dtc + k * W);
+      const V z = vload(s.z + j * s.ld_z + c0), sg = vsigmoid(z), dy0 = vload(s.dout + j * ld + c0);
+      vstore(s.dz + j * s.ld_z + c0, dy0 * vload(yc + k * W) * sg * (vset(1.f) + z * (vset(1.f) - sg)));
+      const V dy = dy0 * z * sg;  // the gradient of y
+      dD_c += dy * u;
+      const V dtu = dt * u;
+      const float* Bj = s.BC + j * s.ld_bc;
+      const float* Cj = Bj + NS;
+      const float* prev = k > 0 ? hc + (k - 1) * NS * W : ckpt + c * NS * ld_ck;
+      const int64_t ld_prev = k > 0 ? W : ld_ck;
+      V gB = V{}, gdt = V{};
+      float* dBC = task.dBC + (t0 + k) * 2 * NS;
+      for (int grp = 0; grp < G; ++grp) {
+        V pb[W], pc[W];  // per state of the group: g dt u and h dy, summed over the lanes below
+        for (int i = 0; i < W; ++i) {
+          const int q = grp * W + i, slot = bitrev_lane(i);
+          const V ht = vload(hc + (k * NS + q) * W), at = vload(ac + (k * NS + q) * W);
+          const V g = vset(Cj[q]) * dy + carry[q];  // dL/dh_t
+          pc[slot] = ht * dy;
+          pb[slot] = g * dtu;
+          gB += g * vset(Bj[q]);
+          const V gap = g * at * vload(prev + q * ld_prev);
+          gdt += gap * A[q];
+          dA_c[q] += gap * dt;
+          carry[q] = at * g;
+        }
+        vstore(dBC + grp * W, sum_lanes(pb));
+        vstore(dBC + NS + grp * W, sum_lanes(pc));
+      }
+      vstore(s.du + j * ld + c0, skip * dy + dt * gB);
+      // softplus' derivative is the sigmoid; above the threshold softplus is the identity.
+      const V x = vload(s.delta + j * ld + c0) + bias, ddt = gdt + u * gB;
+      const V dd = x > vset(20.f) ? ddt : ddt * vsigmoid(x);
+      vstore(s.ddelta + j * ld + c0, dd);
+      dbias_c += dd;
+    }
+    // The chunk's sums into double (each over at most K steps in float32).
+    for (int i = 0; i < W; ++i) {
+      for (int q = 0; q < NS; ++q) dA[q * W + i] += double(dA_c[q][i]);
+      dD[i] += double(dD_c[i]);
+      dbias[i] += double(dbias_c[i]);
+    }
+  }
+  std::memcpy(task.dA, dA, sizeof dA);
+  std::memcpy(task.dD, dD, sizeof dD);
+  std::memcpy(task.dbias, dbias, sizeof dbias);
+}
+
 template <int NV>
 static void outer_tile(const float* G, int64_t coutq, const float* X, int64_t cinp, int64_t m,
                        double* tot, int64_t o0, int64_t c0) {
@@ -795,4 +945,4 @@ static void outer_accumulate(const float* G, int64_t coutq, const float* X, int6
 static constexpr KernelTable table = {
     PM_NAME,   W,           mssm_project, mssm_single,  mssm_gate,
     mssm_scan, mssm_output, cpe_tail,     mlp,          sparse_conv,
-    stdf,      dense,       math,         scan_bwd_row, outer_accumulate};
+    stdf,      dense,       math,         scan_bwd_row, scan_bwd_rows, outer_accumulate};

@@ -12,6 +12,7 @@
 #include "engine/kernels.hpp"
 #include "ops/mssm_train_internal.hpp"
 #include "ops/train_rows.hpp"
+#include "ops/with_kernels.hpp"
 #include "premamba/ops/selective_scan.hpp"
 #include "premamba/profile.hpp"
 
@@ -325,6 +326,16 @@ struct Fused {
         buf.DT = pdt;
         buf.ld_dt = Di;
         buf.BC = bc.data_ptr<float>();
+        if (N == engine::kScanStates) {  // the states the backward restarts from
+          sv.ckpt_begin.assign(size_t(g.B) + 1, 0);
+          for (int64_t b = 0; b < g.B; ++b)
+            sv.ckpt_begin[size_t(b) + 1] =
+                sv.ckpt_begin[size_t(b)] +
+                (g.cnt_b(b) + engine::kScanChunk - 1) / engine::kScanChunk;
+          sv.ckpt = torch::empty({sv.ckpt_begin.back(), N, Di}, sv.P.options());
+          buf.ckpt = sv.ckpt.data_ptr<float>();
+          buf.ckpt_begin = sv.ckpt_begin.data();
+        }
         const int64_t vecs = Di / kt.width;
         at::parallel_for(0, g.B * vecs, 1, [&](int64_t b, int64_t e) {
           for (int64_t i = b; i < e; ++i) kt.mssm_scan(ep, l, buf, i / vecs, (i % vecs) * kt.width);
@@ -341,6 +352,64 @@ struct Fused {
     sv.yl.add_(y);
   }
 
+  /// The scan's backward: ddelta, du [n, Di], dz (stride 3Di), dB | dC into dxdbl's columns
+  /// [R, R + 2N), and gr[15..17] (delta_bias, A_log, D). float32 with N = 16 and Di a multiple
+  /// of the vector width: the engine's point-major kernel (engine/kernels.hpp ScanBwdRows);
+  /// otherwise the op's backward (float64: selective_scan_bwd_ref) on channel-major copies.
+  void scan_backward(const Saved& sv, const torch::Tensor& dyl, torch::Tensor& ddelta,
+                     torch::Tensor& du, T* dz, torch::Tensor& dxdbl,
+                     std::vector<torch::Tensor>& gr) const {
+    const auto opt = sv.P.options();
+    T* pdx = dxdbl.data_ptr<T>();
+    if constexpr (std::is_same_v<T, float>) {
+      const engine::KernelTable& kt = engine::kernels();
+      if (N == engine::kScanStates && Di % kt.width == 0) {
+        const torch::Tensor A_t = w.A_t.contiguous();
+        engine::ScanBwdRows r;
+        r.ld = Di;
+        r.u = sv.u.data_ptr<float>();
+        r.delta = sv.delta.data_ptr<float>();
+        r.dout = dyl.data_ptr<float>();
+        r.z = sv.P.data_ptr<float>() + Di;
+        r.ld_z = 3 * Di;
+        r.BC = sv.xdbl.data_ptr<float>() + R;
+        r.ld_bc = XP;
+        r.A = A_t.data_ptr<float>();
+        r.ld_A = Di;
+        r.bias = w.dt_b.data_ptr<float>();
+        r.skip = w.D.data_ptr<float>();
+        r.du = du.data_ptr<float>();
+        r.ddelta = ddelta.data_ptr<float>();
+        r.dz = dz;
+        const auto f64 = torch::TensorOptions().dtype(torch::kFloat64);
+        torch::Tensor dA = torch::empty({Di, N}, f64), dD = torch::empty({Di}, f64),
+                      dbias = torch::empty({Di}, f64);
+        selective_scan_bwd_rows_with(kt, r, g.bb, g.B, Di, pdx + R, XP, dA.data_ptr<double>(),
+                                     dD.data_ptr<double>(), dbias.data_ptr<double>(),
+                                     sv.ckpt.defined() ? sv.ckpt.data_ptr<float>() : nullptr,
+                                     sv.ckpt_begin.data());
+        gr[15] = dbias.to(torch::kFloat32);
+        gr[16] = dA.to(torch::kFloat32) * w.A;  // A = -exp(A_log)
+        gr[17] = dD.to(torch::kFloat32);
+        return;
+      }
+    }
+    torch::Tensor dy_cm = torch::zeros({g.B, Di, g.L}, opt);
+    to_channel_major(dyl.data_ptr<T>(), Di, Di, dy_cm.data_ptr<T>());
+    const ChannelMajor cm = channel_major(sv);
+    const SelectiveScanParams sp = scan_params(cm);
+    const SelectiveScanGrads sg = std::is_same_v<T, float> ? selective_scan_bwd_cpu(sp, dy_cm)
+                                                           : selective_scan_bwd_ref(sp, dy_cm);
+    gr[15] = sg.ddelta_bias;
+    gr[16] = sg.dA * w.A;  // A = -exp(A_log)
+    gr[17] = sg.dD;
+    from_channel_major(sg.ddelta.data_ptr<T>(), Di, ddelta.data_ptr<T>(), Di);
+    from_channel_major(sg.du.data_ptr<T>(), Di, du.data_ptr<T>(), Di);
+    from_channel_major(sg.dz.data_ptr<T>(), Di, dz, 3 * Di);
+    from_channel_major(sg.dB.data_ptr<T>(), N, pdx + R, XP);
+    from_channel_major(sg.dC.data_ptr<T>(), N, pdx + R + N, XP);
+  }
+
   /// Gradients of sum(out * dout): [da, the 18 parameters] (fused op order), in T.
   std::vector<torch::Tensor> backward(const Saved& sv, const torch::Tensor& dout_in) const {
     const int64_t n = g.n, B = g.B, L = g.L;
@@ -354,31 +423,16 @@ struct Fused {
       dyl = dout_s.mm(w.out_w);       // [n, Di]: the gradient of y and of lf
     }
     const T* pdyl = dyl.data_ptr<T>();
-    SelectiveScanGrads sg;
-    {
-      OpTimer t("fused.mssm.scan backward", 6.0 * sizeof(T) * double(n * Di));
-      torch::Tensor dy_cm = torch::zeros({B, Di, L}, opt);
-      to_channel_major(pdyl, Di, Di, dy_cm.data_ptr<T>());
-      const ChannelMajor cm = channel_major(sv);
-      const SelectiveScanParams sp = scan_params(cm);
-      sg = std::is_same_v<T, float> ? selective_scan_bwd_cpu(sp, dy_cm)
-                                    : selective_scan_bwd_ref(sp, dy_cm);
-    }
-    gr[15] = sg.ddelta_bias;
-    gr[16] = sg.dA * w.A;  // A = -exp(A_log)
-    gr[17] = sg.dD;
     torch::Tensor dP = torch::empty({n, 3 * Di}, opt);  // [n, 3Di] dx | dz | dlx
     torch::Tensor ddelta = torch::empty({n, Di}, opt), du = torch::empty({n, Di}, opt),
                   dxdbl = torch::empty({n, XP}, opt);
     T* pdP = dP.data_ptr<T>();
     {
+      OpTimer t("fused.mssm.scan backward", 6.0 * sizeof(T) * double(n * Di));
+      scan_backward(sv, dyl, ddelta, du, pdP + Di, dxdbl, gr);
+    }
+    {
       OpTimer t("fused.mssm.gate backward (GEMMs)", 6.0 * sizeof(T) * double(n * Di));
-      T* pdx = dxdbl.data_ptr<T>();
-      from_channel_major(sg.ddelta.data_ptr<T>(), Di, ddelta.data_ptr<T>(), Di);
-      from_channel_major(sg.du.data_ptr<T>(), Di, du.data_ptr<T>(), Di);
-      from_channel_major(sg.dz.data_ptr<T>(), Di, pdP + Di, 3 * Di);
-      from_channel_major(sg.dB.data_ptr<T>(), N, pdx + R, XP);
-      from_channel_major(sg.dC.data_ptr<T>(), N, pdx + R + N, XP);
       gr[14] = ddelta.t().mm(sv.xdbl.narrow(1, 0, R));  // [Di, R] dt_proj.weight
       dxdbl.narrow(1, 0, R).copy_(ddelta.mm(w.dt_w));
       gr[13] = dxdbl.t().mm(sv.u);  // [R + 2N, Di] x_proj.weight

@@ -41,6 +41,9 @@ struct Saved {
                                      // rows + halo)
   torch::Tensor u, xdbl, delta, yl;  // [n, Di], [n, R + 2N], [n, Di] dt_proj(x_dbl[:R]) (no
                                      // bias), [n, Di] y * SiLU(z) + lf
+  torch::Tensor ckpt;                // [chunks, N, Di] the scan's states before every
+                                     // engine::kScanChunk-th step (float32 fast path only)
+  std::vector<int64_t> ckpt_begin;   // [B + 1] first chunk of each batch element
 };
 
 /// Casts and lays out the parameters (mssm_fused_parameters order) in `dtype`.

@@ -9,6 +9,7 @@
 
 namespace premamba::engine {
 struct KernelTable;
+struct ScanBwdRows;
 }
 
 namespace premamba::ops {
@@ -28,6 +29,20 @@ inline SelectiveScanGrads selective_scan_bwd_cpu_with(
                             torch::kFloat32, "selective_scan_bwd_cpu"),
       dout);
 }
+
+/// The scan's backward over point-major rows (engine::ScanBwdRows: N = 16, the SiLU(z) gate and
+/// softplus(delta + bias) on; the row inputs and the du, ddelta, dz outputs in `rows`) for B
+/// sequences, sequence b at rows [batch_begin[b], batch_begin[b + 1]), channels [0, Di) with
+/// Di % kt.width == 0. Writes dBC [n, ld_bc] (dB in columns [0, 16), dC in [16, 32)), and dA
+/// [Di, 16], dD [Di], dbias [Di] summed over the sequences in order, in double. The result does
+/// not depend on the thread count. `ckpt` (or null) holds the forward's states before every
+/// kScanChunk-th step, [chunks, 16, Di] with sequence b's from chunk ckpt_begin[b]
+/// (engine::MssmBuffers::ckpt); without it the kernel makes them itself.
+void selective_scan_bwd_rows_with(const engine::KernelTable& kt, const engine::ScanBwdRows& rows,
+                                  const int64_t* batch_begin, int64_t B, int64_t Di, float* dBC,
+                                  int64_t ld_bc, double* dA, double* dD, double* dbias,
+                                  const float* ckpt = nullptr,
+                                  const int64_t* ckpt_begin = nullptr);
 
 SubmConvGrads submanifold_conv3d_bwd_cpu_with(const engine::KernelTable& kt,
                                               const torch::Tensor& features, const KernelMap& kmap,

@@ -8,6 +8,7 @@
 #include <cmath>
 #include <string>
 #include <tuple>
+#include <vector>
 
 #include "engine/kernels.hpp"
 #include "ops/with_kernels.hpp"
@@ -199,6 +200,158 @@ TEST(SelectiveScanBackward, FastCpuMatchesRef) {
       }
     }
   }
+}
+
+/// Point-major rows [sum len, D] of channel-major [Bt, D, L] sequences, sequence b's first
+/// lens[b] steps.
+torch::Tensor point_major(const torch::Tensor& cm, const std::vector<int64_t>& lens) {
+  std::vector<torch::Tensor> rows;
+  for (size_t b = 0; b < lens.size(); ++b)
+    rows.push_back(cm[int64_t(b)].narrow(1, 0, lens[b]).t());
+  return torch::cat(rows).contiguous();
+}
+
+/// The training path's kernel (engine::ScanBwdRows, point-major rows of sequences of unequal
+/// lengths, chunked recompute) against the definition on the zero-padded channel-major layout.
+TEST(SelectiveScanBackward, PointMajorRowsMatchRef) {
+  constexpr int64_t N = premamba::engine::kScanStates;
+  const int64_t Bt = 4, D = 48, L = 70, R = 3;        // D: a multiple of every vector width
+  const std::vector<int64_t> lens = {70, 17, 0, 16};  // partial and whole chunks, an empty one
+  Inputs s = random_inputs(Bt, D, L, N, true, true, true, torch::kFloat32, 77);
+  torch::Tensor dout = torch::randn({Bt, D, L});
+  for (int64_t b = 0; b < Bt; ++b) dout[b].narrow(1, lens[size_t(b)], L - lens[size_t(b)]).zero_();
+  Inputs sd;
+  for (int i = 0; i < kInputs; ++i) sd[size_t(i)] = s[size_t(i)].to(torch::kFloat64);
+  const auto ref = grads_of(selective_scan_bwd_ref(sd[0], sd[1], sd[2], sd[3], sd[4], sd[5], sd[6],
+                                                   sd[7], true, dout.to(torch::kFloat64)));
+  std::vector<int64_t> bb = {0};
+  for (int64_t len : lens) bb.push_back(bb.back() + len);
+  const int64_t n = bb.back();
+  const torch::Tensor u = point_major(s[0], lens), delta = point_major(s[1], lens);
+  const torch::Tensor dy = point_major(dout, lens);
+  // z in the second half of rows of 2D (the fused layout has it at column Di of 3Di), B | C at
+  // column R of rows of R + 2N: strides other than the row width.
+  const torch::Tensor zrows = torch::cat({torch::randn({n, D}), point_major(s[6], lens)}, 1);
+  const torch::Tensor bc = torch::cat(
+      {torch::randn({n, R}), point_major(s[3], lens), point_major(s[4], lens)}, 1);
+  const torch::Tensor A_t = s[2].t().contiguous();
+  // The forward's checkpoints as engine::MssmBuffers::ckpt lays them out ([chunks, N, D], the
+  // states before every kScanChunk-th step), by the recurrence in double.
+  constexpr int64_t K = premamba::engine::kScanChunk;
+  std::vector<int64_t> cb = {0};
+  for (int64_t len : lens) cb.push_back(cb.back() + (len + K - 1) / K);
+  std::vector<float> ckpt(size_t(cb.back() * N * D));
+  {
+    const auto u_ = s[0].accessor<float, 3>(), dl = s[1].accessor<float, 3>();
+    const auto A_ = s[2].accessor<float, 2>();
+    const auto B_ = s[3].accessor<float, 3>();
+    const auto bias = s[7].accessor<float, 1>();
+    for (int64_t b = 0; b < Bt; ++b)
+      for (int64_t d = 0; d < D; ++d) {
+        std::vector<double> h(size_t(N), 0.0);
+        for (int64_t t = 0; t < lens[size_t(b)]; ++t) {
+          for (int64_t q = 0; q < N; ++q)
+            if (t % K == 0) ckpt[size_t(((cb[size_t(b)] + t / K) * N + q) * D + d)] = float(h[q]);
+          const double x = double(dl[b][d][t]) + double(bias[d]);
+          const double dt = x > 20 ? x : std::log1p(std::exp(x));
+          for (int64_t q = 0; q < N; ++q)
+            h[size_t(q)] = std::exp(dt * A_[d][q]) * h[size_t(q)] + dt * B_[b][q][t] * u_[b][d][t];
+        }
+      }
+  }
+  for (const premamba::engine::KernelTable* kt : premamba::testing::kernel_tables())
+  for (const bool with_ckpt : {false, true}) {
+    SCOPED_TRACE(std::string(kt->name) + (with_ckpt ? ", the forward's checkpoints" : ""));
+    torch::Tensor du = torch::full({n, D}, 7.f), ddelta = torch::full({n, D}, 7.f);
+    torch::Tensor dz = torch::full({n, 2 * D}, 7.f), dbc = torch::full({n, R + 2 * N}, 7.f);
+    premamba::engine::ScanBwdRows r;
+    r.ld = D;
+    r.u = u.data_ptr<float>();
+    r.delta = delta.data_ptr<float>();
+    r.dout = dy.data_ptr<float>();
+    r.z = zrows.data_ptr<float>() + D;
+    r.ld_z = 2 * D;
+    r.BC = bc.data_ptr<float>() + R;
+    r.ld_bc = R + 2 * N;
+    r.A = A_t.data_ptr<float>();
+    r.ld_A = D;
+    r.bias = s[7].data_ptr<float>();
+    r.skip = s[5].data_ptr<float>();
+    r.du = du.data_ptr<float>();
+    r.ddelta = ddelta.data_ptr<float>();
+    r.dz = dz.data_ptr<float>() + D;
+    const auto f64 = torch::TensorOptions().dtype(torch::kFloat64);
+    torch::Tensor dA = torch::full({D, N}, 7.0, f64), dD = torch::full({D}, 7.0, f64),
+                  dbias = torch::full({D}, 7.0, f64);
+    premamba::ops::selective_scan_bwd_rows_with(*kt, r, bb.data(), Bt, D,
+                                                dbc.data_ptr<float>() + R, R + 2 * N,
+                                                dA.data_ptr<double>(), dD.data_ptr<double>(),
+                                                dbias.data_ptr<double>(),
+                                                with_ckpt ? ckpt.data() : nullptr, cb.data());
+    const auto expect_near = [&](const torch::Tensor& got, const torch::Tensor& want,
+                                 const char* name) {
+      ASSERT_EQ(got.sizes(), want.sizes()) << name;
+      const double scale = std::max(1.0, want.abs().max().item<double>());
+      EXPECT_LE((got.to(torch::kFloat64) - want).abs().max().item<double>(), 1e-4 * scale)
+          << name << " " << kt->name;
+    };
+    expect_near(du, point_major(ref[0], lens), "du");
+    expect_near(ddelta, point_major(ref[1], lens), "ddelta");
+    expect_near(dA, ref[2], "dA");
+    expect_near(dbc.narrow(1, R, N), point_major(ref[3], lens), "dB");
+    expect_near(dbc.narrow(1, R + N, N), point_major(ref[4], lens), "dC");
+    expect_near(dD, ref[5], "dD");
+    expect_near(dz.narrow(1, D, D), point_major(ref[6], lens), "dz");
+    expect_near(dbias, ref[7], "delta_bias");
+    // Only its own columns written.
+    EXPECT_TRUE(torch::all(dz.narrow(1, 0, D) == 7.f).item<bool>()) << kt->name;
+    EXPECT_TRUE(torch::all(dbc.narrow(1, 0, R) == 7.f).item<bool>()) << kt->name;
+  }
+}
+
+TEST(SelectiveScanBackward, PointMajorRowsDoNotDependOnTheThreadCount) {
+  constexpr int64_t N = premamba::engine::kScanStates;
+  const int64_t D = 64;
+  const std::vector<int64_t> bb = {0, 300, 341};
+  const int64_t n = bb.back();
+  torch::manual_seed(5);
+  const torch::Tensor u = torch::randn({n, D}), delta = torch::randn({n, D}) * 0.5,
+                      dy = torch::randn({n, D}), z = torch::randn({n, D});
+  const torch::Tensor bc = torch::randn({n, 2 * N}), bias = torch::randn({D}) * 0.5 - 1;
+  const torch::Tensor skip = torch::randn({D}), A_t = -torch::exp(torch::randn({N, D}) * 0.5);
+  const auto run_rows = [&] {
+    torch::Tensor du = torch::empty({n, D}), ddelta = torch::empty({n, D}),
+                  dz = torch::empty({n, D}), dbc = torch::empty({n, 2 * N});
+    const auto f64 = torch::TensorOptions().dtype(torch::kFloat64);
+    torch::Tensor dA = torch::empty({D, N}, f64), dD = torch::empty({D}, f64),
+                  dbias = torch::empty({D}, f64);
+    premamba::engine::ScanBwdRows r;
+    r.ld = r.ld_z = r.ld_A = D;
+    r.ld_bc = 2 * N;
+    r.u = u.data_ptr<float>();
+    r.delta = delta.data_ptr<float>();
+    r.dout = dy.data_ptr<float>();
+    r.z = z.data_ptr<float>();
+    r.BC = bc.data_ptr<float>();
+    r.A = A_t.data_ptr<float>();
+    r.bias = bias.data_ptr<float>();
+    r.skip = skip.data_ptr<float>();
+    r.du = du.data_ptr<float>();
+    r.ddelta = ddelta.data_ptr<float>();
+    r.dz = dz.data_ptr<float>();
+    premamba::ops::selective_scan_bwd_rows_with(premamba::engine::kernels(), r, bb.data(), 2, D,
+                                                dbc.data_ptr<float>(), 2 * N,
+                                                dA.data_ptr<double>(), dD.data_ptr<double>(),
+                                                dbias.data_ptr<double>());
+    return std::vector<torch::Tensor>{du, ddelta, dz, dbc, dA, dD, dbias};
+  };
+  const int threads = at::get_num_threads();
+  at::set_num_threads(1);
+  const auto one = run_rows();
+  at::set_num_threads(std::max(2, threads));
+  const auto many = run_rows();
+  at::set_num_threads(threads);
+  for (size_t i = 0; i < one.size(); ++i) EXPECT_TRUE(torch::equal(one[i], many[i])) << i;
 }
 
 TEST(SelectiveScanBackward, FastCpuDoesNotDependOnTheThreadCount) {
