@@ -24,6 +24,7 @@ find_package(PkgConfig REQUIRED)
 pkg_check_modules(LZ4 REQUIRED IMPORTED_TARGET liblz4)
 pkg_check_modules(ZSTD REQUIRED IMPORTED_TARGET libzstd)
 pkg_check_modules(BLOSC REQUIRED IMPORTED_TARGET blosc)
+pkg_check_modules(DEFLATE REQUIRED IMPORTED_TARGET libdeflate)
 find_program(FLATC flatc REQUIRED)
 
 # AEDAT 4 flatbuffer schema -> generated header in the build tree (our own schema, src/io/aedat4.fbs).
@@ -48,7 +49,7 @@ target_include_directories(premamba_io
   PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include
   PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src ${FBS_OUT} ${HDF5_INCLUDE_DIRS})
 target_link_libraries(premamba_io
-  PRIVATE ZLIB::ZLIB ${HDF5_C_LIBRARIES} PkgConfig::LZ4 PkgConfig::ZSTD PkgConfig::BLOSC)
+  PRIVATE ZLIB::ZLIB PkgConfig::DEFLATE ${HDF5_C_LIBRARIES} PkgConfig::LZ4 PkgConfig::ZSTD PkgConfig::BLOSC)
 target_compile_definitions(premamba_io PRIVATE ${HDF5_DEFINITIONS})
 
 if(PREMAMBA_IO_ONLY)

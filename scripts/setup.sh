@@ -10,7 +10,7 @@ PACKAGES=(
   libtorch-dev libopenblas0-openmp          # tensors + fast BLAS (without openmp BLAS matmul is ~30x slower)
   libgloo-dev                                # c10d Gloo headers (data-parallel training)
   libcli11-dev libfmt-dev nlohmann-json3-dev # CLI, formatting, JSON
-  zlib1g-dev                                 # .npz (deflate)
+  zlib1g-dev libdeflate-dev                  # .npz (deflate; libdeflate reads 2-3x faster)
   liblz4-dev libzstd-dev libflatbuffers-dev flatbuffers-compiler # AEDAT 4.0
   libhdf5-dev hdf5-filter-plugin hdf5-filter-plugin-blosc-serial libblosc-dev # DSEC HDF5 (+ Blosc, the codec DSEC files use)
   libpng-dev                                 # pictures

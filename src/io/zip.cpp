@@ -1,5 +1,6 @@
 #include "zip.hpp"
 
+#include <libdeflate.h>
 #include <zlib.h>
 
 #include <algorithm>
@@ -145,6 +146,33 @@ std::vector<uint8_t> zip_read(const ByteSource& src, const ZipEntry& z) {
                         "member claims " + std::to_string(z.size) + " bytes from " +
                             std::to_string(z.compressed_size) +
                             " deflated bytes, more than deflate's 1032:1 maximum");
+    // Members no more than kWholeBufferRatio times their deflated size (event arrays deflate
+    // 1.2-10:1) go through libdeflate into a buffer of the claimed size, 2-3x zlib's speed; a
+    // larger claim streams through zlib, so that it costs only what the data gives.
+    constexpr uint64_t kWholeBufferRatio = 64;
+    if (z.size <= (z.compressed_size + 1) * kWholeBufferRatio) {
+      out.resize(size_t(z.size));
+      libdeflate_decompressor* d = libdeflate_alloc_decompressor();
+      if (!d) throw FormatError(where, "", "libdeflate: out of memory");
+      size_t produced = 0;
+      const libdeflate_result r = libdeflate_deflate_decompress(d, comp.data(), comp.size(),
+                                                                out.data(), out.size(), &produced);
+      libdeflate_free_decompressor(d);
+      if (r != LIBDEFLATE_SUCCESS || produced != z.size)
+        throw FormatError(where, at_byte(data_off),
+                          "unreadable deflate data (libdeflate: " +
+                              std::string(r == LIBDEFLATE_BAD_DATA ? "invalid or truncated data"
+                                          : r == LIBDEFLATE_INSUFFICIENT_SPACE
+                                              ? "more data than the header says"
+                                              : "error " + std::to_string(int(r))) +
+                              "; expected " + std::to_string(z.size) + " bytes" +
+                              (r == LIBDEFLATE_SUCCESS ? ", got " + std::to_string(produced) : "") +
+                              ")");
+      const uint32_t crc = uint32_t(libdeflate_crc32(0, out.data(), out.size()));
+      if (crc != z.crc32)
+        throw FormatError(where, at_byte(data_off), "CRC mismatch: member is corrupt");
+      return out;
+    }
     z_stream s{};
     if (inflateInit2(&s, -MAX_WBITS) != Z_OK) throw FormatError(where, "", "zlib init failed");
     s.next_in = comp.data();
@@ -177,7 +205,7 @@ std::vector<uint8_t> zip_read(const ByteSource& src, const ZipEntry& z) {
         where, at_byte(z.local_header_offset + 8),
         "compression method " + std::to_string(z.method) + " (expected 0 stored or 8 deflate)");
   }
-  const uint32_t crc = uint32_t(crc32(0L, out.data(), uInt(out.size())));
+  const uint32_t crc = uint32_t(libdeflate_crc32(0, out.data(), out.size()));
   if (crc != z.crc32)
     throw FormatError(where, at_byte(data_off), "CRC mismatch: member is corrupt");
   return out;

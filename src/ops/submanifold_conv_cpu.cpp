@@ -1,84 +1,14 @@
-// SubMConv3d forward on CPU (fast path), argument checks and the dispatcher.
+// SubMConv3d forward on CPU (fast path: the engine's per-instruction-set kernel, the one
+// inference runs), argument checks and the dispatcher.
 #include <ATen/Parallel.h>
 
-#include <cstring>
-#include <vector>
+#include <algorithm>
 
+#include "engine/kernels.hpp"
 #include "premamba/flops.hpp"
 #include "premamba/ops/submanifold_conv.hpp"
 
 namespace premamba::ops {
-
-namespace {
-
-struct RowArgs {
-  const float* in;     // [n, Cin]
-  const float* wt;     // [27, Cin, Cout]
-  const float* bias;   // [Cout] or null
-  const int32_t* nbr;  // [n, 27]
-  float* out;          // [n, Cout]
-  int64_t cin, cout;
-};
-
-/// Output rows [begin, end), any Cout. Summation order per output element: bias, then taps
-/// 0..26, each over cin 0..Cin-1 (the same order in both kernels and for any thread split).
-void conv_rows_generic(const RowArgs& a, int64_t begin, int64_t end) {
-  constexpr int K = KernelMap::kVolume;
-  const int64_t cin = a.cin, cout = a.cout;
-  std::vector<float> buf(static_cast<size_t>(cout));
-  float* __restrict acc = buf.data();  // [Cout]
-  for (int64_t p = begin; p < end; ++p) {
-    for (int64_t o = 0; o < cout; ++o) acc[o] = a.bias ? a.bias[o] : 0.f;
-    const int32_t* row = a.nbr + p * K;
-    for (int r = 0; r < K; ++r) {
-      const int64_t q = row[r];
-      if (q < 0) continue;
-      const float* __restrict x = a.in + q * cin;         // [Cin]
-      const float* __restrict w = a.wt + r * cin * cout;  // [Cin, Cout]
-      for (int64_t c = 0; c < cin; ++c) {
-        const float xv = x[c];
-        const float* __restrict wc = w + c * cout;
-        for (int64_t o = 0; o < cout; ++o) acc[o] += xv * wc[o];
-      }
-    }
-    std::memcpy(a.out + p * cout, acc, size_t(cout) * sizeof(float));
-  }
-}
-
-/// The same for Cout = 4 * V known at compile time: the accumulator row lives in V vector
-/// registers (GCC/Clang vector extension; element-wise, so the order is the generic one).
-template <int V>
-void conv_rows_vec(const RowArgs& a, int64_t begin, int64_t end) {
-  typedef float v4 __attribute__((vector_size(16)));
-  constexpr int K = KernelMap::kVolume, CO = 4 * V;
-  const int64_t cin = a.cin;
-  for (int64_t p = begin; p < end; ++p) {
-    v4 acc[V];  // [Cout]
-    if (a.bias)
-      std::memcpy(acc, a.bias, sizeof(acc));
-    else
-      for (int j = 0; j < V; ++j) acc[j] = v4{0.f, 0.f, 0.f, 0.f};
-    const int32_t* row = a.nbr + p * K;
-    for (int r = 0; r < K; ++r) {
-      const int64_t q = row[r];
-      if (q < 0) continue;
-      const float* x = a.in + q * cin;       // [Cin]
-      const float* w = a.wt + r * cin * CO;  // [Cin, Cout]
-      for (int64_t c = 0; c < cin; ++c) {
-        const float xv = x[c];
-        const v4 xb = {xv, xv, xv, xv};
-        for (int j = 0; j < V; ++j) {
-          v4 wj;
-          std::memcpy(&wj, w + c * CO + 4 * j, sizeof(wj));  // unaligned load
-          acc[j] += xb * wj;
-        }
-      }
-    }
-    std::memcpy(a.out + p * CO, acc, sizeof(acc));
-  }
-}
-
-}  // namespace
 
 void check_submanifold_conv3d_args(const torch::Tensor& features, const KernelMap& kmap,
                                    const torch::Tensor& weight, const torch::Tensor& bias) {
@@ -123,28 +53,28 @@ torch::Tensor submanifold_conv3d_cpu(const torch::Tensor& features, const Kernel
   const int64_t n = features.size(0), cin = features.size(1), cout = weight.size(0);
   constexpr int K = KernelMap::kVolume;
   const torch::Tensor in = features.detach().contiguous();  // [n, Cin]
-  // [Cout, 3, 3, 3, Cin] -> [27, Cin, Cout]: the Cout run of one (tap, cin) is contiguous.
-  const torch::Tensor wt = weight.detach().reshape({cout, K, cin}).permute({1, 2, 0}).contiguous();
-  const torch::Tensor b = bias.defined() ? bias.detach().contiguous() : torch::Tensor();  // [Cout]
+  // [Cout, 3, 3, 3, Cin] -> [27, Cin, Coutp]: the Cout run of one (tap, cin) is contiguous,
+  // zero-padded to the engine kernel's vector width (engine/kernels.hpp sparse_conv).
+  const engine::KernelTable& kt = engine::kernels();
+  const int64_t coutp = engine::round_up(cout, kt.width);
+  torch::Tensor wt = torch::zeros({K, cin, coutp}, torch::kFloat32);
+  wt.narrow(2, 0, cout).copy_(weight.detach().reshape({cout, K, cin}).permute({1, 2, 0}));
+  torch::Tensor b;  // [Coutp]
+  if (bias.defined()) {
+    b = torch::zeros({coutp}, torch::kFloat32);
+    b.narrow(0, 0, cout).copy_(bias.detach());
+  }
   torch::Tensor out = torch::empty({n, cout}, torch::kFloat32);  // [n, Cout]
-  const float* __restrict ip = in.data_ptr<float>();
-  const float* __restrict wp = wt.data_ptr<float>();
-  const float* __restrict bp = b.defined() ? b.data_ptr<float>() : nullptr;
-  const int32_t* __restrict nbr = kmap.neighbours().data_ptr<int32_t>();  // [n, 27]
-  float* __restrict op = out.data_ptr<float>();
-
+  const float* ip = in.data_ptr<float>();
+  const float* wp = wt.data_ptr<float>();
+  const float* bp = b.defined() ? b.data_ptr<float>() : nullptr;
+  const int32_t* nbr = kmap.neighbours().data_ptr<int32_t>();  // [n, 27]
+  float* op = out.data_ptr<float>();
   // Rows per task: enough work to amortise scheduling (~27 * Cin * Cout flops per row at most).
   const int64_t grain = std::max<int64_t>(1, 32768 / std::max<int64_t>(1, K * cin * cout / 8));
-  const RowArgs a{ip, wp, bp, nbr, op, cin, cout};
   // No exceptions inside (plain arithmetic only).
   at::parallel_for(0, n, grain, [&](int64_t begin, int64_t end) {
-    switch (cout) {
-      case 8: conv_rows_vec<2>(a, begin, end); break;
-      case 16: conv_rows_vec<4>(a, begin, end); break;
-      case 32: conv_rows_vec<8>(a, begin, end); break;
-      case 64: conv_rows_vec<16>(a, begin, end); break;
-      default: conv_rows_generic(a, begin, end); break;
-    }
+    kt.sparse_conv(ip, cin, nbr, wp, bp, cout, coutp, op, begin, end);
   });
   return out;
 }
