@@ -69,6 +69,9 @@ find_package(nlohmann_json REQUIRED)
 # Gloo headers for c10d's ProcessGroupGloo (libtorch_cpu has the c10d code; Debian: libgloo-dev).
 find_path(GLOO_INCLUDE_DIR gloo/config.h REQUIRED)  # only checked: a system include dir
 find_library(GLOO_LIBRARY gloo REQUIRED)
+# cblas_sgemm for the training products (src/ops/train_gemm.cpp): the libblas.so.3 LibTorch
+# loads, OpenBLAS (openmp) through Debian's alternatives.
+find_library(BLAS_LIBRARY blas REQUIRED)
 
 file(GLOB_RECURSE PREMAMBA_LIB_SOURCES CONFIGURE_DEPENDS
      ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
@@ -93,7 +96,7 @@ target_include_directories(premamba
 target_link_libraries(premamba
   PUBLIC premamba_io ${TORCH_LIBRARIES} OpenMP::OpenMP_CXX
   PRIVATE ZLIB::ZLIB PNG::PNG ${HDF5_C_LIBRARIES} PkgConfig::LZ4 PkgConfig::ZSTD PkgConfig::BLOSC fmt::fmt
-          ${GLOO_LIBRARY})
+          ${GLOO_LIBRARY} ${BLAS_LIBRARY})
 target_compile_definitions(premamba PRIVATE ${HDF5_DEFINITIONS})
 # The default model's place in the source tree (derainer.cpp only: a flag on every source would
 # rebuild the library when the checkout moves).

@@ -8,6 +8,7 @@ cd "$(dirname "$0")/.."
 PACKAGES=(
   build-essential cmake ninja-build pkg-config git
   libtorch-dev libopenblas0-openmp          # tensors + fast BLAS (without openmp BLAS matmul is ~30x slower)
+  libblas-dev                                # cblas.h / libblas.so (the training products call cblas_sgemm)
   libgloo-dev                                # c10d Gloo headers (data-parallel training)
   libcli11-dev libfmt-dev nlohmann-json3-dev # CLI, formatting, JSON
   zlib1g-dev libdeflate-dev                  # .npz (deflate; libdeflate reads 2-3x faster)

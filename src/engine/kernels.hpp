@@ -134,29 +134,29 @@ struct ScanBwdRow {
 /// [c0, c0 + W) as the vector lanes and the kScanStates states as independent chains, as the
 /// forward's mssm_scan. The gate SiLU(z) and softplus(delta + bias) are always on (MS3M).
 struct ScanBwdRows {
-  int64_t ld = 0;                    // row stride of u, delta, dout, du, ddelta, elements
-  const float* u = nullptr;          // [n, ld]
-  const float* delta = nullptr;      // [n, ld] before bias and softplus
-  const float* dout = nullptr;       // [n, ld] gradient of y * SiLU(z)
-  const float* z = nullptr;          // [n, ld_z]
+  int64_t ld = 0;                // row stride of u, delta, dout, du, ddelta, elements
+  const float* u = nullptr;      // [n, ld]
+  const float* delta = nullptr;  // [n, ld] before bias and softplus
+  const float* dout = nullptr;   // [n, ld] gradient of y * SiLU(z)
+  const float* z = nullptr;      // [n, ld_z]
   int64_t ld_z = 0;
-  const float* BC = nullptr;         // [n, ld_bc]: B in [0, 16), C in [16, 32)
+  const float* BC = nullptr;  // [n, ld_bc]: B in [0, 16), C in [16, 32)
   int64_t ld_bc = 0;
-  const float* A = nullptr;          // [16, ld_A] A transposed (channels contiguous)
+  const float* A = nullptr;  // [16, ld_A] A transposed (channels contiguous)
   int64_t ld_A = 0;
-  const float* bias = nullptr;       // [>= c0 + W] delta_bias
-  const float* skip = nullptr;       // [>= c0 + W] D
-  float* du = nullptr;               // [n, ld] out (=)
-  float* ddelta = nullptr;           // [n, ld] out (=), gradient of delta before bias
-  float* dz = nullptr;               // [n, ld_z] out (=)
+  const float* bias = nullptr;  // [>= c0 + W] delta_bias
+  const float* skip = nullptr;  // [>= c0 + W] D
+  float* du = nullptr;          // [n, ld] out (=)
+  float* ddelta = nullptr;      // [n, ld] out (=), gradient of delta before bias
+  float* dz = nullptr;          // [n, ld_z] out (=)
 };
 /// Outputs of one (sequence, channel vector) task of ScanBwdRows, and its work space.
 struct ScanBwdRowsTask {
-  float* dBC = nullptr;      // [hi - lo, 32] out (=): dB | dC of each row, summed over the W lanes
-  double* dA = nullptr;      // [16, W] out (=), summed over the rows in double
-  double* dD = nullptr;      // [W] out (=)
-  double* dbias = nullptr;   // [W] out (=)
-  float* work = nullptr;     // scan_bwd_rows_work(hi - lo, W) floats
+  float* dBC = nullptr;     // [hi - lo, 32] out (=): dB | dC of each row, summed over the W lanes
+  double* dA = nullptr;     // [16, W] out (=), summed over the rows in double
+  double* dD = nullptr;     // [W] out (=)
+  double* dbias = nullptr;  // [W] out (=)
+  float* work = nullptr;    // scan_bwd_rows_work(hi - lo, W) floats
   // The forward's checkpoints of this sequence (MssmBuffers::ckpt, offset to its first chunk
   // and to c0), state q of chunk c at ckpt[(c * 16 + q) * ld_ckpt]; null: the kernel makes
   // them in its work space with one more forward pass.

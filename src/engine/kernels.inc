@@ -805,11 +805,11 @@ static void scan_bwd_rows(const ScanBwdRows& s, int64_t lo, int64_t hi, int64_t 
   constexpr int NS = int(kScanStates), K = int(kScanChunk), G = NS / W > 0 ? NS / W : 1;
   static_assert(NS % W == 0, "the states fill whole vectors");
   const int64_t len = hi - lo, chunks = (len + K - 1) / K, ld = s.ld;
-  float* own = task.work;               // [chunks, NS, W] the states before each chunk
-  float* hc = own + chunks * NS * W;    // [K, NS, W] the chunk's states
-  float* ac = hc + K * NS * W;          // [K, NS, W] the chunk's exp(dt A)
-  float* yc = ac + K * NS * W;          // [K, W] y before the gate
-  float* dtc = yc + K * W;              // [K, W] dt
+  float* own = task.work;             // [chunks, NS, W] the states before each chunk
+  float* hc = own + chunks * NS * W;  // [K, NS, W] the chunk's states
+  float* ac = hc + K * NS * W;        // [K, NS, W] the chunk's exp(dt A)
+  float* yc = ac + K * NS * W;        // [K, W] y before the gate
+  float* dtc = yc + K * W;            // [K, W] dt
   V A[NS];
   for (int q = 0; q < NS; ++q) A[q] = vload(s.A + q * s.ld_A + c0);
   const V bias = vload(s.bias + c0), skip = vload(s.skip + c0);
@@ -860,7 +860,8 @@ static void scan_bwd_rows(const ScanBwdRows& s, int64_t lo, int64_t hi, int64_t 
       const int64_t j = lo + t0 + k;
       const V u = vload(s.u + j * ld + c0), dt = vload(dtc + k * W);
       const V z = vload(s.z + j * s.ld_z + c0), sg = vsigmoid(z), dy0 = vload(s.dout + j * ld + c0);
-      vstore(s.dz + j * s.ld_z + c0, dy0 * vload(yc + k * W) * sg * (vset(1.f) + z * (vset(1.f) - sg)));
+      vstore(s.dz + j * s.ld_z + c0,
+             dy0 * vload(yc + k * W) * sg * (vset(1.f) + z * (vset(1.f) - sg)));
       const V dy = dy0 * z * sg;  // the gradient of y
       dD_c += dy * u;
       const V dtu = dt * u;
@@ -942,7 +943,11 @@ static void outer_accumulate(const float* G, int64_t coutq, const float* X, int6
     }
 }
 
-static constexpr KernelTable table = {
-    PM_NAME,   W,           mssm_project, mssm_single,  mssm_gate,
-    mssm_scan, mssm_output, cpe_tail,     mlp,          sparse_conv,
-    stdf,      dense,       math,         scan_bwd_row, scan_bwd_rows, outer_accumulate};
+static constexpr KernelTable table = {PM_NAME,       W,
+                                      mssm_project,  mssm_single,
+                                      mssm_gate,     mssm_scan,
+                                      mssm_output,   cpe_tail,
+                                      mlp,           sparse_conv,
+                                      stdf,          dense,
+                                      math,          scan_bwd_row,
+                                      scan_bwd_rows, outer_accumulate};

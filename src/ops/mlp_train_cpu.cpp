@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "ops/autograd_support.hpp"
+#include "ops/train_gemm.hpp"
 #include "ops/train_rows.hpp"
 #include "premamba/ops/mlp_train.hpp"
 #include "premamba/profile.hpp"
@@ -37,7 +38,7 @@ struct MlpPass {
     train_rows::layer_norm_forward(x.data_ptr<T>(), static_cast<const int64_t*>(nullptr), n, C,
                                    w[0].data_ptr<T>(), w[1].data_ptr<T>(), xhat.data_ptr<T>(),
                                    rstd.data_ptr<T>(), hn.data_ptr<T>());
-    h1 = torch::addmm(w[3], hn, w[2].t());  // [n, H]
+    h1 = train_gemm::mm(hn, w[2].t(), w[3]);  // [n, H]
     a1 = torch::empty_like(h1);
     const int64_t H = h1.size(1);
     const T* ph = h1.data_ptr<T>();
@@ -45,7 +46,7 @@ struct MlpPass {
     at::parallel_for(0, n, kRowTile, [&](int64_t j0, int64_t j1) {
       train_rows::vmath(4, ph + j0 * H, pa + j0 * H, (j1 - j0) * H);
     });
-    const torch::Tensor y = torch::addmm(w[5], a1, w[4].t());  // [n, C]
+    const torch::Tensor y = train_gemm::mm(a1, w[4].t(), w[5]);  // [n, C]
     return keep.defined() ? x + y * keep.unsqueeze(1) : x + y;
   }
 
@@ -57,9 +58,9 @@ struct MlpPass {
     const int64_t n = h1.size(0), H = h1.size(1), C = xhat.size(1);
     std::vector<torch::Tensor> g(7);
     const torch::Tensor dy = keep.defined() ? dout * keep.unsqueeze(1) : dout;  // [n, C]
-    g[5] = dy.t().mm(a1);                                                       // [C, H]
+    g[5] = train_gemm::mm_tn(dy, a1);                                           // [C, H]
     g[6] = dy.sum(0);
-    torch::Tensor dh1 = dy.mm(w[4]);  // [n, H] d GELU(h1), then d h1
+    torch::Tensor dh1 = train_gemm::mm(dy, w[4]);  // [n, H] d GELU(h1), then d h1
     {
       const T *ph = h1.data_ptr<T>(), *pa = a1.data_ptr<T>();
       T* pd = dh1.data_ptr<T>();
@@ -78,9 +79,9 @@ struct MlpPass {
       });
     }
     const torch::Tensor hn = xhat * w[0] + w[1];  // [n, C] recomputed
-    g[3] = dh1.t().mm(hn);                        // [H, C]
+    g[3] = train_gemm::mm_tn(dh1, hn);            // [H, C]
     g[4] = dh1.sum(0);
-    const torch::Tensor dhn = dh1.mm(w[2]);  // [n, C]
+    const torch::Tensor dhn = train_gemm::mm(dh1, w[2]);  // [n, C]
     torch::Tensor dx = torch::empty({n, C}, dout.options());
     std::vector<T> dln(static_cast<size_t>(2 * C), T(0));
     train_rows::layer_norm_backward(dhn.data_ptr<T>(), xhat.data_ptr<T>(), rstd.data_ptr<T>(), n, C,

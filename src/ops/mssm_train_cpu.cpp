@@ -11,6 +11,7 @@
 
 #include "engine/kernels.hpp"
 #include "ops/mssm_train_internal.hpp"
+#include "ops/train_gemm.hpp"
 #include "ops/train_rows.hpp"
 #include "ops/with_kernels.hpp"
 #include "premamba/ops/selective_scan.hpp"
@@ -144,7 +145,7 @@ struct Fused {
     }
     {
       OpTimer t("fused.mssm.project (in_proj GEMM)", sizeof(T) * double(n * (C + 3 * Di)));
-      sv.P = h.mm(w.w_all.t());  // [n, 3Di] x | z | lx
+      sv.P = train_gemm::mm(h, w.w_all.t());  // [n, 3Di] x | z | lx
     }
     const T* P = sv.P.data_ptr<T>();
     sv.mc = torch::empty({n, Di}, opt);
@@ -237,8 +238,8 @@ struct Fused {
     }
     {
       OpTimer t("fused.mssm.gate (x_proj, dt_proj GEMMs)", sizeof(T) * double(n * (2 * Di + XP)));
-      sv.xdbl = sv.u.mm(w.xproj.t());                     // [n, R + 2N]
-      sv.delta = sv.xdbl.narrow(1, 0, R).mm(w.dt_w.t());  // [n, Di]
+      sv.xdbl = train_gemm::mm(sv.u, w.xproj.t());                     // [n, R + 2N]
+      sv.delta = train_gemm::mm(sv.xdbl.narrow(1, 0, R), w.dt_w.t());  // [n, Di]
     }
     {
       OpTimer t("fused.mssm.scan (selective scan, SiLU(z) gate, + lf)",
@@ -248,7 +249,7 @@ struct Fused {
     torch::Tensor out = torch::empty({n, C}, opt);
     {
       OpTimer t("fused.mssm.output (out_proj GEMM)", 2.0 * sizeof(T) * double(n * Di));
-      out.index_copy_(0, sv.order, sv.yl.mm(w.out_w.t()));
+      out.index_copy_(0, sv.order, train_gemm::mm(sv.yl, w.out_w.t()));
     }
     return out;
   }
@@ -419,8 +420,8 @@ struct Fused {
     torch::Tensor dyl;
     {
       OpTimer t("fused.mssm.output backward (GEMMs)", 3.0 * sizeof(T) * double(n * Di));
-      gr[18] = dout_s.t().mm(sv.yl);  // [C, Di]
-      dyl = dout_s.mm(w.out_w);       // [n, Di]: the gradient of y and of lf
+      gr[18] = train_gemm::mm_tn(dout_s, sv.yl);  // [C, Di]
+      dyl = train_gemm::mm(dout_s, w.out_w);      // [n, Di]: the gradient of y and of lf
     }
     const T* pdyl = dyl.data_ptr<T>();
     torch::Tensor dP = torch::empty({n, 3 * Di}, opt);  // [n, 3Di] dx | dz | dlx
@@ -433,10 +434,10 @@ struct Fused {
     }
     {
       OpTimer t("fused.mssm.gate backward (GEMMs)", 6.0 * sizeof(T) * double(n * Di));
-      gr[14] = ddelta.t().mm(sv.xdbl.narrow(1, 0, R));  // [Di, R] dt_proj.weight
-      dxdbl.narrow(1, 0, R).copy_(ddelta.mm(w.dt_w));
-      gr[13] = dxdbl.t().mm(sv.u);  // [R + 2N, Di] x_proj.weight
-      du.add_(dxdbl.mm(w.xproj));
+      gr[14] = train_gemm::mm_tn(ddelta, sv.xdbl.narrow(1, 0, R));  // [Di, R] dt_proj.weight
+      train_gemm::mm_into(dxdbl.narrow(1, 0, R), ddelta, w.dt_w, 0.f);
+      gr[13] = train_gemm::mm_tn(dxdbl, sv.u);  // [R + 2N, Di] x_proj.weight
+      train_gemm::mm_into(du, dxdbl, w.xproj, 1.f);
     }
     torch::Tensor dmc = torch::empty({n, Di}, opt), dsf = torch::empty({n, Di}, opt);
     {
@@ -603,7 +604,7 @@ struct Fused {
     {
       OpTimer t("fused.mssm.project backward (GEMMs)", 4.0 * sizeof(T) * double(n * 3 * Di));
       const torch::Tensor h = sv.xhat * w.ln_w + w.ln_b;  // [n, C] recomputed
-      torch::Tensor dw_all = dP.t().mm(h);                // [3Di, C]
+      torch::Tensor dw_all = train_gemm::mm_tn(dP, h);    // [3Di, C]
       const torch::Tensor beta = w.ln_b;
       const torch::Tensor gpx = torch::from_blob(dpad_x.data(), {Di}, opt).clone();
       const torch::Tensor gpl = torch::from_blob(dpad_lx.data(), {Di}, opt).clone();
@@ -612,7 +613,7 @@ struct Fused {
       gr[3] = dw_all.narrow(0, 0, 2 * Di).contiguous();
       gr[4] = dw_all.narrow(0, 2 * Di, Di).contiguous();
       gr[2] = w.w_all.narrow(0, 0, Di).t().mv(gpx) + w.w_all.narrow(0, 2 * Di, Di).t().mv(gpl);
-      dh = dP.mm(w.w_all);  // [n, C]
+      dh = train_gemm::mm(dP, w.w_all);  // [n, C]
     }
     {
       OpTimer t("fused.mssm.project backward (LN)", 4.0 * sizeof(T) * double(n * C));

@@ -49,7 +49,8 @@ void selective_scan_bwd_rows_with(const engine::KernelTable& kt, const engine::S
         t.ckpt = ckpt + ckpt_begin[b] * NS * Di + v * W;
         t.ld_ckpt = Di;
       }
-      if (hi > lo) kt.scan_bwd_rows(rows, lo, hi, v * W, t);
+      if (hi > lo)
+        kt.scan_bwd_rows(rows, lo, hi, v * W, t);
       else {
         std::fill(t.dA, t.dA + NS * W, 0.0);
         std::fill(t.dD, t.dD + W, 0.0);

@@ -206,8 +206,7 @@ TEST(SelectiveScanBackward, FastCpuMatchesRef) {
 /// lens[b] steps.
 torch::Tensor point_major(const torch::Tensor& cm, const std::vector<int64_t>& lens) {
   std::vector<torch::Tensor> rows;
-  for (size_t b = 0; b < lens.size(); ++b)
-    rows.push_back(cm[int64_t(b)].narrow(1, 0, lens[b]).t());
+  for (size_t b = 0; b < lens.size(); ++b) rows.push_back(cm[int64_t(b)].narrow(1, 0, lens[b]).t());
   return torch::cat(rows).contiguous();
 }
 
@@ -232,8 +231,8 @@ TEST(SelectiveScanBackward, PointMajorRowsMatchRef) {
   // z in the second half of rows of 2D (the fused layout has it at column Di of 3Di), B | C at
   // column R of rows of R + 2N: strides other than the row width.
   const torch::Tensor zrows = torch::cat({torch::randn({n, D}), point_major(s[6], lens)}, 1);
-  const torch::Tensor bc = torch::cat(
-      {torch::randn({n, R}), point_major(s[3], lens), point_major(s[4], lens)}, 1);
+  const torch::Tensor bc =
+      torch::cat({torch::randn({n, R}), point_major(s[3], lens), point_major(s[4], lens)}, 1);
   const torch::Tensor A_t = s[2].t().contiguous();
   // The forward's checkpoints as engine::MssmBuffers::ckpt lays them out ([chunks, N, D], the
   // states before every kScanChunk-th step), by the recurrence in double.
@@ -260,53 +259,52 @@ TEST(SelectiveScanBackward, PointMajorRowsMatchRef) {
       }
   }
   for (const premamba::engine::KernelTable* kt : premamba::testing::kernel_tables())
-  for (const bool with_ckpt : {false, true}) {
-    SCOPED_TRACE(std::string(kt->name) + (with_ckpt ? ", the forward's checkpoints" : ""));
-    torch::Tensor du = torch::full({n, D}, 7.f), ddelta = torch::full({n, D}, 7.f);
-    torch::Tensor dz = torch::full({n, 2 * D}, 7.f), dbc = torch::full({n, R + 2 * N}, 7.f);
-    premamba::engine::ScanBwdRows r;
-    r.ld = D;
-    r.u = u.data_ptr<float>();
-    r.delta = delta.data_ptr<float>();
-    r.dout = dy.data_ptr<float>();
-    r.z = zrows.data_ptr<float>() + D;
-    r.ld_z = 2 * D;
-    r.BC = bc.data_ptr<float>() + R;
-    r.ld_bc = R + 2 * N;
-    r.A = A_t.data_ptr<float>();
-    r.ld_A = D;
-    r.bias = s[7].data_ptr<float>();
-    r.skip = s[5].data_ptr<float>();
-    r.du = du.data_ptr<float>();
-    r.ddelta = ddelta.data_ptr<float>();
-    r.dz = dz.data_ptr<float>() + D;
-    const auto f64 = torch::TensorOptions().dtype(torch::kFloat64);
-    torch::Tensor dA = torch::full({D, N}, 7.0, f64), dD = torch::full({D}, 7.0, f64),
-                  dbias = torch::full({D}, 7.0, f64);
-    premamba::ops::selective_scan_bwd_rows_with(*kt, r, bb.data(), Bt, D,
-                                                dbc.data_ptr<float>() + R, R + 2 * N,
-                                                dA.data_ptr<double>(), dD.data_ptr<double>(),
-                                                dbias.data_ptr<double>(),
-                                                with_ckpt ? ckpt.data() : nullptr, cb.data());
-    const auto expect_near = [&](const torch::Tensor& got, const torch::Tensor& want,
-                                 const char* name) {
-      ASSERT_EQ(got.sizes(), want.sizes()) << name;
-      const double scale = std::max(1.0, want.abs().max().item<double>());
-      EXPECT_LE((got.to(torch::kFloat64) - want).abs().max().item<double>(), 1e-4 * scale)
-          << name << " " << kt->name;
-    };
-    expect_near(du, point_major(ref[0], lens), "du");
-    expect_near(ddelta, point_major(ref[1], lens), "ddelta");
-    expect_near(dA, ref[2], "dA");
-    expect_near(dbc.narrow(1, R, N), point_major(ref[3], lens), "dB");
-    expect_near(dbc.narrow(1, R + N, N), point_major(ref[4], lens), "dC");
-    expect_near(dD, ref[5], "dD");
-    expect_near(dz.narrow(1, D, D), point_major(ref[6], lens), "dz");
-    expect_near(dbias, ref[7], "delta_bias");
-    // Only its own columns written.
-    EXPECT_TRUE(torch::all(dz.narrow(1, 0, D) == 7.f).item<bool>()) << kt->name;
-    EXPECT_TRUE(torch::all(dbc.narrow(1, 0, R) == 7.f).item<bool>()) << kt->name;
-  }
+    for (const bool with_ckpt : {false, true}) {
+      SCOPED_TRACE(std::string(kt->name) + (with_ckpt ? ", the forward's checkpoints" : ""));
+      torch::Tensor du = torch::full({n, D}, 7.f), ddelta = torch::full({n, D}, 7.f);
+      torch::Tensor dz = torch::full({n, 2 * D}, 7.f), dbc = torch::full({n, R + 2 * N}, 7.f);
+      premamba::engine::ScanBwdRows r;
+      r.ld = D;
+      r.u = u.data_ptr<float>();
+      r.delta = delta.data_ptr<float>();
+      r.dout = dy.data_ptr<float>();
+      r.z = zrows.data_ptr<float>() + D;
+      r.ld_z = 2 * D;
+      r.BC = bc.data_ptr<float>() + R;
+      r.ld_bc = R + 2 * N;
+      r.A = A_t.data_ptr<float>();
+      r.ld_A = D;
+      r.bias = s[7].data_ptr<float>();
+      r.skip = s[5].data_ptr<float>();
+      r.du = du.data_ptr<float>();
+      r.ddelta = ddelta.data_ptr<float>();
+      r.dz = dz.data_ptr<float>() + D;
+      const auto f64 = torch::TensorOptions().dtype(torch::kFloat64);
+      torch::Tensor dA = torch::full({D, N}, 7.0, f64), dD = torch::full({D}, 7.0, f64),
+                    dbias = torch::full({D}, 7.0, f64);
+      premamba::ops::selective_scan_bwd_rows_with(
+          *kt, r, bb.data(), Bt, D, dbc.data_ptr<float>() + R, R + 2 * N, dA.data_ptr<double>(),
+          dD.data_ptr<double>(), dbias.data_ptr<double>(), with_ckpt ? ckpt.data() : nullptr,
+          cb.data());
+      const auto expect_near = [&](const torch::Tensor& got, const torch::Tensor& want,
+                                   const char* name) {
+        ASSERT_EQ(got.sizes(), want.sizes()) << name;
+        const double scale = std::max(1.0, want.abs().max().item<double>());
+        EXPECT_LE((got.to(torch::kFloat64) - want).abs().max().item<double>(), 1e-4 * scale)
+            << name << " " << kt->name;
+      };
+      expect_near(du, point_major(ref[0], lens), "du");
+      expect_near(ddelta, point_major(ref[1], lens), "ddelta");
+      expect_near(dA, ref[2], "dA");
+      expect_near(dbc.narrow(1, R, N), point_major(ref[3], lens), "dB");
+      expect_near(dbc.narrow(1, R + N, N), point_major(ref[4], lens), "dC");
+      expect_near(dD, ref[5], "dD");
+      expect_near(dz.narrow(1, D, D), point_major(ref[6], lens), "dz");
+      expect_near(dbias, ref[7], "delta_bias");
+      // Only its own columns written.
+      EXPECT_TRUE(torch::all(dz.narrow(1, 0, D) == 7.f).item<bool>()) << kt->name;
+      EXPECT_TRUE(torch::all(dbc.narrow(1, 0, R) == 7.f).item<bool>()) << kt->name;
+    }
 }
 
 TEST(SelectiveScanBackward, PointMajorRowsDoNotDependOnTheThreadCount) {
@@ -340,9 +338,8 @@ TEST(SelectiveScanBackward, PointMajorRowsDoNotDependOnTheThreadCount) {
     r.ddelta = ddelta.data_ptr<float>();
     r.dz = dz.data_ptr<float>();
     premamba::ops::selective_scan_bwd_rows_with(premamba::engine::kernels(), r, bb.data(), 2, D,
-                                                dbc.data_ptr<float>(), 2 * N,
-                                                dA.data_ptr<double>(), dD.data_ptr<double>(),
-                                                dbias.data_ptr<double>());
+                                                dbc.data_ptr<float>(), 2 * N, dA.data_ptr<double>(),
+                                                dD.data_ptr<double>(), dbias.data_ptr<double>());
     return std::vector<torch::Tensor>{du, ddelta, dz, dbc, dA, dD, dbias};
   };
   const int threads = at::get_num_threads();
