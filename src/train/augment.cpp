@@ -4,6 +4,7 @@
 #include <cmath>
 #include <numeric>
 
+#include "common/ziggurat.hpp"
 #include "premamba/cloud.hpp"
 #include "premamba/tensors.hpp"
 #include "premamba/train.hpp"
@@ -17,40 +18,59 @@ TrainSample make_train_sample(const Sample& input, const AugmentOptions& opt,
   TORCH_CHECK(opt.dry_p >= 0 && opt.dry_p <= 1, "make_train_sample: dry_p must be in [0, 1], got ",
               opt.dry_p);
   std::uniform_real_distribution<double> uni(0.0, 1.0);
-  std::normal_distribution<double> normal(0.0, 1.0);
   // A sample of rain only stays as it is: its dry version would have no event.
   Sample dry;
   if (opt.augment && opt.dry_p > 0 && uni(rng) < opt.dry_p) dry = without_rain(input);
   const Sample& s = dry.size() > 0 ? dry : input;
   const int64_t n = int64_t(s.size());
   std::vector<double> c(static_cast<size_t>(3 * n));  // [n, 3] x, y, z
-  for (int64_t i = 0; i < n; ++i) {
-    c[size_t(3 * i)] = s.x[size_t(i)];
-    c[size_t(3 * i + 1)] = s.y[size_t(i)];
-    c[size_t(3 * i + 2)] = s.z[size_t(i)];
-  }
   if (opt.augment) {
+    // The transforms' parameters in the official order, then every event through all of them
+    // in one pass (the same arithmetic per coordinate as one pass per transform).
     // RandomRotate(angle=[-1, 1], axis="z", center=[0, 0, 0], p=0.5): z is the time axis, so the
     // rotation turns the image plane about pixel (0, 0).
-    if (uni(rng) <= opt.rotate_p) {
+    double ca = 1, sa = 0;
+    const bool rotate = uni(rng) <= opt.rotate_p;
+    if (rotate) {
       const double a = (2 * uni(rng) - 1) * opt.rotate_angle * M_PI;
-      const double ca = std::cos(a), sa = std::sin(a);
-      for (int64_t i = 0; i < n; ++i) {
-        const double x = c[size_t(3 * i)], y = c[size_t(3 * i + 1)];
-        c[size_t(3 * i)] = ca * x - sa * y;
-        c[size_t(3 * i + 1)] = sa * x + ca * y;
-      }
+      ca = std::cos(a);
+      sa = std::sin(a);
     }
     // RandomScale([0.9, 1.1]), one factor for all three axes.
     const double scale = opt.scale_lo + (opt.scale_hi - opt.scale_lo) * uni(rng);
-    for (double& v : c) v *= scale;
     // RandomFlip(p=0.5): x, then y.
-    for (int axis = 0; axis < 2; ++axis)
-      if (uni(rng) < opt.flip_p)
-        for (int64_t i = 0; i < n; ++i) c[size_t(3 * i + axis)] = -c[size_t(3 * i + axis)];
-    // RandomJitter(sigma, clip) on every coordinate.
-    for (double& v : c)
-      v += std::clamp(opt.jitter_sigma * normal(rng), -opt.jitter_clip, opt.jitter_clip);
+    bool flip[2];
+    for (bool& f : flip) f = uni(rng) < opt.flip_p;
+    // RandomJitter(sigma, clip) on every coordinate, in event order.
+    const ZigguratNormal normal;
+    const auto jitter = [&] {
+      return std::clamp(opt.jitter_sigma * normal(rng), -opt.jitter_clip, opt.jitter_clip);
+    };
+    for (int64_t i = 0; i < n; ++i) {
+      double x = s.x[size_t(i)], y = s.y[size_t(i)], z = s.z[size_t(i)];
+      if (rotate) {
+        const double xr = ca * x - sa * y, yr = sa * x + ca * y;
+        x = xr;
+        y = yr;
+      }
+      x *= scale;
+      y *= scale;
+      z *= scale;
+      if (flip[0]) x = -x;
+      if (flip[1]) y = -y;
+      x += jitter();
+      y += jitter();
+      z += jitter();
+      c[size_t(3 * i)] = x;
+      c[size_t(3 * i + 1)] = y;
+      c[size_t(3 * i + 2)] = z;
+    }
+  } else {
+    for (int64_t i = 0; i < n; ++i) {
+      c[size_t(3 * i)] = s.x[size_t(i)];
+      c[size_t(3 * i + 1)] = s.y[size_t(i)];
+      c[size_t(3 * i + 2)] = s.z[size_t(i)];
+    }
   }
   // GridSample(grid_size, mode="train"): one random point per cell.
   const torch::Tensor coord =

@@ -112,6 +112,13 @@ TEST(Augment, GeometricTransformsActOnTheImagePlane) {
 
 TEST(Augment, DryShareShowsSamplesWithoutTheirRain) {
   Sample s = random_sample(400, 5);
+  // Pixels 3 apart: after the rotation, a 0.9 scale and the jitter (clip 0.02) still farther
+  // apart than a unit cell's diagonal, so every event keeps a cell of its own (GridSample's
+  // cells are 1 pixel wide; only time is scaled by grid_size).
+  for (size_t i = 0; i < s.size(); ++i) {
+    s.x[i] = float(3 * (i % 64));
+    s.y[i] = float(3 * (i / 64));
+  }
   s.t.resize(s.size());
   s.offsets = {0, int64_t(s.size())};  // one window
   s.source_window = {0};
