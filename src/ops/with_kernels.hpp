@@ -10,7 +10,7 @@
 namespace premamba::engine {
 struct KernelTable;
 struct ScanBwdRows;
-}
+}  // namespace premamba::engine
 
 namespace premamba::ops {
 
@@ -41,8 +41,7 @@ inline SelectiveScanGrads selective_scan_bwd_cpu_with(
 void selective_scan_bwd_rows_with(const engine::KernelTable& kt, const engine::ScanBwdRows& rows,
                                   const int64_t* batch_begin, int64_t B, int64_t Di, float* dBC,
                                   int64_t ld_bc, double* dA, double* dD, double* dbias,
-                                  const float* ckpt = nullptr,
-                                  const int64_t* ckpt_begin = nullptr);
+                                  const float* ckpt = nullptr, const int64_t* ckpt_begin = nullptr);
 
 SubmConvGrads submanifold_conv3d_bwd_cpu_with(const engine::KernelTable& kt,
                                               const torch::Tensor& features, const KernelMap& kmap,
