@@ -1,6 +1,8 @@
 // The training kernels: the selective scan's backward (ops/selective_scan_bwd_cpu.cpp) with each
 // instruction set's kernel table the CPU runs, on one MS3M-sized problem.
 //   build/bench/premamba_bench --benchmark_filter=ScanBackward
+// BM_ScanBackwardRows/K/T: the fused MS3M's point-major kernel (engine::ScanBwdRows) on the same
+// problem, its sequences as consecutive rows.
 // BM_ScanBackward/K/T: table K (0 = the widest this CPU runs, as engine::available_kernels lists
 // them), T threads; Bt = 4 sequences of L = 3000 steps, D = 64 channels, N = 16 states (the
 // first stage of a 4-sample training batch at point_max 12000). Counter: steps x channels / s.
@@ -56,6 +58,55 @@ void BM_ScanBackward(benchmark::State& state) {
       double(Bt * D * L) * double(state.iterations()), benchmark::Counter::kIsRate);
 }
 BENCHMARK(BM_ScanBackward)
+    ->ArgsProduct({{0, 1, 2}, {1, 2}})
+    ->UseRealTime()
+    ->Unit(benchmark::kMillisecond);
+
+/// The fused MS3M's scan backward over point-major rows (engine::ScanBwdRows) on the same
+/// problem as BM_ScanBackward: the 4 sequences as consecutive rows of [12000, 64] arrays, the
+/// states before each chunk made by the kernel itself (training passes the forward's).
+void BM_ScanBackwardRows(benchmark::State& state) {
+  const premamba::engine::KernelTable* table = table_for(state);
+  if (!table) return;
+  const premamba::engine::KernelTable& kt = *table;
+  torch::manual_seed(1);
+  const int64_t Bt = 4, D = 64, L = 3000, N = premamba::engine::kScanStates, n = Bt * L;
+  const torch::Tensor u = torch::randn({n, D}), delta = torch::randn({n, D}) * 0.5 - 1;
+  const torch::Tensor A_t = -torch::rand({N, D}) * 4, bc = torch::randn({n, 2 * N}),
+                      Dk = torch::randn({D}), z = torch::randn({n, D}),
+                      bias = torch::randn({D}) * 0.1, dout = torch::randn({n, D});
+  torch::Tensor du = torch::empty({n, D}), ddelta = torch::empty({n, D}), dz = torch::empty({n, D}),
+                dbc = torch::empty({n, 2 * N});
+  const auto f64 = torch::TensorOptions().dtype(torch::kFloat64);
+  torch::Tensor dA = torch::empty({D, N}, f64), dD = torch::empty({D}, f64),
+                dbias = torch::empty({D}, f64);
+  std::vector<int64_t> bb;
+  for (int64_t b = 0; b <= Bt; ++b) bb.push_back(b * L);
+  premamba::engine::ScanBwdRows r;
+  r.ld = r.ld_z = r.ld_A = D;
+  r.ld_bc = 2 * N;
+  r.u = u.data_ptr<float>();
+  r.delta = delta.data_ptr<float>();
+  r.dout = dout.data_ptr<float>();
+  r.z = z.data_ptr<float>();
+  r.BC = bc.data_ptr<float>();
+  r.A = A_t.data_ptr<float>();
+  r.bias = bias.data_ptr<float>();
+  r.skip = Dk.data_ptr<float>();
+  r.du = du.data_ptr<float>();
+  r.ddelta = ddelta.data_ptr<float>();
+  r.dz = dz.data_ptr<float>();
+  for (auto _ : state) {
+    premamba::ops::selective_scan_bwd_rows_with(kt, r, bb.data(), Bt, D, dbc.data_ptr<float>(),
+                                                2 * N, dA.data_ptr<double>(), dD.data_ptr<double>(),
+                                                dbias.data_ptr<double>());
+    benchmark::DoNotOptimize(du.data_ptr<float>());
+  }
+  state.SetLabel(kt.name);
+  state.counters["channel_steps/s"] = benchmark::Counter(
+      double(Bt * D * L) * double(state.iterations()), benchmark::Counter::kIsRate);
+}
+BENCHMARK(BM_ScanBackwardRows)
     ->ArgsProduct({{0, 1, 2}, {1, 2}})
     ->UseRealTime()
     ->Unit(benchmark::kMillisecond);
