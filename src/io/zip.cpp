@@ -115,6 +115,67 @@ std::vector<ZipEntry> zip_list(const ByteSource& src, const std::string& expecte
   return entries;
 }
 
+namespace {
+
+/// A deflated member into a buffer of its claimed size by libdeflate (2-3x zlib's speed).
+std::vector<uint8_t> inflate_whole(const std::string& where, const std::vector<uint8_t>& comp,
+                                   const ZipEntry& z, uint64_t data_off) {
+  std::vector<uint8_t> out;
+  out.resize(size_t(z.size));
+  libdeflate_decompressor* d = libdeflate_alloc_decompressor();
+  if (!d) throw FormatError(where, "", "libdeflate: out of memory");
+  size_t produced = 0;
+  const libdeflate_result r =
+      libdeflate_deflate_decompress(d, comp.data(), comp.size(), out.data(), out.size(), &produced);
+  libdeflate_free_decompressor(d);
+  if (r != LIBDEFLATE_SUCCESS || produced != z.size)
+    throw FormatError(
+        where, at_byte(data_off),
+        "unreadable deflate data (libdeflate: " +
+            std::string(r == LIBDEFLATE_BAD_DATA             ? "invalid or truncated data"
+                        : r == LIBDEFLATE_INSUFFICIENT_SPACE ? "more data than the header says"
+                                                             : "error " + std::to_string(int(r))) +
+            "; expected " + std::to_string(z.size) + " bytes" +
+            (r == LIBDEFLATE_SUCCESS ? ", got " + std::to_string(produced) : "") + ")");
+  return out;
+}
+
+/// The same through zlib's streaming inflate: the output grows as it is produced, so a header
+/// that claims more than the data gives costs only what the data gives.
+std::vector<uint8_t> inflate_streaming(const std::string& where, const std::vector<uint8_t>& comp,
+                                       const ZipEntry& z, uint64_t data_off) {
+  std::vector<uint8_t> out;
+  z_stream s{};
+  if (inflateInit2(&s, -MAX_WBITS) != Z_OK) throw FormatError(where, "", "zlib init failed");
+  s.next_in = const_cast<uint8_t*>(comp.data());  // zlib reads it only (no ZLIB_CONST)
+  s.avail_in = uInt(comp.size());
+  int r = Z_OK;
+  while (r == Z_OK) {
+    const uint64_t have = s.total_out;
+    if (have == out.size()) {
+      // One byte beyond the claimed size, so that the end of the stream can be seen.
+      if (have > z.size) break;  // more data than the header says: reported below
+      out.resize(size_t(std::min<uint64_t>(z.size + 1, std::max<uint64_t>(have * 2, 1 << 20))));
+    }
+    s.next_out = out.data() + have;
+    s.avail_out = uInt(std::min<uint64_t>(out.size() - have, 1u << 30));
+    r = inflate(&s, Z_NO_FLUSH);
+    if (r == Z_BUF_ERROR && s.avail_in == 0) break;  // the input ended inside the stream
+    if (r == Z_BUF_ERROR) r = Z_OK;                  // the output was full: grow and go on
+  }
+  const uint64_t produced = s.total_out;
+  inflateEnd(&s);
+  if (r != Z_STREAM_END || produced != z.size)
+    throw FormatError(where, at_byte(data_off + s.total_in),
+                      "unreadable deflate data (zlib: " +
+                          std::string(s.msg ? s.msg : std::to_string(r)) + "; expected " +
+                          std::to_string(z.size) + " bytes, got " + std::to_string(produced) + ")");
+  out.resize(size_t(produced));
+  return out;
+}
+
+}  // namespace
+
 std::vector<uint8_t> zip_read(const ByteSource& src, const ZipEntry& z) {
   const std::string where = src.name() + ":" + z.name;
   uint8_t lh[30];
@@ -138,8 +199,7 @@ std::vector<uint8_t> zip_read(const ByteSource& src, const ZipEntry& z) {
     out = std::move(comp);
   } else if (z.method == 8) {
     // Deflate expands at most 1032:1 (a 258-byte match per 2 bits, RFC 1951): a header claiming
-    // more is refused before any allocation. The output grows as it is produced, so a header
-    // that claims more than the data gives costs only what the data gives.
+    // more is refused before any allocation.
     constexpr uint64_t kMaxDeflateRatio = 1032;
     if (z.size > (z.compressed_size + 1) * kMaxDeflateRatio)
       throw FormatError(where, at_byte(z.local_header_offset),
@@ -147,59 +207,12 @@ std::vector<uint8_t> zip_read(const ByteSource& src, const ZipEntry& z) {
                             std::to_string(z.compressed_size) +
                             " deflated bytes, more than deflate's 1032:1 maximum");
     // Members no more than kWholeBufferRatio times their deflated size (event arrays deflate
-    // 1.2-10:1) go through libdeflate into a buffer of the claimed size, 2-3x zlib's speed; a
-    // larger claim streams through zlib, so that it costs only what the data gives.
+    // 1.2-10:1) go into a buffer of the claimed size; a larger claim streams, so that it costs
+    // only what the data gives.
     constexpr uint64_t kWholeBufferRatio = 64;
-    if (z.size <= (z.compressed_size + 1) * kWholeBufferRatio) {
-      out.resize(size_t(z.size));
-      libdeflate_decompressor* d = libdeflate_alloc_decompressor();
-      if (!d) throw FormatError(where, "", "libdeflate: out of memory");
-      size_t produced = 0;
-      const libdeflate_result r = libdeflate_deflate_decompress(d, comp.data(), comp.size(),
-                                                                out.data(), out.size(), &produced);
-      libdeflate_free_decompressor(d);
-      if (r != LIBDEFLATE_SUCCESS || produced != z.size)
-        throw FormatError(where, at_byte(data_off),
-                          "unreadable deflate data (libdeflate: " +
-                              std::string(r == LIBDEFLATE_BAD_DATA ? "invalid or truncated data"
-                                          : r == LIBDEFLATE_INSUFFICIENT_SPACE
-                                              ? "more data than the header says"
-                                              : "error " + std::to_string(int(r))) +
-                              "; expected " + std::to_string(z.size) + " bytes" +
-                              (r == LIBDEFLATE_SUCCESS ? ", got " + std::to_string(produced) : "") +
-                              ")");
-      const uint32_t crc = uint32_t(libdeflate_crc32(0, out.data(), out.size()));
-      if (crc != z.crc32)
-        throw FormatError(where, at_byte(data_off), "CRC mismatch: member is corrupt");
-      return out;
-    }
-    z_stream s{};
-    if (inflateInit2(&s, -MAX_WBITS) != Z_OK) throw FormatError(where, "", "zlib init failed");
-    s.next_in = comp.data();
-    s.avail_in = uInt(comp.size());
-    int r = Z_OK;
-    while (r == Z_OK) {
-      const uint64_t have = s.total_out;
-      if (have == out.size()) {
-        // One byte beyond the claimed size, so that the end of the stream can be seen.
-        if (have > z.size) break;  // more data than the header says: reported below
-        out.resize(size_t(std::min<uint64_t>(z.size + 1, std::max<uint64_t>(have * 2, 1 << 20))));
-      }
-      s.next_out = out.data() + have;
-      s.avail_out = uInt(std::min<uint64_t>(out.size() - have, 1u << 30));
-      r = inflate(&s, Z_NO_FLUSH);
-      if (r == Z_BUF_ERROR && s.avail_in == 0) break;  // the input ended inside the stream
-      if (r == Z_BUF_ERROR) r = Z_OK;                  // the output was full: grow and go on
-    }
-    const uint64_t produced = s.total_out;
-    inflateEnd(&s);
-    if (r != Z_STREAM_END || produced != z.size)
-      throw FormatError(
-          where, at_byte(data_off + s.total_in),
-          "unreadable deflate data (zlib: " + std::string(s.msg ? s.msg : std::to_string(r)) +
-              "; expected " + std::to_string(z.size) + " bytes, got " + std::to_string(produced) +
-              ")");
-    out.resize(size_t(produced));
+    out = z.size <= (z.compressed_size + 1) * kWholeBufferRatio
+              ? inflate_whole(where, comp, z, data_off)
+              : inflate_streaming(where, comp, z, data_off);
   } else {
     throw FormatError(
         where, at_byte(z.local_header_offset + 8),
