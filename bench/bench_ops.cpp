@@ -82,20 +82,8 @@ void BM_ScanBackwardRows(benchmark::State& state) {
                 dbias = torch::empty({D}, f64);
   std::vector<int64_t> bb;
   for (int64_t b = 0; b <= Bt; ++b) bb.push_back(b * L);
-  premamba::engine::ScanBwdRows r;
-  r.ld = r.ld_z = r.ld_A = D;
-  r.ld_bc = 2 * N;
-  r.u = u.data_ptr<float>();
-  r.delta = delta.data_ptr<float>();
-  r.dout = dout.data_ptr<float>();
-  r.z = z.data_ptr<float>();
-  r.BC = bc.data_ptr<float>();
-  r.A = A_t.data_ptr<float>();
-  r.bias = bias.data_ptr<float>();
-  r.skip = Dk.data_ptr<float>();
-  r.du = du.data_ptr<float>();
-  r.ddelta = ddelta.data_ptr<float>();
-  r.dz = dz.data_ptr<float>();
+  const premamba::engine::ScanBwdRows r =
+      premamba::ops::contiguous_scan_bwd_rows(u, delta, dout, z, bc, A_t, bias, Dk, du, ddelta, dz);
   for (auto _ : state) {
     premamba::ops::selective_scan_bwd_rows_with(kt, r, bb.data(), Bt, D, dbc.data_ptr<float>(),
                                                 2 * N, dA.data_ptr<double>(), dD.data_ptr<double>(),

@@ -35,13 +35,18 @@ void check_rows(const torch::Tensor& t, const char* what) {
       "train_gemm: ", what, " must be a float32 matrix with unit column stride, got ", t.sizes(),
       " strides ", t.strides());
 }
+/// An input as cblas reads its rows: itself when its columns are contiguous, else a copy.
+torch::Tensor input_rows(const torch::Tensor& t, const char* what) {
+  const torch::Tensor r = t.dim() == 2 && t.size(1) > 1 && t.stride(1) != 1 ? t.contiguous() : t;
+  check_rows(r, what);
+  return r;
+}
 
 }  // namespace
 
 void mm_rows_into_f32(const torch::Tensor& out, const torch::Tensor& a_in, const torch::Tensor& b,
                       float beta) {
-  const torch::Tensor a = a_in.size(1) > 1 && a_in.stride(1) != 1 ? a_in.contiguous() : a_in;
-  check_rows(a, "a");
+  const torch::Tensor a = input_rows(a_in, "a");
   check_rows(out, "out");
   TORCH_CHECK(b.dim() == 2 && b.scalar_type() == torch::kFloat32 && b.size(0) == a.size(1) &&
                   out.size(0) == a.size(0) && out.size(1) == b.size(1),
@@ -69,10 +74,7 @@ void mm_rows_into_f32(const torch::Tensor& out, const torch::Tensor& a_in, const
 }
 
 torch::Tensor mm_tn_f32(const torch::Tensor& a_in, const torch::Tensor& b_in) {
-  const torch::Tensor a = a_in.size(1) > 1 && a_in.stride(1) != 1 ? a_in.contiguous() : a_in;
-  const torch::Tensor b = b_in.size(1) > 1 && b_in.stride(1) != 1 ? b_in.contiguous() : b_in;
-  check_rows(a, "a");
-  check_rows(b, "b");
+  const torch::Tensor a = input_rows(a_in, "a"), b = input_rows(b_in, "b");
   TORCH_CHECK(a.size(0) == b.size(0), "train_gemm: a^T b needs equal rows, got ", a.sizes(),
               " and ", b.sizes());
   const int64_t n = a.size(0), M = a.size(1), N = b.size(1);

@@ -4,13 +4,9 @@
 
 #include <torch/torch.h>
 
+#include "engine/kernels.hpp"
 #include "premamba/ops/selective_scan.hpp"
 #include "premamba/ops/submanifold_conv.hpp"
-
-namespace premamba::engine {
-struct KernelTable;
-struct ScanBwdRows;
-}  // namespace premamba::engine
 
 namespace premamba::ops {
 
@@ -42,6 +38,30 @@ void selective_scan_bwd_rows_with(const engine::KernelTable& kt, const engine::S
                                   const int64_t* batch_begin, int64_t B, int64_t Di, float* dBC,
                                   int64_t ld_bc, double* dA, double* dD, double* dbias,
                                   const float* ckpt = nullptr, const int64_t* ckpt_begin = nullptr);
+
+/// engine::ScanBwdRows over contiguous float32 arrays (tests, benchmarks): u, delta, dout, z,
+/// du, ddelta, dz [n, D], BC [n, 2 kScanStates], A_t [kScanStates, D], bias and skip [D].
+inline engine::ScanBwdRows contiguous_scan_bwd_rows(
+    const torch::Tensor& u, const torch::Tensor& delta, const torch::Tensor& dout,
+    const torch::Tensor& z, const torch::Tensor& BC, const torch::Tensor& A_t,
+    const torch::Tensor& bias, const torch::Tensor& skip, torch::Tensor& du, torch::Tensor& ddelta,
+    torch::Tensor& dz) {
+  engine::ScanBwdRows r;
+  r.ld = r.ld_z = r.ld_A = u.size(1);
+  r.ld_bc = BC.size(1);
+  r.u = u.data_ptr<float>();
+  r.delta = delta.data_ptr<float>();
+  r.dout = dout.data_ptr<float>();
+  r.z = z.data_ptr<float>();
+  r.BC = BC.data_ptr<float>();
+  r.A = A_t.data_ptr<float>();
+  r.bias = bias.data_ptr<float>();
+  r.skip = skip.data_ptr<float>();
+  r.du = du.data_ptr<float>();
+  r.ddelta = ddelta.data_ptr<float>();
+  r.dz = dz.data_ptr<float>();
+  return r;
+}
 
 SubmConvGrads submanifold_conv3d_bwd_cpu_with(const engine::KernelTable& kt,
                                               const torch::Tensor& features, const KernelMap& kmap,

@@ -42,7 +42,7 @@ TrainSample make_train_sample(const Sample& input, const AugmentOptions& opt,
     bool flip[2];
     for (bool& f : flip) f = uni(rng) < opt.flip_p;
     // RandomJitter(sigma, clip) on every coordinate, in event order.
-    const ZigguratNormal normal;
+    static const ZigguratNormal normal;  // its tables, built once
     const auto jitter = [&] {
       return std::clamp(opt.jitter_sigma * normal(rng), -opt.jitter_clip, opt.jitter_clip);
     };

@@ -323,20 +323,8 @@ TEST(SelectiveScanBackward, PointMajorRowsDoNotDependOnTheThreadCount) {
     const auto f64 = torch::TensorOptions().dtype(torch::kFloat64);
     torch::Tensor dA = torch::empty({D, N}, f64), dD = torch::empty({D}, f64),
                   dbias = torch::empty({D}, f64);
-    premamba::engine::ScanBwdRows r;
-    r.ld = r.ld_z = r.ld_A = D;
-    r.ld_bc = 2 * N;
-    r.u = u.data_ptr<float>();
-    r.delta = delta.data_ptr<float>();
-    r.dout = dy.data_ptr<float>();
-    r.z = z.data_ptr<float>();
-    r.BC = bc.data_ptr<float>();
-    r.A = A_t.data_ptr<float>();
-    r.bias = bias.data_ptr<float>();
-    r.skip = skip.data_ptr<float>();
-    r.du = du.data_ptr<float>();
-    r.ddelta = ddelta.data_ptr<float>();
-    r.dz = dz.data_ptr<float>();
+    const premamba::engine::ScanBwdRows r = premamba::ops::contiguous_scan_bwd_rows(
+        u, delta, dy, z, bc, A_t, bias, skip, du, ddelta, dz);
     premamba::ops::selective_scan_bwd_rows_with(premamba::engine::kernels(), r, bb.data(), 2, D,
                                                 dbc.data_ptr<float>(), 2 * N, dA.data_ptr<double>(),
                                                 dD.data_ptr<double>(), dbias.data_ptr<double>());
