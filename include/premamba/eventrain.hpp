@@ -16,7 +16,13 @@
 // is skipped (its tn = i is simply absent), as the official loaders do.
 #pragma once
 
+#include <cstddef>
+#include <functional>
+#include <list>
+#include <memory>
+#include <mutex>
 #include <string>
+#include <unordered_map>
 #include <vector>
 
 #include "premamba/events.hpp"
@@ -33,6 +39,35 @@ struct EventRainWindowRef {
   int64_t index = 0;        // the 10-digit window index
 };
 
+/// Decoded, labelled windows kept in memory between samples and epochs (tonic's
+/// MemoryCachedDataset, bounded): a sample gathers num_windows windows, so every window is read
+/// by that many samples an epoch, and again every epoch. Least recently used out first beyond
+/// `capacity_bytes` (0 keeps nothing). Thread-safe; a window that two threads miss at once is
+/// decoded by both and kept once. Files are assumed not to change while the cache lives.
+class WindowCache {
+ public:
+  explicit WindowCache(size_t capacity_bytes) : capacity_(capacity_bytes) {}
+  /// The window stored under `key`, else `load()`'s result (kept when it fits). Exceptions of
+  /// `load` pass through and nothing is kept.
+  std::shared_ptr<const EventBuffer> get(const std::string& key,
+                                         const std::function<EventBuffer()>& load);
+  size_t capacity_bytes() const { return capacity_; }
+  size_t bytes() const;   // held now
+  size_t hits() const;    // get() answered from memory
+  size_t misses() const;  // get() that called load()
+
+ private:
+  using Entry = std::pair<std::string, std::shared_ptr<const EventBuffer>>;
+  const size_t capacity_;
+  mutable std::mutex mutex_;
+  std::list<Entry> lru_;  // most recent first
+  std::unordered_map<std::string, std::list<Entry>::iterator> index_;
+  size_t bytes_ = 0, hits_ = 0, misses_ = 0;
+};
+
+/// Bytes an event buffer holds (its columns' capacities).
+size_t event_buffer_bytes(const EventBuffer& e);
+
 class EventRainDataset {
  public:
   /// `split`: "train", "val", "test", "all" (every folder found), or a comma-separated list of
@@ -48,9 +83,14 @@ class EventRainDataset {
   EventBuffer load_window(size_t i) const;
   /// The 4D sample of window i with its n - 1 predecessors (the official get_multi_data).
   Sample load_sample(size_t i, int num_windows = 5) const;
+  /// Windows are then read through `cache` (shareable between datasets; null: read every time).
+  void set_cache(std::shared_ptr<WindowCache> cache) { cache_ = std::move(cache); }
 
  private:
   EventBuffer load_file(const std::string& events_path, const std::string& label_path) const;
+  std::shared_ptr<const EventBuffer> load_shared(const std::string& events_path,
+                                                 const std::string& label_path) const;
+  std::shared_ptr<WindowCache> cache_;
   EventRainLayout layout_;
   std::string root_;
   std::vector<EventRainWindowRef> refs_;

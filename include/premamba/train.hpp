@@ -196,6 +196,9 @@ struct TrainConfig {
   std::vector<std::string> train_roots, val_roots;
   std::string train_split = "train", val_split = "val";
   int num_windows = 5;  // gather_num
+  /// Decoded windows kept in memory for the samples and epochs that read them again (one
+  /// WindowCache for all roots, train and val; per process). 0: every sample decodes its files.
+  int64_t data_cache_mib = 2048;
   // Optimisation (official: lr_per_sample 8e-5 x batch 6).
   int64_t batch_size = 6;  // global batch (all ranks)
   int64_t accumulate = 1;  // shards per process and step (gradient accumulation)
@@ -347,6 +350,12 @@ class Trainer {
   const EpochProgress& resume_point() const { return resume_point_; }
 
  private:
+  struct StepShards {
+    std::vector<TrainBatch> shards;
+    double events = 0, points = 0;
+  };
+  /// The shards of step `it` of `epoch` on this rank, its samples made in parallel.
+  StepShards make_step_shards(const std::vector<size_t>& order, int64_t epoch, int64_t it) const;
   struct Impl;
   std::unique_ptr<Impl> impl_;
   TrainConfig cfg_;

@@ -90,6 +90,10 @@ struct Sample {
 /// Builds the sample of `windows[0]` from windows newest first (windows[i] is gathered with
 /// tn = i). Entries may repeat (clamping at the stream start).
 Sample make_sample(const std::vector<const Window*>& windows_newest_first);
+/// The same from each window's events and its index k (for windows that are not Window objects,
+/// e.g. shared from a WindowCache). `window_indices` has one entry per window.
+Sample make_sample(const std::vector<const EventBuffer*>& events_newest_first,
+                   const std::vector<int64_t>& window_indices);
 
 /// The sample as its windows would be without rain: every event labelled rain (1) is dropped and
 /// each window's z is normalised again over the events left, as make_sample does. Under the

@@ -168,6 +168,40 @@ inline int64_t scan_bwd_rows_work(int64_t len, int64_t width) {
   return (chunks + 2 * kScanChunk) * kScanStates * width + 2 * kScanChunk * width;
 }
 
+/// The single-window phase in training (ops/mssm_train_cpu.cpp; its definition is
+/// ops/mssm_single_ref.cpp, the same loops in T):
+///   sf = conv1d_single(x),  lf = adapt_down(SiLU(adapt_up(lx)))
+/// over one window's sequence of ranks, the rows of rank q at position pos[q] of the point-major
+/// arrays, q >= cnt the padded rows (pad_x, pad_lx), q outside [0, BT_L) the convolutions' zero
+/// padding. Depthwise, K = 5 taps, 'same' padding 2; adapt_up gives 2 outputs per channel.
+template <class T>
+struct SinglePhaseT {
+  int64_t Di = 0;                // channels (kernels: a multiple of W)
+  const int64_t* pos = nullptr;  // [cnt] positions of the window's ranks
+  int64_t cnt = 0, rows = 0;     // ranks; adapt_up rows (ranks and the 2 after, within BT_L)
+  int64_t BT_L = 0;              // the padded single-sequence length
+  const T* P = nullptr;          // [n, 3Di] x | z | lx
+  const T* pad_x = nullptr;      // [Di]
+  const T* pad_lx = nullptr;     // [Di]
+  const T* single_t = nullptr;   // [K, Di] conv1d_single taps
+  const T* single_b = nullptr;   // [Di]
+  const T* up_t = nullptr;       // [2, K, Di] adapt_up taps (output 2d + e of channel d)
+  const T* up_b = nullptr;       // [2, Di]
+  const T* down_t = nullptr;     // [2, K, Di] adapt_down taps
+  const T* down_b = nullptr;     // [Di]
+  T* uppre = nullptr;            // [rows, 2, Di] adapt_up before SiLU, this window's rows
+  T* upa = nullptr;              // [rows, 2, Di] after SiLU
+  // Forward outputs (=), by position:
+  T* sfpre = nullptr;  // [n, Di] conv1d_single(x) (before SiLU)
+  T* lf = nullptr;     // [n, Di]
+  // Backward:
+  const T* dyl = nullptr;  // [n, Di] gradient of lf
+  const T* dsf = nullptr;  // [n, Di] gradient of sfpre
+  T* dup = nullptr;        // [rows, 2, Di] out (=): gradient of uppre
+  T* dP = nullptr;         // [n, 3Di]: x columns +=, lx columns = (real ranks)
+};
+using SinglePhase = SinglePhaseT<float>;
+
 struct KernelTable {
   const char* name;  // "avx512", "avx2", "generic"
   int width;         // floats per vector
@@ -222,6 +256,22 @@ struct KernelTable {
   /// G [m, Coutq] (Coutq % 4 == 0), X [m, Cinp] (Cinp % W == 0), tot [Coutq, Cinp].
   void (*outer_accumulate)(const float* G, int64_t coutq, const float* X, int64_t cinp, int64_t m,
                            double* tot);
+  /// SinglePhase forward, adapt_up rows [r0, r1): uppre and upa.
+  void (*single_fwd_up)(const SinglePhase&, int64_t r0, int64_t r1);
+  /// SinglePhase forward, output ranks [r0, r1): sfpre and lf (reads upa).
+  void (*single_fwd_out)(const SinglePhase&, int64_t r0, int64_t r1);
+  /// SinglePhase backward, adapt_up rows [r0, r1): dup, and += the up taps' [2, K, Di] and bias'
+  /// [2, Di] gradients.
+  void (*single_bwd_up)(const SinglePhase&, int64_t r0, int64_t r1, float* d_up_t, float* d_up_b);
+  /// SinglePhase backward, input ranks [q0, q1) (q1 up to BT_L): dP's x (+=) and lx (=) columns;
+  /// ranks
+  /// >= cnt add into d_pad_x, d_pad_lx [Di].
+  void (*single_bwd_input)(const SinglePhase&, int64_t q0, int64_t q1, float* d_pad_x,
+                           float* d_pad_lx);
+  /// SinglePhase backward, output ranks [r0, r1): += the conv1d_single taps' [K, Di] and bias' [Di]
+  /// and the adapt_down taps' [2, K, Di] and bias' [Di] gradients.
+  void (*single_bwd_weights)(const SinglePhase&, int64_t r0, int64_t r1, float* d_single_t,
+                             float* d_single_b, float* d_down_t, float* d_down_b);
 };
 
 extern const KernelTable kernels_generic;

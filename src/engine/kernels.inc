@@ -943,11 +943,193 @@ static void outer_accumulate(const float* G, int64_t coutq, const float* X, int6
     }
 }
 
-static constexpr KernelTable table = {PM_NAME,       W,
-                                      mssm_project,  mssm_single,
-                                      mssm_gate,     mssm_scan,
-                                      mssm_output,   cpe_tail,
-                                      mlp,           sparse_conv,
-                                      stdf,          dense,
-                                      math,          scan_bwd_row,
-                                      scan_bwd_rows, outer_accumulate};
+// The single-window phase in training (SinglePhase; the definition is ops/mssm_single_ref.cpp,
+// the same sums in the same order). The sums stay in registers per channel vector, over the taps
+// in the forward and over a task's ranks for the weight gradients (the definition's loops load
+// and store them once per rank and tap).
+static inline const float* single_rank_row(const SinglePhase& a, int64_t q, int64_t col) {
+  if (q < 0 || q >= a.BT_L) return nullptr;
+  if (q < a.cnt) return a.P + a.pos[q] * 3 * a.Di + col * a.Di;
+  return col == 0 ? a.pad_x : a.pad_lx;
+}
+
+static void single_fwd_up(const SinglePhase& a, int64_t r0, int64_t r1) {
+  constexpr int K = MssmParams::K, H = K / 2;
+  const int64_t Di = a.Di;
+  for (int64_t r = r0; r < r1; ++r) {
+    const float* in[K];
+    for (int k = 0; k < K; ++k) in[k] = single_rank_row(a, r + k - H, 2);
+    for (int64_t c = 0; c < Di; c += W) {
+      V e = vload(a.up_b + c), o = vload(a.up_b + Di + c);
+      for (int k = 0; k < K; ++k)
+        if (in[k]) {
+          const V x = vload(in[k] + c);
+          e += vload(a.up_t + k * Di + c) * x;
+          o += vload(a.up_t + (K + k) * Di + c) * x;
+        }
+      vstore(a.uppre + r * 2 * Di + c, e);
+      vstore(a.uppre + r * 2 * Di + Di + c, o);
+      vstore(a.upa + r * 2 * Di + c, vsilu(e));
+      vstore(a.upa + r * 2 * Di + Di + c, vsilu(o));
+    }
+  }
+}
+
+static void single_fwd_out(const SinglePhase& a, int64_t r0, int64_t r1) {
+  constexpr int K = MssmParams::K, H = K / 2;
+  const int64_t Di = a.Di;
+  for (int64_t r = r0; r < r1; ++r) {
+    const int64_t j = a.pos[r];
+    const float* in[K];
+    const float* u[K];
+    for (int k = 0; k < K; ++k) {
+      in[k] = single_rank_row(a, r + k - H, 0);
+      const int64_t q = r + k - H;
+      u[k] = q >= 0 && q < a.rows ? a.upa + q * 2 * Di : nullptr;
+    }
+    for (int64_t c = 0; c < Di; c += W) {
+      V s = vload(a.single_b + c), l = vload(a.down_b + c);
+      for (int k = 0; k < K; ++k) {
+        if (in[k]) s += vload(a.single_t + k * Di + c) * vload(in[k] + c);
+        if (u[k]) {
+          l += vload(a.down_t + k * Di + c) * vload(u[k] + c);
+          l += vload(a.down_t + (K + k) * Di + c) * vload(u[k] + Di + c);
+        }
+      }
+      vstore(a.sfpre + j * Di + c, s);
+      vstore(a.lf + j * Di + c, l);
+    }
+  }
+}
+
+static void single_bwd_up(const SinglePhase& a, int64_t r0, int64_t r1, float* d_up_t,
+                          float* d_up_b) {
+  constexpr int K = MssmParams::K, H = K / 2;
+  const int64_t Di = a.Di;
+  for (int64_t c = 0; c < Di; c += W) {
+    V wd[2][K], gt[2][K], gb[2];
+    for (int e = 0; e < 2; ++e) {
+      gb[e] = V{};
+      for (int k = 0; k < K; ++k) {
+        wd[e][k] = vload(a.down_t + (e * K + k) * Di + c);
+        gt[e][k] = V{};
+      }
+    }
+    for (int64_t r = r0; r < r1; ++r) {
+      V o[2] = {V{}, V{}};
+      for (int k = 0; k < K; ++k) {
+        const int64_t ro = r - k + H;
+        if (ro < 0 || ro >= a.cnt) continue;
+        const V gl = vload(a.dyl + a.pos[ro] * Di + c);
+        o[0] += wd[0][k] * gl;
+        o[1] += wd[1][k] * gl;
+      }
+      for (int e = 0; e < 2; ++e) {
+        const V pre = vload(a.uppre + (r * 2 + e) * Di + c);
+        const V sg = vsigmoid(pre);
+        o[e] *= sg * (vset(1.f) + pre * (vset(1.f) - sg));
+        vstore(a.dup + (r * 2 + e) * Di + c, o[e]);
+        gb[e] += o[e];
+      }
+      for (int k = 0; k < K; ++k)
+        if (const float* lx = single_rank_row(a, r + k - H, 2)) {
+          const V x = vload(lx + c);
+          gt[0][k] += o[0] * x;
+          gt[1][k] += o[1] * x;
+        }
+    }
+    for (int e = 0; e < 2; ++e) {
+      vstore(d_up_b + e * Di + c, vload(d_up_b + e * Di + c) + gb[e]);
+      for (int k = 0; k < K; ++k) {
+        float* t = d_up_t + (e * K + k) * Di + c;
+        vstore(t, vload(t) + gt[e][k]);
+      }
+    }
+  }
+}
+
+static void single_bwd_input(const SinglePhase& a, int64_t q0, int64_t q1, float* d_pad_x,
+                             float* d_pad_lx) {
+  constexpr int K = MssmParams::K, H = K / 2;
+  const int64_t Di = a.Di;
+  for (int64_t q = q0; q < q1; ++q) {
+    const bool real = q < a.cnt;
+    float* dx = real ? a.dP + a.pos[q] * 3 * Di : d_pad_x;
+    float* dlx = real ? a.dP + a.pos[q] * 3 * Di + 2 * Di : d_pad_lx;
+    const float* gs[K];
+    const float* gu[K];
+    for (int k = 0; k < K; ++k) {
+      const int64_t ro = q - k + H;
+      gs[k] = ro >= 0 && ro < a.cnt ? a.dsf + a.pos[ro] * Di : nullptr;
+      gu[k] = ro >= 0 && ro < a.rows ? a.dup + ro * 2 * Di : nullptr;
+    }
+    for (int64_t c = 0; c < Di; c += W) {
+      V x = vload(dx + c), l = real ? V{} : vload(dlx + c);
+      for (int k = 0; k < K; ++k) {
+        if (gs[k]) x += vload(a.single_t + k * Di + c) * vload(gs[k] + c);
+        if (gu[k]) {
+          l += vload(a.up_t + k * Di + c) * vload(gu[k] + c);
+          l += vload(a.up_t + (K + k) * Di + c) * vload(gu[k] + Di + c);
+        }
+      }
+      vstore(dx + c, x);
+      vstore(dlx + c, l);
+    }
+  }
+}
+
+static void single_bwd_weights(const SinglePhase& a, int64_t r0, int64_t r1, float* d_single_t,
+                               float* d_single_b, float* d_down_t, float* d_down_b) {
+  constexpr int K = MssmParams::K, H = K / 2;
+  const int64_t Di = a.Di;
+  for (int64_t c = 0; c < Di; c += W) {
+    V st[K], dt[2][K], sb = V{}, db = V{};
+    for (int k = 0; k < K; ++k) st[k] = dt[0][k] = dt[1][k] = V{};
+    for (int64_t r = r0; r < r1; ++r) {
+      const int64_t j = a.pos[r];
+      const V gs = vload(a.dsf + j * Di + c), gl = vload(a.dyl + j * Di + c);
+      for (int k = 0; k < K; ++k) {
+        if (const float* x = single_rank_row(a, r + k - H, 0)) st[k] += gs * vload(x + c);
+        const int64_t q = r + k - H;
+        if (q < 0 || q >= a.rows) continue;
+        const float* u = a.upa + q * 2 * Di + c;
+        dt[0][k] += gl * vload(u);
+        dt[1][k] += gl * vload(u + Di);
+      }
+      sb += gs;
+      db += gl;
+    }
+    for (int k = 0; k < K; ++k) {
+      float* t = d_single_t + k * Di + c;
+      vstore(t, vload(t) + st[k]);
+      for (int e = 0; e < 2; ++e) {
+        float* u = d_down_t + (e * K + k) * Di + c;
+        vstore(u, vload(u) + dt[e][k]);
+      }
+    }
+    vstore(d_single_b + c, vload(d_single_b + c) + sb);
+    vstore(d_down_b + c, vload(d_down_b + c) + db);
+  }
+}
+
+static constexpr KernelTable table = {PM_NAME,
+                                      W,
+                                      mssm_project,
+                                      mssm_single,
+                                      mssm_gate,
+                                      mssm_scan,
+                                      mssm_output,
+                                      cpe_tail,
+                                      mlp,
+                                      sparse_conv,
+                                      stdf,
+                                      dense,
+                                      math,
+                                      scan_bwd_row,
+                                      scan_bwd_rows,
+                                      outer_accumulate,
+                                      single_fwd_up,
+                                      single_fwd_out,
+                                      single_bwd_up,
+                                      single_bwd_input,
+                                      single_bwd_weights};

@@ -90,6 +90,8 @@ Evaluation::Evaluation(EvalOptions opt) : opt_(std::move(opt)), data_(std::make_
       throw std::invalid_argument(opt_.data +
                                   ": a dataset is labelled; 'dry' applies to a recording");
     d.ds = std::make_unique<EventRainDataset>(opt_.data, opt_.split);
+    // Consecutive samples of a group share all but one window: a few recent ones kept.
+    d.ds->set_cache(std::make_shared<WindowCache>(size_t(256) << 20));
     std::map<std::string, size_t> at;
     for (size_t i = 0; i < d.ds->size(); ++i) {
       const std::string& g = d.ds->ref(i).group;

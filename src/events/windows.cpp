@@ -132,37 +132,58 @@ struct TimeScale {
 }  // namespace
 
 Sample make_sample(const std::vector<const Window*>& ws) {
+  std::vector<const EventBuffer*> events;
+  std::vector<int64_t> indices;
+  for (const Window* w : ws) {
+    events.push_back(&w->events);
+    indices.push_back(w->index);
+  }
+  return make_sample(events, indices);
+}
+
+Sample make_sample(const std::vector<const EventBuffer*>& ws,
+                   const std::vector<int64_t>& window_indices) {
   if (ws.empty()) throw std::invalid_argument("make_sample: no windows");
+  if (window_indices.size() != ws.size())
+    throw std::invalid_argument("make_sample: " + std::to_string(ws.size()) + " windows but " +
+                                std::to_string(window_indices.size()) + " window indices");
   Sample s;
-  s.window_index = ws[0]->index;
-  s.geometry = ws[0]->events.geometry;
+  s.window_index = window_indices[0];
+  s.geometry = ws[0]->geometry;
   size_t total = 0;
-  for (const Window* w : ws) total += w->events.size();
-  s.x.reserve(total);
-  s.y.reserve(total);
-  s.z.reserve(total);
-  s.p.reserve(total);
-  s.tn.reserve(total);
-  s.label.reserve(total);
-  s.t.reserve(total);
+  for (const EventBuffer* e : ws) total += e->size();
+  // Sized once and filled in place (a push_back per column and event cost a third of the time).
+  s.x.resize(total);
+  s.y.resize(total);
+  s.z.resize(total);
+  s.p.resize(total);
+  s.tn.resize(total);
+  s.label.resize(total);
+  s.t.resize(total);
   s.offsets.push_back(0);
+  size_t o = 0;
   for (size_t i = 0; i < ws.size(); ++i) {
-    const EventBuffer& e = ws[i]->events;
-    s.source_window.push_back(ws[i]->index);
+    const EventBuffer& e = *ws[i];
+    s.source_window.push_back(window_indices[i]);
     if (!e.empty()) {
       const auto [lo, hi] = std::minmax_element(e.t.begin(), e.t.end());
       const TimeScale z_of(*lo, *hi);
-      for (size_t j = 0; j < e.size(); ++j) {
-        s.x.push_back(float(e.x[j]));
-        s.y.push_back(float(e.y[j]));
-        s.z.push_back(z_of(e.t[j]));
-        s.p.push_back(e.p[j]);
-        s.tn.push_back(int32_t(i));
-        s.label.push_back(e.has_labels() ? e.label[j] : kLabelUnknown);
-        s.t.push_back(e.t[j]);
+      const size_t n = e.size();
+      std::copy(e.t.begin(), e.t.end(), s.t.begin() + std::ptrdiff_t(o));
+      std::copy(e.p.begin(), e.p.end(), s.p.begin() + std::ptrdiff_t(o));
+      std::fill_n(s.tn.begin() + std::ptrdiff_t(o), n, int32_t(i));
+      if (e.has_labels())
+        std::copy(e.label.begin(), e.label.end(), s.label.begin() + std::ptrdiff_t(o));
+      else
+        std::fill_n(s.label.begin() + std::ptrdiff_t(o), n, kLabelUnknown);
+      for (size_t j = 0; j < n; ++j) {
+        s.x[o + j] = float(e.x[j]);
+        s.y[o + j] = float(e.y[j]);
+        s.z[o + j] = z_of(e.t[j]);
       }
+      o += n;
     }
-    s.offsets.push_back(int64_t(s.x.size()));
+    s.offsets.push_back(int64_t(o));
   }
   return s;
 }

@@ -77,6 +77,54 @@ struct XytHash {
 
 }  // namespace
 
+size_t event_buffer_bytes(const EventBuffer& e) {
+  return e.x.capacity() * sizeof(uint16_t) + e.y.capacity() * sizeof(uint16_t) +
+         e.t.capacity() * sizeof(int64_t) + e.p.capacity() * sizeof(uint8_t) +
+         e.label.capacity() * sizeof(int8_t) + e.prob.capacity() * sizeof(float) +
+         sizeof(EventBuffer);
+}
+
+std::shared_ptr<const EventBuffer> WindowCache::get(const std::string& key,
+                                                    const std::function<EventBuffer()>& load) {
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (auto it = index_.find(key); it != index_.end()) {
+      lru_.splice(lru_.begin(), lru_, it->second);
+      ++hits_;
+      return it->second->second;
+    }
+    ++misses_;
+  }
+  auto loaded = std::make_shared<const EventBuffer>(load());  // decoded outside the lock
+  const size_t size = event_buffer_bytes(*loaded) + key.size();
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (auto it = index_.find(key); it != index_.end()) return it->second->second;  // raced
+  if (size > capacity_) return loaded;
+  while (bytes_ + size > capacity_) {
+    const Entry& old = lru_.back();
+    bytes_ -= event_buffer_bytes(*old.second) + old.first.size();
+    index_.erase(old.first);
+    lru_.pop_back();
+  }
+  lru_.emplace_front(key, loaded);
+  index_[key] = lru_.begin();
+  bytes_ += size;
+  return loaded;
+}
+
+size_t WindowCache::bytes() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return bytes_;
+}
+size_t WindowCache::hits() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return hits_;
+}
+size_t WindowCache::misses() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return misses_;
+}
+
 std::vector<int8_t> label_by_membership(const EventBuffer& merged, const EventBuffer& clean) {
   const auto sorted = [](const EventBuffer& e) { return std::is_sorted(e.t.begin(), e.t.end()); };
   if (sorted(merged) && sorted(clean)) {
@@ -209,15 +257,25 @@ EventBuffer EventRainDataset::load_file(const std::string& events_path,
   return ev;
 }
 
+std::shared_ptr<const EventBuffer> EventRainDataset::load_shared(
+    const std::string& events_path, const std::string& label_path) const {
+  const auto load = [&] { return load_file(events_path, label_path); };
+  if (!cache_) return std::make_shared<const EventBuffer>(load());
+  // The pair names the window: the same merge_data file may be labelled by another file.
+  return cache_->get(events_path + '\n' + label_path, load);
+}
+
 EventBuffer EventRainDataset::load_window(size_t i) const {
   const auto& r = ref(i);
-  return load_file(r.events_path, r.label_path);
+  return *load_shared(r.events_path, r.label_path);
 }
 
 Sample EventRainDataset::load_sample(size_t i, int num_windows) const {
   const auto& cur = ref(i);
   const fs::path dir = fs::path(cur.events_path).parent_path();
-  std::vector<Window> windows;
+  std::vector<std::shared_ptr<const EventBuffer>> windows;  // kept alive while the sample is made
+  std::vector<const EventBuffer*> events;
+  std::vector<int64_t> indices;
   std::vector<int> tns;
   for (int k = 0; k < num_windows; ++k) {
     const int64_t idx = std::max<int64_t>(0, cur.index - k);
@@ -227,18 +285,15 @@ Sample EventRainDataset::load_sample(size_t i, int num_windows) const {
     const std::string from = index_name(cur.index), to = index_name(idx);
     label_path.replace(label_path.rfind(from), from.size(), to);
     if (layout_ == EventRainLayout::Evk4 && !fs::exists(label_path)) continue;  // official: skipped
-    Window w;
-    w.index = idx;
-    w.events = load_file(ev_path.string(), label_path);
-    windows.push_back(std::move(w));
+    windows.push_back(load_shared(ev_path.string(), label_path));
+    events.push_back(windows.back().get());
+    indices.push_back(idx);
     tns.push_back(k);
   }
+  if (events.empty()) throw std::invalid_argument(cur.events_path + ": window missing");
   // make_sample numbers windows by position; rebuild with the official tn = k of each window.
-  std::vector<const Window*> ptrs;
-  for (const auto& w : windows) ptrs.push_back(&w);
-  if (ptrs.empty()) throw std::invalid_argument(cur.events_path + ": window missing");
-  Sample s = make_sample(ptrs);
-  for (size_t w = 0; w < windows.size(); ++w)
+  Sample s = make_sample(events, indices);
+  for (size_t w = 0; w < events.size(); ++w)
     for (int64_t j = s.offsets[w]; j < s.offsets[w + 1]; ++j) s.tn[size_t(j)] = tns[w];
   return s;
 }

@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "engine/kernels.hpp"
+#include "ops/mssm_single_ref.hpp"
 #include "ops/mssm_train_internal.hpp"
 #include "ops/train_gemm.hpp"
 #include "ops/train_rows.hpp"
@@ -118,17 +119,40 @@ struct Fused {
         pad_x(w_.pad_x.data_ptr<T>()),
         pad_lx(w_.pad_lx.data_ptr<T>()) {}
 
-  // Rows of the padded sequences as the convolutions read them (null: the convolution's zero
-  // padding). `col` selects x (0) or lx (2) in P's rows of 3Di.
+  // Rows of the padded multi sequences as the convolution reads them (null: the convolution's
+  // zero padding).
   const T* multi_row(const T* P, int64_t b, int64_t i) const {
     if (i < 0 || i >= g.L) return nullptr;
     if (i < g.cnt_b(b)) return P + (g.bb[b] + i) * 3 * Di;
     return pad_x;
   }
-  const T* single_row(const T* P, int64_t w, int64_t q, int col) const {
-    if (q < 0 || q >= g.BT_L) return nullptr;
-    if (q < g.cnt_w(w)) return P + g.pos(w, q) * 3 * Di + col * Di;
-    return col == 0 ? pad_x : pad_lx;
+
+  /// The single phase's arrays of window w (uppre, upa: the [rows, 2, Di] arrays of all
+  /// windows); the caller sets the forward's outputs or the backward's arrays.
+  engine::SinglePhaseT<T> single_phase(int64_t w, const T* P, T* uppre, T* upa) const {
+    engine::SinglePhaseT<T> a;
+    a.Di = Di;
+    a.pos = g.sptn + g.wb[w];
+    a.cnt = g.cnt_w(w);
+    a.rows = g.up_rows(w);
+    a.BT_L = g.BT_L;
+    a.P = P;
+    a.pad_x = pad_x;
+    a.pad_lx = pad_lx;
+    a.single_t = single_t;
+    a.single_b = single_b;
+    a.up_t = up_t;
+    a.up_b = up_b;
+    a.down_t = down_t;
+    a.down_b = down_b;
+    a.uppre = uppre + g.up_begin[size_t(w)] * 2 * Di;
+    a.upa = upa + g.up_begin[size_t(w)] * 2 * Di;
+    return a;
+  }
+  /// float32 with Di a multiple of the vector width: the single phase's kernels; otherwise its
+  /// definition (mssm_single_ref.cpp).
+  bool single_kernels(const engine::KernelTable& kt) const {
+    return std::is_same_v<T, float> && Di % kt.width == 0;
   }
 
   torch::Tensor forward(const torch::Tensor& a_in, Saved& sv) const {
@@ -172,49 +196,40 @@ struct Fused {
                 5.0 * sizeof(T) * double(n * Di));
       T* up = sv.uppre.data_ptr<T>();
       T* upa = sv.upa.data_ptr<T>();
+      T* sf = sv.sfpre.data_ptr<T>();
+      T* lf = sv.yl.data_ptr<T>();
+      const engine::KernelTable& kt = engine::kernels();
+      const bool kernels = single_kernels(kt);
+      const auto window = [&](int64_t w) {
+        auto a = single_phase(w, P, up, upa);
+        a.sfpre = sf;
+        a.lf = lf;
+        return a;
+      };
       const auto up_tasks = rank_tasks(g.BT, [&](int64_t w) { return g.up_rows(w); });
       at::parallel_for(0, int64_t(up_tasks.size()), 1, [&](int64_t t0, int64_t t1) {
         for (int64_t t = t0; t < t1; ++t) {
           const auto [w, r0, r1] = up_tasks[size_t(t)];
-          for (int64_t r = r0; r < r1; ++r) {
-            T* o = up + (g.up_begin[size_t(w)] + r) * 2 * Di;  // [2, Di]
-            for (int64_t e = 0; e < 2; ++e)
-              for (int64_t d = 0; d < Di; ++d) o[e * Di + d] = up_b[e * Di + d];
-            for (int64_t k = 0; k < K; ++k)
-              if (const T* lx = single_row(P, w, r + k - 2, 2))
-                for (int64_t e = 0; e < 2; ++e)
-                  for (int64_t d = 0; d < Di; ++d)
-                    o[e * Di + d] += up_t[(e * K + k) * Di + d] * lx[d];
-            vmath(2, o, upa + (o - up), 2 * Di);
-          }
+          const auto a = window(w);
+          if constexpr (std::is_same_v<T, float>)
+            if (kernels) {
+              kt.single_fwd_up(a, r0, r1);
+              continue;
+            }
+          single_fwd_up_ref(a, r0, r1);
         }
       });
-      T* sf = sv.sfpre.data_ptr<T>();
-      T* lf = sv.yl.data_ptr<T>();
       const auto tasks = rank_tasks(g.BT, [&](int64_t w) { return g.cnt_w(w); });
       at::parallel_for(0, int64_t(tasks.size()), 1, [&](int64_t t0, int64_t t1) {
         for (int64_t t = t0; t < t1; ++t) {
           const auto [w, r0, r1] = tasks[size_t(t)];
-          const int64_t rows = g.up_rows(w);
-          for (int64_t r = r0; r < r1; ++r) {
-            const int64_t j = g.pos(w, r);
-            T* s = sf + j * Di;
-            T* l = lf + j * Di;
-            for (int64_t d = 0; d < Di; ++d) {
-              s[d] = single_b[d];
-              l[d] = down_b[d];
+          const auto a = window(w);
+          if constexpr (std::is_same_v<T, float>)
+            if (kernels) {
+              kt.single_fwd_out(a, r0, r1);
+              continue;
             }
-            for (int64_t k = 0; k < K; ++k) {
-              if (const T* x = single_row(P, w, r + k - 2, 0))
-                for (int64_t d = 0; d < Di; ++d) s[d] += single_t[k * Di + d] * x[d];
-              const int64_t q = r + k - 2;
-              if (q < 0 || q >= rows) continue;
-              const T* u = upa + (g.up_begin[size_t(w)] + q) * 2 * Di;
-              for (int64_t e = 0; e < 2; ++e)
-                for (int64_t d = 0; d < Di; ++d)
-                  l[d] += down_t[(e * K + k) * Di + d] * u[e * Di + d];
-            }
-          }
+          single_fwd_out_ref(a, r0, r1);
         }
       });
     }
@@ -519,80 +534,39 @@ struct Fused {
       const T* upa = sv.upa.data_ptr<T>();
       torch::Tensor dup_t = torch::empty({g.up_begin.back(), 2, Di}, opt);  // d adapt_up pre-act.
       T* dup = dup_t.data_ptr<T>();
+      const T* pds = dsf.data_ptr<T>();
+      const engine::KernelTable& kt = engine::kernels();
+      const bool kernels = single_kernels(kt);
+      const auto window = [&](int64_t w) {
+        auto a = single_phase(w, P, const_cast<T*>(up), const_cast<T*>(upa));  // read only here
+        a.dyl = pdyl;
+        a.dsf = pds;
+        a.dup = dup + g.up_begin[size_t(w)] * 2 * Di;
+        a.dP = pdP;
+        return a;
+      };
       const auto up_tasks = rank_tasks(g.BT, [&](int64_t w) { return g.up_rows(w); });
       reduce_tasks<T>(int64_t(up_tasks.size()), width, dsingle.data(), [&](int64_t t, T* part) {
         const auto [w, r0, r1] = up_tasks[size_t(t)];
-        const int64_t cnt = g.cnt_w(w);
-        std::vector<T> sig(static_cast<size_t>(2 * Di));
-        for (int64_t r = r0; r < r1; ++r) {
-          const int64_t row = g.up_begin[size_t(w)] + r;
-          const T* pre = up + row * 2 * Di;
-          T* o = dup + row * 2 * Di;
-          for (int64_t c = 0; c < 2 * Di; ++c) o[c] = 0;
-          for (int64_t k = 0; k < K; ++k) {  // adapt_down's outputs that read this row
-            const int64_t ro = r - k + 2;
-            if (ro < 0 || ro >= cnt) continue;
-            const T* gl = pdyl + g.pos(w, ro) * Di;
-            for (int64_t e = 0; e < 2; ++e)
-              for (int64_t d = 0; d < Di; ++d)
-                o[e * Di + d] += down_t[(e * K + k) * Di + d] * gl[d];
-          }
-          vmath(1, pre, sig.data(), 2 * Di);
-          for (int64_t c = 0; c < 2 * Di; ++c)
-            o[c] *= sig[size_t(c)] * (T(1) + pre[c] * (T(1) - sig[size_t(c)]));
-          for (int64_t c = 0; c < 2 * Di; ++c) part[o_ub + c] += o[c];
-          for (int64_t k = 0; k < K; ++k)
-            if (const T* lx = single_row(P, w, r + k - 2, 2))
-              for (int64_t e = 0; e < 2; ++e)
-                for (int64_t d = 0; d < Di; ++d)
-                  part[o_ut + (e * K + k) * Di + d] += o[e * Di + d] * lx[d];
-        }
+        const auto a = window(w);
+        if constexpr (std::is_same_v<T, float>)
+          if (kernels) return kt.single_bwd_up(a, r0, r1, part + o_ut, part + o_ub);
+        single_bwd_up_ref(a, r0, r1, part + o_ut, part + o_ub);
       });
-      const T* pds = dsf.data_ptr<T>();
       const auto tasks = rank_tasks(g.BT, [&](int64_t w) { return g.cnt_w(w); });
       reduce_tasks<T>(int64_t(tasks.size()), width, dsingle.data(), [&](int64_t t, T* part) {
         const auto [w, r0, r1] = tasks[size_t(t)];
-        const int64_t cnt = g.cnt_w(w), rows = g.up_rows(w);
+        const auto a = window(w);
         // Inputs q of this task, and for the window's last task its padded rows after cnt.
-        const int64_t q1 = r1 < cnt ? r1 : std::min(rows + 2, g.BT_L);
-        for (int64_t q = r0; q < q1; ++q) {
-          T* dx = q < cnt ? pdP + g.pos(w, q) * 3 * Di : part + o_px;
-          T* dlx = q < cnt ? pdP + g.pos(w, q) * 3 * Di + 2 * Di : part + o_pl;
-          if (q < cnt)
-            for (int64_t d = 0; d < Di; ++d) dlx[d] = 0;
-          for (int64_t k = 0; k < K; ++k) {
-            const int64_t ro = q - k + 2;  // conv1d_single's outputs reading row q
-            if (ro >= 0 && ro < cnt) {
-              const T* gs = pds + g.pos(w, ro) * Di;
-              for (int64_t d = 0; d < Di; ++d) dx[d] += single_t[k * Di + d] * gs[d];
-            }
-            if (ro >= 0 && ro < rows) {  // adapt_up's rows reading row q
-              const T* gu = dup + (g.up_begin[size_t(w)] + ro) * 2 * Di;
-              for (int64_t e = 0; e < 2; ++e)
-                for (int64_t d = 0; d < Di; ++d)
-                  dlx[d] += up_t[(e * K + k) * Di + d] * gu[e * Di + d];
-            }
+        const int64_t q1 = r1 < a.cnt ? r1 : std::min(a.rows + 2, g.BT_L);
+        if constexpr (std::is_same_v<T, float>)
+          if (kernels) {
+            kt.single_bwd_input(a, r0, q1, part + o_px, part + o_pl);
+            kt.single_bwd_weights(a, r0, r1, part, part + o_sb, part + o_dt, part + o_db);
+            return;
           }
-        }
-        for (int64_t r = r0; r < r1; ++r) {  // weight gradients of the outputs r
-          const int64_t j = g.pos(w, r);
-          const T* gs = pds + j * Di;
-          const T* gl = pdyl + j * Di;
-          for (int64_t k = 0; k < K; ++k) {
-            if (const T* x = single_row(P, w, r + k - 2, 0))
-              for (int64_t d = 0; d < Di; ++d) part[k * Di + d] += gs[d] * x[d];
-            const int64_t q = r + k - 2;
-            if (q < 0 || q >= rows) continue;
-            const T* u = upa + (g.up_begin[size_t(w)] + q) * 2 * Di;
-            for (int64_t e = 0; e < 2; ++e)
-              for (int64_t d = 0; d < Di; ++d)
-                part[o_dt + (e * K + k) * Di + d] += gl[d] * u[e * Di + d];
-          }
-          for (int64_t d = 0; d < Di; ++d) {
-            part[o_sb + d] += gs[d];
-            part[o_db + d] += gl[d];
-          }
-        }
+        single_bwd_input_ref(a, r0, q1, part + o_px, part + o_pl);
+        single_bwd_weights_ref(a, r0, r1, part, part + o_sb, part + o_dt, part + o_db);
       });
       for (int64_t d = 0; d < Di; ++d) {
         dpad_x[size_t(d)] += dsingle[size_t(o_px + d)];

@@ -4,6 +4,7 @@
 #include <cmath>
 #include <numeric>
 
+#include "common/xoshiro.hpp"
 #include "common/ziggurat.hpp"
 #include "premamba/cloud.hpp"
 #include "premamba/tensors.hpp"
@@ -41,10 +42,13 @@ TrainSample make_train_sample(const Sample& input, const AugmentOptions& opt,
     // RandomFlip(p=0.5): x, then y.
     bool flip[2];
     for (bool& f : flip) f = uni(rng) < opt.flip_p;
-    // RandomJitter(sigma, clip) on every coordinate, in event order.
+    // RandomJitter(sigma, clip) on every coordinate, in event order: its 3 n normal draws from
+    // a xoshiro256++ stream seeded by one draw of `rng` (mt19937_64's refills had cost a third
+    // of the augmentation).
     static const ZigguratNormal normal;  // its tables, built once
+    Xoshiro256pp jitter_rng(rng());
     const auto jitter = [&] {
-      return std::clamp(opt.jitter_sigma * normal(rng), -opt.jitter_clip, opt.jitter_clip);
+      return std::clamp(opt.jitter_sigma * normal(jitter_rng), -opt.jitter_clip, opt.jitter_clip);
     };
     for (int64_t i = 0; i < n; ++i) {
       double x = s.x[size_t(i)], y = s.y[size_t(i)], z = s.z[size_t(i)];
@@ -73,8 +77,7 @@ TrainSample make_train_sample(const Sample& input, const AugmentOptions& opt,
     }
   }
   // GridSample(grid_size, mode="train"): one random point per cell.
-  const torch::Tensor coord =
-      torch::from_blob(c.data(), {n, 3}, torch::kFloat64).clone();  // [n, 3]
+  const torch::Tensor coord = torch::from_blob(c.data(), {n, 3}, torch::kFloat64);  // [n, 3]
   const VoxelCells cells = voxel_cells(coord, opt.grid_size);
   torch::Tensor rows = grid_sample_train(cells, rng);  // [m]
   // SphereCrop(sample_rate, mode="random"): the nearest points to a random kept point.
@@ -85,15 +88,18 @@ TrainSample make_train_sample(const Sample& input, const AugmentOptions& opt,
   if (keep < m && keep > 0) {
     const int64_t* pr = rows.data_ptr<int64_t>();
     const int64_t centre = pr[std::uniform_int_distribution<int64_t>(0, m - 1)(rng)];
-    std::vector<double> d2(static_cast<size_t>(m));
-    for (int64_t j = 0; j < m; ++j) {
-      double acc = 0;
-      for (int k = 0; k < 3; ++k) {
-        const double e = c[size_t(3 * pr[j] + k)] - c[size_t(3 * centre + k)];
-        acc += e * e;
-      }
-      d2[size_t(j)] = acc;
+    // Squared distances of every event in event order (a stream), then those of the kept rows
+    // (in hash order: one gather each instead of three from the coordinates).
+    const double cx = c[size_t(3 * centre)], cy = c[size_t(3 * centre + 1)],
+                 cz = c[size_t(3 * centre + 2)];
+    std::vector<double> d2_event(static_cast<size_t>(n));
+    for (int64_t i = 0; i < n; ++i) {
+      const double ex = c[size_t(3 * i)] - cx, ey = c[size_t(3 * i + 1)] - cy,
+                   ez = c[size_t(3 * i + 2)] - cz;
+      d2_event[size_t(i)] = ex * ex + ey * ey + ez * ez;
     }
+    std::vector<double> d2(static_cast<size_t>(m));
+    for (int64_t j = 0; j < m; ++j) d2[size_t(j)] = d2_event[size_t(pr[j])];
     // The `keep` nearest in the order of a stable sort by distance (ties by index): selected
     // first, then only they sorted (O(m + keep log keep) instead of sorting all m).
     std::vector<int64_t> idx(static_cast<size_t>(m));

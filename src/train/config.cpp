@@ -22,6 +22,7 @@ json to_json(const TrainConfig& c) {
       {"train_split", c.train_split},
       {"val_split", c.val_split},
       {"num_windows", c.num_windows},
+      {"data_cache_mib", c.data_cache_mib},
       {"batch_size", c.batch_size},
       {"accumulate", c.accumulate},
       {"epochs", c.epochs},
@@ -119,6 +120,7 @@ TrainConfig from_json_object(const json& j, const std::string& origin, TrainConf
   take(j, "train_split", c.train_split, origin);
   take(j, "val_split", c.val_split, origin);
   take(j, "num_windows", c.num_windows, origin);
+  take(j, "data_cache_mib", c.data_cache_mib, origin);
   take(j, "batch_size", c.batch_size, origin);
   take(j, "accumulate", c.accumulate, origin);
   take(j, "epochs", c.epochs, origin);
@@ -181,6 +183,9 @@ TrainConfig from_json_object(const json& j, const std::string& origin, TrainConf
   if (c.batch_size < 1) throw std::invalid_argument(origin + ": batch_size must be >= 1");
   if (c.epochs < 1) throw std::invalid_argument(origin + ": epochs must be >= 1");
   if (c.num_windows < 1) throw std::invalid_argument(origin + ": num_windows must be >= 1");
+  if (c.data_cache_mib < 0)
+    throw std::invalid_argument(origin + ": data_cache_mib must be >= 0, got " +
+                                std::to_string(c.data_cache_mib));
   if (c.world_size < 1 || c.rank < 0 || c.rank >= c.world_size)
     throw std::invalid_argument(origin + ": rank " + std::to_string(c.rank) +
                                 " is outside world_size " + std::to_string(c.world_size));

@@ -59,6 +59,7 @@ double peak_rss_mib() {
 
 struct Trainer::Impl {
   std::vector<EventRainDataset> train, val;
+  std::shared_ptr<WindowCache> cache;  // shared by train and val
   std::vector<SampleRef> train_refs, val_refs;
   std::vector<AugmentOptions> train_augment;  // [train dataset]: augment, with its root's dry_p
   std::unique_ptr<DataParallel> dp;
@@ -84,6 +85,11 @@ Trainer::Trainer(TrainConfig cfg) : impl_(std::make_unique<Impl>()), cfg_(std::m
     impl_->train_augment.push_back(augment_for_root(cfg_, root));
   }
   for (const std::string& root : cfg_.val_roots) impl_->val.emplace_back(root, cfg_.val_split);
+  if (cfg_.data_cache_mib > 0) {
+    impl_->cache = std::make_shared<WindowCache>(size_t(cfg_.data_cache_mib) << 20);
+    for (auto* sets : {&impl_->train, &impl_->val})
+      for (EventRainDataset& d : *sets) d.set_cache(impl_->cache);
+  }
   for (size_t d = 0; d < impl_->train.size(); ++d)
     for (size_t i = 0; i < impl_->train[d].size(); ++i) impl_->train_refs.push_back({d, i});
   for (size_t d = 0; d < impl_->val.size(); ++d)
@@ -364,6 +370,48 @@ void drop_log_lines_after(const fs::path& log, int64_t global_step) {
 
 }  // namespace
 
+Trainer::StepShards Trainer::make_step_shards(const std::vector<size_t>& order, int64_t epoch,
+                                              int64_t it) const {
+  const int64_t per_step = cfg_.batch_size;
+  const int64_t shards_here = cfg_.accumulate;
+  const int64_t shard_size = cfg_.batch_size / (cfg_.world_size * cfg_.accumulate);
+  StepShards out;
+  for (int64_t k = 0; k < shards_here; ++k) {
+    const int64_t shard = int64_t(cfg_.rank) * shards_here + k;
+    // The shard's samples are independent (each its own generator, keyed by epoch and
+    // position): made in parallel, kept in order. (A loader thread overlapping the previous
+    // step was slower, at every priority and OpenMP wait policy tried: on two cores a third
+    // thread stalls the step's OpenMP teams more than the loading it hides.)
+    std::vector<std::optional<TrainSample>> made(static_cast<size_t>(shard_size));
+    std::vector<std::exception_ptr> failed(static_cast<size_t>(shard_size));
+    const auto make = [&](int64_t j0, int64_t j1) {
+      for (int64_t j = j0; j < j1; ++j) {
+        try {
+          const int64_t pos = it * per_step + shard * shard_size + j;  // in the epoch order
+          const SampleRef& r = impl_->train_refs[order[size_t(pos)]];
+          const Sample s = impl_->train[r.dataset].load_sample(r.index, cfg_.num_windows);
+          if (s.size() == 0) continue;
+          std::mt19937_64 rng(stream_seed(cfg_.seed, uint64_t(epoch), uint64_t(pos), 0x617567));
+          made[size_t(j)] = make_train_sample(s, impl_->train_augment[r.dataset], rng);
+        } catch (...) {
+          failed[size_t(j)] = std::current_exception();  // never thrown inside the region
+        }
+      }
+    };
+    at::parallel_for(0, shard_size, 1, make);
+    std::vector<TrainSample> samples;
+    for (int64_t j = 0; j < shard_size; ++j) {
+      if (failed[size_t(j)]) std::rethrow_exception(failed[size_t(j)]);
+      if (made[size_t(j)]) samples.push_back(std::move(*made[size_t(j)]));
+    }
+    if (samples.empty()) continue;
+    out.shards.push_back(collate(samples));
+    out.events += double(out.shards.back().events);
+    out.points += double(out.shards.back().feat.size(0));
+  }
+  return out;
+}
+
 void Trainer::run() {
   const fs::path out = cfg_.out_dir;
   const bool main_rank = cfg_.rank == 0;
@@ -394,11 +442,8 @@ void Trainer::run() {
     std::ofstream(out / "config.json") << config_to_json(cfg_) << "\n";
     impl_->log.open(out / "log.jsonl", cfg_.resume ? std::ios::app : std::ios::trunc);
   }
-  const int64_t per_step = cfg_.batch_size;
   const int64_t steps_per_epoch =
       int64_t(impl_->train_refs.size()) * cfg_.data_loop / cfg_.batch_size;
-  const int64_t shards_here = cfg_.accumulate;
-  const int64_t shard_size = cfg_.batch_size / (cfg_.world_size * cfg_.accumulate);
   const auto t_start = std::chrono::steady_clock::now();
   int64_t steps_done = 0;
   for (int64_t epoch = start_epoch; epoch < cfg_.epochs; ++epoch) {
@@ -423,39 +468,10 @@ void Trainer::run() {
     for (int64_t it = first_it; it < steps_per_epoch; ++it) {
       if (cfg_.max_steps > 0 && global_step_ >= cfg_.max_steps) break;
       const auto t_data = std::chrono::steady_clock::now();
-      std::vector<TrainBatch> shards;
-      for (int64_t k = 0; k < shards_here; ++k) {
-        const int64_t shard = int64_t(cfg_.rank) * shards_here + k;
-        // The shard's samples are independent (each its own generator, keyed by epoch and
-        // position): made in parallel, kept in order. (A loader thread overlapping the previous
-        // step was slower: on two cores a third thread stalls the step's OpenMP teams more than
-        // the loading it hides.)
-        std::vector<std::optional<TrainSample>> made(static_cast<size_t>(shard_size));
-        std::vector<std::exception_ptr> failed(static_cast<size_t>(shard_size));
-        at::parallel_for(0, shard_size, 1, [&](int64_t j0, int64_t j1) {
-          for (int64_t j = j0; j < j1; ++j) {
-            try {
-              const int64_t pos = it * per_step + shard * shard_size + j;  // in the epoch order
-              const SampleRef& r = impl_->train_refs[order[size_t(pos)]];
-              const Sample s = impl_->train[r.dataset].load_sample(r.index, cfg_.num_windows);
-              if (s.size() == 0) continue;
-              std::mt19937_64 rng(stream_seed(cfg_.seed, uint64_t(epoch), uint64_t(pos), 0x617567));
-              made[size_t(j)] = make_train_sample(s, impl_->train_augment[r.dataset], rng);
-            } catch (...) {
-              failed[size_t(j)] = std::current_exception();  // never thrown inside the region
-            }
-          }
-        });
-        std::vector<TrainSample> samples;
-        for (int64_t j = 0; j < shard_size; ++j) {
-          if (failed[size_t(j)]) std::rethrow_exception(failed[size_t(j)]);
-          if (made[size_t(j)]) samples.push_back(std::move(*made[size_t(j)]));
-        }
-        if (samples.empty()) continue;
-        shards.push_back(collate(samples));
-        events += double(shards.back().events);
-        points += double(shards.back().feat.size(0));
-      }
+      StepShards made = make_step_shards(order, epoch, it);
+      std::vector<TrainBatch>& shards = made.shards;
+      events += made.events;
+      points += made.points;
       if (shards.empty()) continue;
       const double data_s = seconds_since(t_data);
       const LossTerms t = step(shards);
@@ -558,6 +574,11 @@ void Trainer::run() {
              {"t_backward", rec.t_backward},
              {"t_optim", rec.t_optim},
              {"peak_rss_mib", peak_rss_mib()}};
+      if (impl_->cache) {
+        j["cache_mib"] = double(impl_->cache->bytes()) / (1 << 20);
+        j["cache_hits"] = impl_->cache->hits();
+        j["cache_misses"] = impl_->cache->misses();
+      }
       // The calibrated operating point (TrainConfig::best_by), null without one.
       const ThresholdScores* calibrated = val.chosen ? &val.thresholds[*val.chosen] : nullptr;
       if (rec.val_da) {

@@ -27,21 +27,25 @@ void make_window(int i, EventBuffer& clean, EventBuffer& merged) {
   for (int k = 0; k < 50; ++k)
     merged.push_back(uint16_t(k), uint16_t(2 * k), clean.t[0] + 7 + k, 1);
 }
+// The synthetic layout: `windows` windows in raw_data and the same merged windows in each group.
+void write_synthetic_root(const fs::path& root, const std::vector<std::string>& groups,
+                          int windows) {
+  const fs::path syn = root / "sythetic";
+  fs::create_directories(syn / "raw_data");
+  for (const std::string& g : groups) fs::create_directories(syn / "merge_data" / g);
+  for (int i = 0; i < windows; ++i) {
+    EventBuffer clean, merged;
+    make_window(i, clean, merged);
+    write_events((syn / "raw_data" / (idx(i) + ".npz")).string(), clean);
+    for (const std::string& g : groups)
+      write_events((syn / "merge_data" / g / (idx(i) + ".npz")).string(), merged);
+  }
+}
 }  // namespace
 
 TEST(EventRain, SyntheticLayoutLabelsByMembership) {
   TempDir dir;
-  const fs::path syn = dir.path() / "sythetic";
-  fs::create_directories(syn / "merge_data" / "5mm");
-  fs::create_directories(syn / "merge_data" / "50mm");
-  fs::create_directories(syn / "raw_data");
-  for (int i = 0; i < 3; ++i) {
-    EventBuffer clean, merged;
-    make_window(i, clean, merged);
-    write_events((syn / "raw_data" / (idx(i) + ".npz")).string(), clean);
-    write_events((syn / "merge_data" / "5mm" / (idx(i) + ".npz")).string(), merged);
-    write_events((syn / "merge_data" / "50mm" / (idx(i) + ".npz")).string(), merged);
-  }
+  write_synthetic_root(dir.path(), {"5mm", "50mm"}, 3);
   EventRainDataset test(dir.path().string(), "test");  // official test split = 5 mm
   EXPECT_EQ(test.layout(), EventRainLayout::Synthetic);
   ASSERT_EQ(test.size(), 3u);
@@ -131,4 +135,52 @@ TEST(EventRain, Evk4LayoutReadsLabelFilesAndSkipsMissingWindows) {
   EXPECT_EQ(s.tn[size_t(s.offsets[1])], 2);
   EXPECT_EQ(s.tn.back(), 4);
   EXPECT_THROW(EventRainDataset(dir.path().string() + "/nowhere"), std::invalid_argument);
+}
+
+// WindowCache: a dataset read through it gives the samples it gives without it, decodes each
+// window once while the cache holds them, and keeps no more than its capacity.
+// Breaks it catches: an eviction that never runs or miscounts bytes (the capacity check), a hit
+// that does not refresh its entry (the LRU order check), a miss that is not kept (the counts).
+TEST(EventRain, WindowCacheGivesTheSamplesOfTheFilesAndStaysInItsBudget) {
+  TempDir dir;
+  write_synthetic_root(dir.path(), {"5mm"}, 6);
+  const EventRainDataset plain(dir.path().string(), "5mm");
+  EventRainDataset cached(dir.path().string(), "5mm");
+  auto cache = std::make_shared<WindowCache>(size_t(64) << 20);
+  cached.set_cache(cache);
+  for (int pass = 0; pass < 2; ++pass)
+    for (size_t i = 0; i < plain.size(); ++i) {
+      const Sample a = plain.load_sample(i, 5), b = cached.load_sample(i, 5);
+      ASSERT_EQ(a.t, b.t) << i;
+      ASSERT_EQ(a.x, b.x) << i;
+      ASSERT_EQ(a.z, b.z) << i;
+      ASSERT_EQ(a.p, b.p) << i;
+      ASSERT_EQ(a.tn, b.tn) << i;
+      ASSERT_EQ(a.label, b.label) << i;
+      ASSERT_EQ(a.source_window, b.source_window) << i;
+    }
+  EXPECT_EQ(cache->misses(), 6u);  // each window decoded once
+  EXPECT_EQ(cache->hits(), 2u * 6 * 5 - 6);
+
+  // A budget of two windows: never more bytes than that, and least recently used out first.
+  const size_t one = cache->bytes() / 6;
+  auto small = std::make_shared<WindowCache>(2 * one + one / 2);
+  cached.set_cache(small);
+  const EventBuffer w0 = cached.load_window(0);
+  cached.load_window(1);
+  cached.load_window(0);  // refreshes 0: 1 is now the oldest
+  cached.load_window(2);  // evicts 1
+  EXPECT_LE(small->bytes(), small->capacity_bytes());
+  EXPECT_EQ(small->misses(), 3u);
+  cached.load_window(0);
+  EXPECT_EQ(small->misses(), 3u);  // 0 was kept
+  cached.load_window(1);
+  EXPECT_EQ(small->misses(), 4u);  // 1 was not
+  EXPECT_EQ(w0.label, plain.load_window(0).label);
+
+  // A window larger than the budget is returned and not kept.
+  auto tiny = std::make_shared<WindowCache>(16);
+  cached.set_cache(tiny);
+  EXPECT_EQ(cached.load_window(3).t, plain.load_window(3).t);
+  EXPECT_EQ(tiny->bytes(), 0u);
 }

@@ -3,6 +3,9 @@
 // ziggurat's r, symmetry, and the Kolmogorov-Smirnov distance to the normal CDF).
 // Breaks they catch: a wrong layer edge or wedge test (the KS distance and the moments), a
 // lost tail (the mass beyond r), a sign bit shared with the layer index (symmetry).
+// Xoshiro256pp (src/common/xoshiro.hpp), the jitter's bit source: the reference outputs of the
+// algorithm's definition from the state {1, 2, 3, 4} and of splitmix64 from 0 (a wrong rotation
+// or shift fails them), and the ziggurat's distribution over its draws.
 #include <gtest/gtest.h>
 
 #include <algorithm>
@@ -10,13 +13,14 @@
 #include <random>
 #include <vector>
 
+#include "common/xoshiro.hpp"
 #include "common/ziggurat.hpp"
 
 namespace {
 
-TEST(ZigguratNormal, DrawsFollowTheStandardNormal) {
+template <class Engine>
+void expect_standard_normal(Engine rng) {
   const premamba::ZigguratNormal normal;
-  std::mt19937_64 rng(12345);
   constexpr int kDraws = 1000000;
   std::vector<double> v(kDraws);
   double m1 = 0, m2 = 0, m4 = 0;
@@ -48,6 +52,29 @@ TEST(ZigguratNormal, DrawsFollowTheStandardNormal) {
     d = std::max({d, std::abs(phi - double(i) / kDraws), std::abs(phi - double(i + 1) / kDraws)});
   }
   EXPECT_LT(d, 1.95 / std::sqrt(double(kDraws)));
+}
+
+TEST(ZigguratNormal, DrawsFollowTheStandardNormal) {
+  expect_standard_normal(std::mt19937_64(12345));
+  expect_standard_normal(premamba::Xoshiro256pp(12345));
+}
+
+TEST(Xoshiro256pp, ReferenceOutputs) {
+  auto g = premamba::Xoshiro256pp::from_state(1, 2, 3, 4);
+  const uint64_t want[] = {41943041ull,
+                           58720359ull,
+                           3588806011781223ull,
+                           3591011842654386ull,
+                           9228616714210784205ull,
+                           9973669472204895162ull};
+  for (uint64_t w : want) EXPECT_EQ(g(), w);
+  uint64_t state = 0;
+  EXPECT_EQ(premamba::Xoshiro256pp::splitmix64(state), 0xE220A8397B1DCDAFull);
+  // Seeds that differ in one bit give unrelated streams.
+  premamba::Xoshiro256pp a(7), b(6);
+  int equal_bits = 0;
+  for (int i = 0; i < 64; ++i) equal_bits += __builtin_popcountll(~(a() ^ b()));
+  EXPECT_NEAR(equal_bits, 64 * 32, 200);
 }
 
 TEST(ZigguratNormal, SameSeedSameDraws) {
