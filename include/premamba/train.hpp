@@ -234,6 +234,15 @@ struct TrainConfig {
   /// model will be calibrated and shipped with, so that best_by "calibrated_da" keeps the
   /// checkpoint that is best under it.
   ThresholdRule val_threshold_rule = ThresholdRule::Fixed;
+  /// Not official: rain-free recordings (any format read_events reads; a labelled one must hold
+  /// no rain) that the calibrated choice must leave nearly whole, as `premamba calibrate --dry`
+  /// does: a threshold qualifies only if each recording keeps a share >= val_dry_min_sr of its
+  /// current-window points on the val pipeline, pooled over val_dry_windows windows of 100 ms
+  /// spread evenly over it (0: all). So that model_best.pth is never a model that deletes a
+  /// dry scene.
+  std::vector<std::string> val_dry;
+  double val_dry_min_sr = 0.98;
+  int64_t val_dry_windows = 40;
   int64_t seed = 1024;
   std::string out_dir = "exp/premamba";
   std::string finetune;  // checkpoint to start from (weights only)

@@ -62,6 +62,9 @@ json to_json(const TrainConfig& c) {
       {"best_by", c.best_by},
       {"val_min_sr", c.val_min_sr},
       {"val_threshold_rule", to_string(c.val_threshold_rule)},
+      {"val_dry", c.val_dry},
+      {"val_dry_min_sr", c.val_dry_min_sr},
+      {"val_dry_windows", c.val_dry_windows},
       {"seed", c.seed},
       {"out_dir", c.out_dir},
       {"finetune", c.finetune},
@@ -170,6 +173,9 @@ TrainConfig from_json_object(const json& j, const std::string& origin, TrainConf
   take(j, "max_val_samples", c.max_val_samples, origin);
   take(j, "best_by", c.best_by, origin);
   take(j, "val_min_sr", c.val_min_sr, origin);
+  take(j, "val_dry", c.val_dry, origin);
+  take(j, "val_dry_min_sr", c.val_dry_min_sr, origin);
+  take(j, "val_dry_windows", c.val_dry_windows, origin);
   take_named(j, "val_threshold_rule", c.val_threshold_rule, to_string(c.val_threshold_rule), origin,
              parse_threshold_rule);
   take(j, "seed", c.seed, origin);
@@ -193,6 +199,10 @@ TrainConfig from_json_object(const json& j, const std::string& origin, TrainConf
     throw std::invalid_argument(origin + ": best_by '" + c.best_by +
                                 "' (expected da or calibrated_da)");
   require_share(c.val_min_sr, origin + ": val_min_sr");
+  require_share(c.val_dry_min_sr, origin + ": val_dry_min_sr");
+  if (c.val_dry_windows < 0)
+    throw std::invalid_argument(origin + ": val_dry_windows must be >= 0, got " +
+                                std::to_string(c.val_dry_windows));
   require_share(c.augment.dry_p, origin + ": augment: dry_p");
   for (const auto& [root, p] : c.dry_p_by_root) {
     if (std::find(c.train_roots.begin(), c.train_roots.end(), root) == c.train_roots.end())
@@ -218,7 +228,12 @@ std::string best_rule(const TrainConfig& c) {
   // (The fixed rule's text is that of the runs from before the rule was a setting.)
   const std::string rule =
       c.val_threshold_rule == ThresholdRule::Fixed ? "" : ", adaptive threshold rule";
-  return fmt::format("{}, SR >= {}{}, per-root means{}", c.best_by, c.val_min_sr, rule, val);
+  // (Without dry recordings the text of the runs from before they were a setting.)
+  const std::string dry =
+      c.val_dry.empty() ? ""
+                        : fmt::format(", dry SR >= {} on {} ({} windows each)", c.val_dry_min_sr,
+                                      fmt::join(c.val_dry, ", "), c.val_dry_windows);
+  return fmt::format("{}, SR >= {}{}{}, per-root means{}", c.best_by, c.val_min_sr, rule, dry, val);
 }
 
 AugmentOptions augment_for_root(const TrainConfig& c, const std::string& root) {

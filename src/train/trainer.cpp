@@ -60,6 +60,13 @@ double peak_rss_mib() {
 struct Trainer::Impl {
   std::vector<EventRainDataset> train, val;
   std::shared_ptr<WindowCache> cache;  // shared by train and val
+  // TrainConfig::val_dry: each recording's 100 ms windows and the ones validation scores.
+  struct DryRecording {
+    std::string path;
+    std::vector<Window> windows;
+    std::vector<size_t> picked;
+  };
+  std::vector<DryRecording> dry;
   std::vector<SampleRef> train_refs, val_refs;
   std::vector<AugmentOptions> train_augment;  // [train dataset]: augment, with its root's dry_p
   std::unique_ptr<DataParallel> dp;
@@ -85,6 +92,24 @@ Trainer::Trainer(TrainConfig cfg) : impl_(std::make_unique<Impl>()), cfg_(std::m
     impl_->train_augment.push_back(augment_for_root(cfg_, root));
   }
   for (const std::string& root : cfg_.val_roots) impl_->val.emplace_back(root, cfg_.val_split);
+  for (const std::string& path : cfg_.val_dry) {
+    Impl::DryRecording d;
+    d.path = path;
+    EventBuffer ev = read_events(path);
+    if (ev.has_labels())
+      for (size_t i = 0; i < ev.size(); ++i)
+        if (ev.label[i] == kLabelRain)
+          throw std::invalid_argument(fmt::format(
+              "val_dry: {}: event {} is labelled rain; a dry recording has none", path, i));
+    ev.label.assign(ev.size(), kLabelBackground);  // every event is background
+    d.windows = split_windows(ev, 100000);
+    const size_t nw = d.windows.size(), want = size_t(cfg_.val_dry_windows);
+    const size_t count = want == 0 ? nw : std::min(nw, want);
+    for (size_t k = 0; k < count; ++k) d.picked.push_back(k * nw / count);  // evenly spread
+    if (d.picked.empty())
+      throw std::invalid_argument("val_dry: " + path + ": the recording has no events");
+    impl_->dry.push_back(std::move(d));
+  }
   if (cfg_.data_cache_mib > 0) {
     impl_->cache = std::make_shared<WindowCache>(size_t(cfg_.data_cache_mib) << 20);
     for (auto* sets : {&impl_->train, &impl_->val})
@@ -267,10 +292,41 @@ ValScores Trainer::validate() {
     }
     samples[r.dataset] += 1;
   }
+  // The dry recordings: points kept at each threshold, and all points, pooled per recording.
+  std::vector<double> dry_kept(impl_->dry.size() * thresholds.size(), 0.0);  // [rec, threshold]
+  std::vector<double> dry_points(impl_->dry.size(), 0.0);                    // [rec]
+  for (size_t d = 0; d < impl_->dry.size(); ++d) {
+    const Impl::DryRecording& rec = impl_->dry[d];
+    for (size_t j = size_t(cfg_.rank); j < rec.picked.size(); j += size_t(cfg_.world_size)) {
+      const int64_t k = int64_t(rec.picked[j]);
+      std::vector<const Window*> ws;  // window k and its predecessors, the first repeated
+      for (int i = 0; i < cfg_.num_windows; ++i)
+        ws.push_back(&rec.windows[size_t(std::max<int64_t>(0, k - i))]);
+      const Sample s = make_sample(ws);
+      if (s.current_size() == 0) continue;
+      std::mt19937_64 rng(stream_seed(cfg_.seed, 0x647279, d, uint64_t(k)));
+      const TrainBatch b = collate({make_train_sample(s, opt, rng)});
+      std::mt19937_64 perm_rng(stream_seed(cfg_.seed, 0x64707279, d, uint64_t(k)));
+      OrderPermutation perm;
+      perm.rng = &perm_rng;
+      const torch::Tensor logits = model_->forward(b.feat, b.grid_coord, b.tn, b.offset, perm);
+      const torch::Tensor p =  // [current points] rain probability
+          torch::softmax(logits, 1).select(1, 1).index({b.tn == 0}).to(torch::kFloat).contiguous();
+      const float* pp = p.data_ptr<float>();
+      const size_t m = size_t(p.numel());
+      dry_points[d] += double(m);
+      for (size_t t = 0; t < thresholds.size(); ++t) {
+        const double th = window_threshold(cfg_.val_threshold_rule, thresholds[t], pp, m);
+        dry_kept[d * thresholds.size() + t] += double(std::count_if(pp, pp + m, [&](float x) {
+          return !(x > th);  // kept: not above the window's threshold
+        }));
+      }
+    }
+  }
   if (impl_->dp) {
     for (uint64_t* x : {&total.bg_kept, &total.bg_removed, &total.rain_kept, &total.rain_removed})
       *x = uint64_t(impl_->dp->all_reduce_sum(double(*x)));
-    for (std::vector<double>* part : {&sums, &samples})
+    for (std::vector<double>* part : {&sums, &samples, &dry_kept, &dry_points})
       for (double& x : *part) x = impl_->dp->all_reduce_sum(x);
   }
   const Score score = official_score(total);
@@ -287,9 +343,12 @@ ValScores Trainer::validate() {
       row.per_set.push_back({sum[0] / samples[d], sum[1] / samples[d], sum[2] / samples[d]});
     }
     row.mean = mean_score(row.per_set);
+    for (size_t d = 0; d < impl_->dry.size(); ++d)
+      row.dry_sr.push_back(dry_points[d] > 0 ? dry_kept[d * thresholds.size() + k] / dry_points[d]
+                                             : 1.0);
     v.thresholds.push_back(row);
   }
-  v.chosen = choose_threshold(v.thresholds, cfg_.val_min_sr);
+  v.chosen = choose_threshold(v.thresholds, cfg_.val_min_sr, cfg_.val_dry_min_sr);
   model_->train();
   return v;
 }
@@ -591,6 +650,7 @@ void Trainer::run() {
           j["val_calibrated_sr"] = calibrated->mean.sr;
           j["val_calibrated_nr"] = calibrated->mean.nr;
           j["val_calibrated_da"] = calibrated->mean.da;
+          if (!calibrated->dry_sr.empty()) j["val_dry_sr"] = calibrated->dry_sr;
         }
       }
       impl_->log << j.dump() << "\n";

@@ -401,6 +401,73 @@ TEST(Trainer, CalibratedValidationAndBestByOnResume) {
               1e-12);
 }
 
+// val_dry: rain-free recordings bound the calibrated choice as `premamba calibrate --dry` does.
+// Every threshold row carries each recording's share of points kept, which rises with the
+// threshold; no row below the dry floor is chosen; the rule names the recordings; a recording
+// with rain is refused by name. Breaks it catches: the floor not passed to choose_threshold (a
+// row below it chosen at floor 1), kept and removed swapped (the share falls with the threshold).
+TEST(Trainer, DryRecordingsBoundTheCalibratedChoice) {
+  TempDir dir;
+  write_dataset(dir.path() / "data", 6);
+  // The dry recording: the background windows of the data set, 0.6 s rain-free.
+  EventBuffer dry;
+  dry.geometry = Geometry{64, 48};
+  for (int w = 0; w < 6; ++w) {
+    char name[32];
+    std::snprintf(name, sizeof name, "%010d.npz", w);
+    const EventBuffer e =
+        read_events((dir.path() / "data" / "sythetic" / "raw_data" / name).string());
+    for (size_t i = 0; i < e.size(); ++i) dry.push_back(e.x[i], e.y[i], e.t[i], e.p[i]);
+  }
+  const fs::path dry_path = dir.path() / "dry.npz";
+  write_events(dry_path.string(), dry);
+  TrainConfig c = small_config(dir.path() / "data", dir.path() / "out");
+  c.max_steps = 2;
+  c.epochs = 1;
+  Trainer(c).run();
+  const std::string best = (dir.path() / "out" / "model" / "model_best.pth").string();
+  c.best_by = "calibrated_da";
+  c.val_min_sr = 0;
+  c.val_dry = {dry_path.string()};
+  c.val_dry_windows = 0;  // all 6 windows
+  bool some_below_one = false;
+  for (const double floor : {0.0, 1.0}) {
+    c.val_dry_min_sr = floor;
+    Trainer t(c);
+    const ValScores v = t.validate_checkpoint(best);
+    ASSERT_EQ(v.thresholds.size(), calibration_thresholds().size());
+    for (size_t k = 0; k < v.thresholds.size(); ++k) {
+      const ThresholdScores& r = v.thresholds[k];
+      ASSERT_EQ(r.dry_sr.size(), 1u);
+      EXPECT_GE(r.dry_sr[0], 0.0);
+      EXPECT_LE(r.dry_sr[0], 1.0);
+      if (k > 0) EXPECT_GE(r.dry_sr[0], v.thresholds[k - 1].dry_sr[0]) << r.threshold;
+      if (r.dry_sr[0] < floor) EXPECT_NE(v.chosen, std::optional<size_t>(k)) << r.threshold;
+      some_below_one |= r.dry_sr[0] < 1.0;
+    }
+    EXPECT_EQ(v.chosen, choose_threshold(v.thresholds, c.val_min_sr, floor));
+    if (floor == 0.0) EXPECT_TRUE(v.chosen.has_value());  // every row qualifies
+  }
+  EXPECT_TRUE(some_below_one) << "the 2-step model removes no dry point at any threshold";
+  EXPECT_NE(best_rule(c).find("dry SR >= 1 on " + dry_path.string()), std::string::npos)
+      << best_rule(c);
+  // A recording with rain in it is not dry.
+  EventBuffer rainy = dry;
+  rainy.label.assign(rainy.size(), kLabelBackground);
+  rainy.label[3] = kLabelRain;
+  const fs::path rainy_path = dir.path() / "rainy.npz";
+  write_events(rainy_path.string(), rainy);
+  c.val_dry = {rainy_path.string()};
+  try {
+    Trainer bad(c);
+    ADD_FAILURE() << "a rainy val_dry recording was accepted";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find(rainy_path.string() + ": event 3 is labelled rain"),
+              std::string::npos)
+        << e.what();
+  }
+}
+
 // The fused MS3M (the default engine) and the reference modules train alike: the same losses
 // step by step from one seed, to float32 summation order (issue 32: within 1e-4 relative), and
 // every step line says how long its phases took. Breaks it catches: a fused gradient that is
