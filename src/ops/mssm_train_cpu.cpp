@@ -206,32 +206,27 @@ struct Fused {
         a.lf = lf;
         return a;
       };
-      const auto up_tasks = rank_tasks(g.BT, [&](int64_t w) { return g.up_rows(w); });
-      at::parallel_for(0, int64_t(up_tasks.size()), 1, [&](int64_t t0, int64_t t1) {
-        for (int64_t t = t0; t < t1; ++t) {
-          const auto [w, r0, r1] = up_tasks[size_t(t)];
-          const auto a = window(w);
-          if constexpr (std::is_same_v<T, float>)
-            if (kernels) {
-              kt.single_fwd_up(a, r0, r1);
-              continue;
-            }
-          single_fwd_up_ref(a, r0, r1);
-        }
-      });
-      const auto tasks = rank_tasks(g.BT, [&](int64_t w) { return g.cnt_w(w); });
-      at::parallel_for(0, int64_t(tasks.size()), 1, [&](int64_t t0, int64_t t1) {
-        for (int64_t t = t0; t < t1; ++t) {
-          const auto [w, r0, r1] = tasks[size_t(t)];
-          const auto a = window(w);
-          if constexpr (std::is_same_v<T, float>)
-            if (kernels) {
-              kt.single_fwd_out(a, r0, r1);
-              continue;
-            }
-          single_fwd_out_ref(a, r0, r1);
-        }
-      });
+      // body(arrays of the task's window, r0, r1) for every (window, rank range) task.
+      const auto each_task = [&](const auto& tasks, const auto& body) {
+        at::parallel_for(0, int64_t(tasks.size()), 1, [&](int64_t t0, int64_t t1) {
+          for (int64_t t = t0; t < t1; ++t) {
+            const auto [w, r0, r1] = tasks[size_t(t)];
+            body(window(w), r0, r1);
+          }
+        });
+      };
+      each_task(rank_tasks(g.BT, [&](int64_t w) { return g.up_rows(w); }),
+                [&](const auto& a, int64_t r0, int64_t r1) {
+                  if constexpr (std::is_same_v<T, float>)
+                    if (kernels) return kt.single_fwd_up(a, r0, r1);
+                  single_fwd_up_ref(a, r0, r1);
+                });
+      each_task(rank_tasks(g.BT, [&](int64_t w) { return g.cnt_w(w); }),
+                [&](const auto& a, int64_t r0, int64_t r1) {
+                  if constexpr (std::is_same_v<T, float>)
+                    if (kernels) return kt.single_fwd_out(a, r0, r1);
+                  single_fwd_out_ref(a, r0, r1);
+                });
     }
     sv.u = torch::empty({n, Di}, opt);
     {

@@ -253,6 +253,17 @@ ValScores Trainer::validate() {
   const size_t roots = impl_->val.size();
   std::vector<double> sums(roots * thresholds.size() * 3, 0.0);  // [root, threshold, sr/nr/da]
   std::vector<double> samples(roots, 0.0);                       // [root]
+  // One val-pipeline forward: the sample's batch and logits, its augmentation and order draws
+  // from the two seeds.
+  const auto forward_val = [&](const Sample& s, uint64_t sample_seed, uint64_t perm_seed) {
+    std::mt19937_64 rng(sample_seed);
+    TrainBatch b = collate({make_train_sample(s, opt, rng)});
+    std::mt19937_64 perm_rng(perm_seed);
+    OrderPermutation perm;
+    perm.rng = &perm_rng;
+    torch::Tensor logits = model_->forward(b.feat, b.grid_coord, b.tn, b.offset, perm);
+    return std::make_pair(std::move(b), std::move(logits));
+  };
   size_t count = impl_->val_refs.size();
   if (cfg_.max_val_samples > 0) count = std::min(count, size_t(cfg_.max_val_samples));
   // Ranks split the val samples; counts are summed.
@@ -262,12 +273,8 @@ ValScores Trainer::validate() {
     const SampleRef& r = impl_->val_refs[idx];
     const Sample s = impl_->val[r.dataset].load_sample(r.index, cfg_.num_windows);
     if (s.size() == 0) continue;
-    std::mt19937_64 rng(stream_seed(cfg_.seed, 0x76616c, idx));
-    const TrainBatch b = collate({make_train_sample(s, opt, rng)});
-    std::mt19937_64 perm_rng(stream_seed(cfg_.seed, 0x7670, idx));
-    OrderPermutation perm;
-    perm.rng = &perm_rng;
-    const torch::Tensor logits = model_->forward(b.feat, b.grid_coord, b.tn, b.offset, perm);
+    const auto [b, logits] =
+        forward_val(s, stream_seed(cfg_.seed, 0x76616c, idx), stream_seed(cfg_.seed, 0x7670, idx));
     // The current window's points (tn = 0), counted by eval's confusion() (-1 labels ignored).
     const torch::Tensor cur = b.tn == 0;
     const torch::Tensor label_t = b.segment.index({cur}).to(torch::kInt8).contiguous();
@@ -304,12 +311,8 @@ ValScores Trainer::validate() {
         ws.push_back(&rec.windows[size_t(std::max<int64_t>(0, k - i))]);
       const Sample s = make_sample(ws);
       if (s.current_size() == 0) continue;
-      std::mt19937_64 rng(stream_seed(cfg_.seed, 0x647279, d, uint64_t(k)));
-      const TrainBatch b = collate({make_train_sample(s, opt, rng)});
-      std::mt19937_64 perm_rng(stream_seed(cfg_.seed, 0x64707279, d, uint64_t(k)));
-      OrderPermutation perm;
-      perm.rng = &perm_rng;
-      const torch::Tensor logits = model_->forward(b.feat, b.grid_coord, b.tn, b.offset, perm);
+      const auto [b, logits] = forward_val(s, stream_seed(cfg_.seed, 0x647279, d, uint64_t(k)),
+                                           stream_seed(cfg_.seed, 0x64707279, d, uint64_t(k)));
       const torch::Tensor p =  // [current points] rain probability
           torch::softmax(logits, 1).select(1, 1).index({b.tn == 0}).to(torch::kFloat).contiguous();
       const float* pp = p.data_ptr<float>();
