@@ -1,8 +1,9 @@
 // The training kernels: the selective scan's backward (ops/selective_scan_bwd_cpu.cpp) with each
 // instruction set's kernel table the CPU runs, on one MS3M-sized problem.
 //   build/bench/premamba_bench --benchmark_filter=ScanBackward
-// BM_ScanBackwardRows/K/T: the fused MS3M's point-major kernel (engine::ScanBwdRows) on the same
-// problem, its sequences as consecutive rows.
+// BM_ScanBackwardRows/K/T/L/D: the fused MS3M's point-major kernel (engine::ScanBwdRows) on the
+// same problem, its sequences as consecutive rows (L = 0); or on 2 sequences of L steps and D
+// channels (a 2-sample batch at point_max L: the page-size effect, docs/benchmarks.md).
 // BM_ScanBackward/K/T: table K (0 = the widest this CPU runs, as engine::available_kernels lists
 // them), T threads; Bt = 4 sequences of L = 3000 steps, D = 64 channels, N = 16 states (the
 // first stage of a 4-sample training batch at point_max 12000). Counter: steps x channels / s.
@@ -70,7 +71,9 @@ void BM_ScanBackwardRows(benchmark::State& state) {
   if (!table) return;
   const premamba::engine::KernelTable& kt = *table;
   torch::manual_seed(1);
-  const int64_t Bt = 4, D = 64, L = 3000, N = premamba::engine::kScanStates, n = Bt * L;
+  const int64_t Bt = state.range(2) > 0 ? 2 : 4, D = state.range(2) > 0 ? state.range(3) : 64,
+                L = state.range(2) > 0 ? state.range(2) : 3000, N = premamba::engine::kScanStates,
+                n = Bt * L;
   const torch::Tensor u = torch::randn({n, D}), delta = torch::randn({n, D}) * 0.5 - 1;
   const torch::Tensor A_t = -torch::rand({N, D}) * 4, bc = torch::randn({n, 2 * N}),
                       Dk = torch::randn({D}), z = torch::randn({n, D}),
@@ -95,7 +98,8 @@ void BM_ScanBackwardRows(benchmark::State& state) {
       double(Bt * D * L) * double(state.iterations()), benchmark::Counter::kIsRate);
 }
 BENCHMARK(BM_ScanBackwardRows)
-    ->ArgsProduct({{0, 1, 2}, {1, 2}})
+    ->ArgsProduct({{0, 1, 2}, {1, 2}, {0}, {0}})
+    ->ArgsProduct({{0}, {1, 2}, {12000, 24000}, {64, 128}})
     ->UseRealTime()
     ->Unit(benchmark::kMillisecond);
 

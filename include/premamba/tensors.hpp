@@ -34,6 +34,16 @@ SampleTensors to_tensors(const Sample& s);
 /// is set. The CLI calls it first, before any tensor op; a program embedding the library may.
 /// The glibc part is a no-op where glibc is absent.
 void configure_allocator();
+
+/// Restarts the process (execv of /proc/self/exe with the same arguments) with glibc's
+/// `glibc.malloc.hugetlb=1` tunable added to GLIBC_TUNABLES, so that malloc asks for transparent
+/// huge pages (the kernel's THP mode here is `madvise`). A training step walks [n, channels]
+/// rows of 10-200 MB with a stride of one row per scan step; with 4 KiB pages every row is a TLB
+/// miss (the scan backward at 24 K points, 128 channels: 193 -> 58 ms, docs/benchmarks.md).
+/// Tunables are read only when a process starts, hence the restart. Returns (does nothing)
+/// when the tunable is already set, when PREMAMBA_HUGE_PAGES=0, off glibc / Linux, or if the
+/// exec fails. Call it first in main, before any thread exists.
+void restart_with_huge_pages(char** argv);
 /// Sets LibTorch's intra-op thread count: `requested` > 0, else $PREMAMBA_THREADS, else the
 /// number of cores, at most available_cores(); returns the count set. LibTorch here starts with
 /// one thread, so every entry point calls this.

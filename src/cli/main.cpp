@@ -1,6 +1,7 @@
 // premamba: command-line entry point. One file per subcommand registers its flags.
 #include <fmt/format.h>
 #include <algorithm>
+#include <string>
 
 #include "cli/common.hpp"
 #include "premamba/atomic_file.hpp"
@@ -10,6 +11,11 @@
 
 int main(int argc, char** argv) {
   using namespace premamba::cli;
+  // Training walks large row-major arrays a row per step: it runs on huge pages (+1-4 % points/s
+  // at 12-24 K crops). Only there: the restart loads LibTorch twice (about 0.3 s), which a short
+  // derain or info would notice.
+  if (std::any_of(argv + 1, argv + argc, [](const char* a) { return std::string(a) == "train"; }))
+    premamba::restart_with_huge_pages(argv);
   premamba::configure_allocator();
   premamba::install_signal_cleanup();  // no OUT.tmp-* left by Ctrl-C or kill
   CLI::App app{"premamba: rain and snow removal for event-camera streams (PRE-Mamba in C++)"};

@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdlib>
 #include <exception>
 #include <filesystem>
 #include <fstream>
@@ -47,12 +48,25 @@ struct SampleRef {
   size_t dataset = 0, index = 0;
 };
 
-double peak_rss_mib() {
-  std::ifstream f("/proc/self/status");
+/// A "Key:   123 kB" line of a /proc file, in MiB; 0 where the file or the key is absent.
+double proc_kib_field_mib(const char* file, const std::string& key) {
+  std::ifstream f(file);
   std::string line;
   while (std::getline(f, line))
-    if (line.rfind("VmHWM:", 0) == 0) return std::stod(line.substr(6)) / 1024.0;
+    if (line.rfind(key, 0) == 0) return std::stod(line.substr(key.size())) / 1024.0;
   return 0;
+}
+double peak_rss_mib() {
+  return proc_kib_field_mib("/proc/self/status", "VmHWM:");
+}
+/// Anonymous memory on transparent huge pages now (restart_with_huge_pages; 0 where the
+/// kernel's THP mode is never).
+double anon_huge_mib() {
+  return proc_kib_field_mib("/proc/self/smaps_rollup", "AnonHugePages:");
+}
+bool huge_page_tunable() {
+  const char* t = std::getenv("GLIBC_TUNABLES");
+  return t && std::string(t).find("glibc.malloc.hugetlb=1") != std::string::npos;
 }
 
 }  // namespace
@@ -635,7 +649,9 @@ void Trainer::run() {
              {"t_forward", rec.t_forward},
              {"t_backward", rec.t_backward},
              {"t_optim", rec.t_optim},
-             {"peak_rss_mib", peak_rss_mib()}};
+             {"peak_rss_mib", peak_rss_mib()},
+             {"huge_pages", huge_page_tunable()},
+             {"anon_huge_mib", anon_huge_mib()}};
       if (impl_->cache) {
         j["cache_mib"] = double(impl_->cache->bytes()) / (1 << 20);
         j["cache_hits"] = impl_->cache->hits();

@@ -240,6 +240,20 @@ TEST(Trainer, TwoGlooRanksTakeTheSingleProcessStep) {
       "--out ";
   const CmdResult single = run_cli(common + (dir.path() / "single").string() + " --accumulate 2");
   ASSERT_EQ(single.code, 0) << single.out;
+#if defined(__GLIBC__) && defined(__linux__)
+  {  // `train` restarts itself on huge pages (restart_with_huge_pages), and says so
+    std::ifstream log(dir.path() / "single" / "log.jsonl");
+    std::string line;
+    int epochs = 0;
+    while (std::getline(log, line)) {
+      const nlohmann::json j = nlohmann::json::parse(line);
+      if (j["type"] != "epoch") continue;
+      ++epochs;
+      EXPECT_EQ(j.value("huge_pages", false), true) << line;
+    }
+    EXPECT_EQ(epochs, 1);
+  }
+#endif
   const std::string master = "127.0.0.1:" + std::to_string(free_port());
   CmdResult r0, r1;
   std::thread t0([&] {
