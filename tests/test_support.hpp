@@ -45,8 +45,8 @@ struct CmdResult {
   int code;
   std::string out;
 };
-inline CmdResult run_cli(const std::string& args) {
-  const std::string cmd = std::string(PREMAMBA_CLI) + " " + args + " 2>&1";
+/// Runs a /bin/sh command line; its exit status and what it printed on stdout.
+inline CmdResult run_command(const std::string& cmd) {
   std::FILE* p = ::popen(cmd.c_str(), "r");
   std::string out;
   std::array<char, 4096> buf;
@@ -55,8 +55,15 @@ inline CmdResult run_cli(const std::string& args) {
   const int st = ::pclose(p);
   return {WIFEXITED(st) ? WEXITSTATUS(st) : -1, out};
 }
+inline CmdResult run_cli(const std::string& args) {
+  return run_command(std::string(PREMAMBA_CLI) + " " + args + " 2>&1");
+}
 
 inline std::vector<uint8_t> file_bytes(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  return {std::istreambuf_iterator<char>(f), {}};
+}
+inline std::string file_text(const std::string& path) {
   std::ifstream f(path, std::ios::binary);
   return {std::istreambuf_iterator<char>(f), {}};
 }

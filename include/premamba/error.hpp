@@ -30,6 +30,13 @@ class IoError : public std::runtime_error {
   explicit IoError(const std::string& what) : std::runtime_error(what) {}
 };
 
+/// The reader of standard output went away (a pipe closed downstream: `| head`). Not a
+/// failure of the run: the CLI ends it quietly with status 0, as the data asked for was taken.
+class BrokenPipe : public IoError {
+ public:
+  explicit BrokenPipe(const std::string& what) : IoError(what) {}
+};
+
 /// A bad option value, thrown by the library's validators (DerainerOptions, SimulateOptions,
 /// EvalOptions). `option()` is the option's user-facing name in snake_case (`drop_size`,
 /// `stride`, `threshold`): the Python keyword, and the CLI flag with '-' for '_' (the CLI

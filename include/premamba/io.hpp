@@ -71,18 +71,43 @@ struct StreamInfo {
   bool has_labels = false;
 };
 
-/// Random-access bytes: a file (pread) or memory (tests, fuzzing).
+/// Random-access bytes: a file (pread) or memory (tests, fuzzing); or a stream (a pipe,
+/// standard input), which reads forward only and keeps the last kStreamKeepBack bytes.
 class ByteSource {
  public:
+  /// size() of a stream whose end has not been reached yet.
+  static constexpr uint64_t kUnknownSize = ~uint64_t(0);
+  /// How far behind the furthest byte read a stream can still be read again (a header read
+  /// twice, a format sniffed before it is decoded).
+  static constexpr uint64_t kStreamKeepBack = uint64_t(4) << 20;
   virtual ~ByteSource() = default;
   virtual const std::string& name() const = 0;
+  /// Bytes in the source; a stream's is kUnknownSize until its end has been read.
   virtual uint64_t size() const = 0;
-  /// Reads up to n bytes at offset; returns the number read (short only at the end).
+  /// Reads up to n bytes at offset; returns the number read (short only at the end). A stream
+  /// waits for them; bytes more than kStreamKeepBack behind its furthest read may be gone,
+  /// and reading them throws IoError.
   virtual size_t read_at(uint64_t offset, void* dst, size_t n) const = 0;
+  /// Reads at least `min` bytes (fewer only at the end) and at most `max` at offset, without
+  /// waiting for more than `min` where the source is a stream: what a live decoder needs. A
+  /// file or memory reads `max`.
+  virtual size_t read_some(uint64_t offset, void* dst, size_t min, size_t max) const {
+    (void)min;
+    return read_at(offset, dst, max);
+  }
+  /// Whether this is a forward-only stream (no size, no seeking back).
+  virtual bool is_stream() const { return false; }
   /// Reads exactly n bytes or throws FormatError("truncated ...") naming `what`.
   void read_exact(uint64_t offset, void* dst, size_t n, const char* what) const;
 };
 std::unique_ptr<ByteSource> open_file_source(const std::string& path);
+/// The stream on file descriptor `fd` (not closed), named `name` in errors.
+std::unique_ptr<ByteSource> open_stream_source(int fd, std::string name);
+/// Whether `path` names standard input / output ("-", as OpenEB's and dv-processing's tools and
+/// the Unix convention spell it).
+inline bool is_standard_stream(const std::string& path) {
+  return path == "-";
+}
 std::unique_ptr<ByteSource> memory_source(std::string name, std::vector<uint8_t> bytes);
 /// Non-owning view of bytes that outlive the source (benchmarks, fuzzing: no copy).
 std::unique_ptr<ByteSource> memory_view_source(std::string name, const uint8_t* data, size_t size);
@@ -105,9 +130,15 @@ class EventReader {
   virtual void decode(EventBuffer& out, size_t max_events) = 0;
 };
 
-/// Opens `path` for streaming. Throws FormatError / IoError.
+/// Opens `path` for streaming; "-" reads standard input (the formats that stream: EVT 2.0,
+/// EVT 3.0, DAT, AEDAT 4 and text, told by --format or by the first bytes). Throws
+/// FormatError / IoError.
 std::unique_ptr<EventReader> open_reader(const std::string& path, const ReadOptions& opt = {});
-/// Reader over any byte source (used by the fuzz targets); `format` must not be Auto for Hdf5.
+/// Whether format f can be read from, or written to, a stream (a pipe): EVT 2.0, EVT 3.0, DAT,
+/// AEDAT 4 and text; npz, npy and HDF5 need a file.
+bool format_can_stream(Format f);
+/// Reader over any byte source (the fuzz targets, a stream); Auto tells the format by the first
+/// bytes; HDF5 needs a path.
 std::unique_ptr<EventReader> open_reader(std::unique_ptr<ByteSource> src, const ReadOptions& opt);
 /// Whole file in memory.
 EventBuffer read_events(const std::string& path, const ReadOptions& opt = {});
@@ -133,6 +164,9 @@ class EventWriter {
   virtual void write(const EventBuffer& chunk) = 0;
   virtual void close() = 0;
 };
+/// "-" writes to standard output (a format that can stream, named by opt.format), flushed after
+/// every write() so that a pipe downstream sees each chunk as it is made; a closed pipe
+/// downstream throws BrokenPipe.
 std::unique_ptr<EventWriter> open_writer(const std::string& path, const Geometry& geometry,
                                          const WriteOptions& opt = {});
 void write_events(const std::string& path, const EventBuffer& events, const WriteOptions& opt = {});

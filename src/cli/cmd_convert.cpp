@@ -56,6 +56,7 @@ void register_convert(CLI::App& app, Command& run) {
     run = [=] {
       const ReadOptions ro = in->options();
       refuse_output_over_input(*src, *dst);
+      std::FILE* report = is_standard_stream(*dst) ? stderr : stdout;  // stdout: the events
       auto reader = open_reader(*src, ro);
       WriteOptions wo;
       wo.format = parse_format(*to);
@@ -85,7 +86,8 @@ void register_convert(CLI::App& app, Command& run) {
                   : t - shift;
       };
       const auto say_shift = [&] {
-        if (have_shift && !*quiet) fmt::print("times shifted by {} us (--rebase)\n", -shift);
+        if (have_shift && !*quiet)
+          fmt::print(report, "times shifted by {} us (--rebase)\n", -shift);
       };
       if (*sort) {
         EventBuffer all = read_events(*src, ro);
@@ -95,7 +97,7 @@ void register_convert(CLI::App& app, Command& run) {
         auto writer = open_writer(*dst, g.known() ? g : Geometry{1, 1}, wo);
         writer->write(all);
         writer->close();
-        if (!*quiet) fmt::print("{} events (sorted by time) -> {}\n", all.size(), *dst);
+        if (!*quiet) fmt::print(report, "{} events (sorted by time) -> {}\n", all.size(), *dst);
         say_shift();
         warn_if_labels_dropped(all.has_labels() ? all.size() : 0, *dst, wo);
         return 0;
@@ -105,6 +107,10 @@ void register_convert(CLI::App& app, Command& run) {
       // events, found by a first pass, since the writer of a RAW or AEDAT file needs it upfront.
       Geometry g = reader->info().geometry;
       if (!g.known()) {
+        if (is_standard_stream(*src))
+          throw std::invalid_argument(
+              "standard input: its events carry no geometry (text, npy): give --geometry WxH "
+              "(a stream cannot be read twice to find their extent)");
         auto scan = open_reader(*src, ro);
         EventStats st;
         while (scan->read_chunk(chunk, size_t(1) << 20)) st.add(chunk);
@@ -123,7 +129,7 @@ void register_convert(CLI::App& app, Command& run) {
       if (!writer) writer = open_writer(*dst, g.known() ? g : Geometry{1, 1}, wo);
       writer->close();
       prog.done(n);
-      if (!*quiet) fmt::print("{} events -> {}\n", n, *dst);
+      if (!*quiet) fmt::print(report, "{} events -> {}\n", n, *dst);
       say_shift();
       warn_if_labels_dropped(labelled, *dst, wo);
       return 0;

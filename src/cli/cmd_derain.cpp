@@ -25,7 +25,49 @@ struct DerainFlags {
   double threshold = kDefaultThreshold;  // used when --threshold is given
   std::string threshold_rule;            // empty: the model's
   uint64_t seed = 0;
-  bool quiet = false, profile = false;
+  bool quiet = false, profile = false, stats = false;
+};
+
+/// `--stats`: per output batch (the windows one input chunk completed), to stderr: how far the
+/// written events trail the newest input event (event time), and the throughput so far.
+struct LiveStats {
+  bool enabled = false;
+  std::chrono::steady_clock::time_point start = std::chrono::steady_clock::now();
+  int64_t newest_in = 0;
+  bool any_in = false;
+  int64_t batches = 0;
+  double lag_sum_ms = 0, lag_max_ms = 0;
+
+  void saw_input(const EventBuffer& chunk) {
+    for (const int64_t t : chunk.t) newest_in = any_in ? std::max(newest_in, t) : t, any_in = true;
+  }
+  void wrote(const DerainedEvents& d, uint64_t events_in, uint64_t events_out) {
+    if (!enabled || d.size() == 0) return;
+    const int64_t newest_out = *std::max_element(d.events.t.begin(), d.events.t.end());
+    const double lag_ms = double(newest_in - newest_out) * 1e-3;
+    ++batches;
+    lag_sum_ms += lag_ms;
+    lag_max_ms = std::max(lag_max_ms, lag_ms);
+    const double wall = seconds();
+    fmt::print(stderr,
+               "stats: batch {}: {} events classified, {} written in all; input at t = {} us, "
+               "output at t = {} us, lag {:.1f} ms; {:.0f} events/s\n",
+               batches, d.size(), events_out, newest_in, newest_out, lag_ms,
+               wall > 0 ? double(events_in) / wall : 0.0);
+    std::fflush(stderr);
+  }
+  void summary(uint64_t events_in, uint64_t events_out) const {
+    if (!enabled) return;
+    const double wall = seconds();
+    fmt::print(stderr,
+               "stats: {} events in, {} out in {:.3f} s ({:.0f} events/s); {} batches, lag mean "
+               "{:.1f} ms, max {:.1f} ms (event time)\n",
+               events_in, events_out, wall, wall > 0 ? double(events_in) / wall : 0.0, batches,
+               batches ? lag_sum_ms / double(batches) : 0.0, lag_max_ms);
+  }
+  double seconds() const {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  }
 };
 
 /// Streaming sink: events whose labels are final go to the output (and the side file).
@@ -55,8 +97,14 @@ struct Sink {
 void register_derain(CLI::App& app, Command& run) {
   auto* cmd = app.add_subcommand("derain", "remove rain (or snow) events with PRE-Mamba");
   auto f = std::make_shared<DerainFlags>();
-  cmd->add_option("IN", f->src, "input event file")->required();
-  cmd->add_option("OUT", f->dst, "output event file (format by extension, or --to)")->required();
+  cmd->add_option("IN", f->src,
+                  "input event file; - reads standard input (evt2, evt3, dat, aedat4 or text, "
+                  "told by --format or by the first bytes)")
+      ->required();
+  cmd->add_option("OUT", f->dst,
+                  "output event file (format by extension, or --to); - writes standard output "
+                  "(--to evt2, evt3, dat, aedat4 or text), flushed as each window is classified")
+      ->required();
   cmd->add_option("--model,-m", f->model,
                   "checkpoint (.pth); default: the shipped models/premamba_sim.pth (trained on "
                   "premamba simulate), or the official synthetic weights");
@@ -98,6 +146,9 @@ void register_derain(CLI::App& app, Command& run) {
       ->capture_default_str();
   cmd->add_flag("-q,--quiet", f->quiet, "no progress line");
   cmd->add_flag("--profile", f->profile, "print the time spent per stage");
+  cmd->add_flag("--stats", f->stats,
+                "print to stderr, per output batch, the lag of the written events behind the "
+                "newest input event and the events/s so far, and a summary at the end");
   cmd->callback([f, stride_opt, threshold_opt, &run] {
     const bool stride_given = stride_opt->count() > 0;
     const bool threshold_given = threshold_opt->count() > 0;
@@ -140,45 +191,61 @@ void register_derain(CLI::App& app, Command& run) {
         sink.out = open_writer(f->dst, geom, wo);
         if (!f->probabilities.empty()) sink.probs = open_writer(f->probabilities, geom, {});
       };
+      // Standard output carries the events: the reports go to stderr.
+      std::FILE* report = is_standard_stream(f->dst) ? stderr : stdout;
+      // A live input is read in small chunks, so that a window is classified once its events
+      // are in rather than once 256 K events have arrived.
+      const size_t chunk_events = is_standard_stream(f->src) ? size_t(1) << 13 : size_t(1) << 18;
+      LiveStats stats;
+      stats.enabled = f->stats;
+      const auto put = [&](const DerainedEvents& d) {
+        sink.put(d);
+        stats.wrote(d, derainer.events_in(), sink.written);
+      };
       EventBuffer chunk;
-      while (reader->read_chunk(chunk, size_t(1) << 18)) {
+      while (reader->read_chunk(chunk, chunk_events)) {
         if (!g.known()) g = chunk.geometry_or_extent();  // formats without geometry
         open_outputs(g);
-        sink.put(derainer.push(chunk));
+        stats.saw_input(chunk);
+        put(derainer.push(chunk));
         prog.update(derainer.events_in(), reader->progress());
       }
       open_outputs(g.known() ? g : Geometry{1, 1});
-      sink.put(derainer.finish());
+      put(derainer.finish());
       sink.out->close();
       if (sink.probs) sink.probs->close();
       prog.done(sink.seen);
+      stats.summary(derainer.events_in(), sink.written);
       const double wall =
           std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
       if (f->profile) {
         const StageProfile& sp = stage_profile();
         fmt::print(
+            report,
             "time {:.2f} s, {:.0f} events/s; per stage (s): voxelize {:.2f}, serialize {:.2f}, "
             "kernel map {:.2f}, "
             "STDF {:.2f}, cpe (sparse conv) {:.2f}, MS3M {:.2f}, MLP {:.2f}, pool {:.2f}, unpool "
             "{:.2f}, head {:.2f}\n",
             wall, double(sink.seen) / wall, sp.voxelize, sp.serialize, sp.kernel_map, sp.stdf,
             sp.cpe, sp.mssm, sp.mlp, sp.pool, sp.unpool, sp.head);
-        if (sp.block > 0) fmt::print("fused blocks (cpe + MS3M + MLP) {:.2f} s\n", sp.block);
+        if (sp.block > 0)
+          fmt::print(report, "fused blocks (cpe + MS3M + MLP) {:.2f} s\n", sp.block);
         fmt::print(
+            report,
             "engine {} ({}), {} threads; {:.2f} GFLOP counted, {:.2f} GFLOP/s of wall time\n",
             to_string(inference_engine()), simd_level(), torch::get_num_threads(),
             profile.flops.total() * 1e-9, profile.flops.total() * 1e-9 / wall);
-        print_op_profile(profile.ops);
+        print_op_profile(profile.ops, report);
       }
       if (!f->quiet) {
         const char* whose = threshold_given              ? ""
                             : derainer.model_threshold() ? ", the model's calibrated one"
                                                          : ", the default";
-        fmt::print("{} events in, {} events out ({} emitted; threshold {}{}{}) -> {}\n", sink.seen,
-                   sink.written, f->emit, derainer.threshold(), whose,
+        fmt::print(report, "{} events in, {} events out ({} emitted; threshold {}{}{}) -> {}\n",
+                   sink.seen, sink.written, f->emit, derainer.threshold(), whose,
                    derainer.threshold_rule() == ThresholdRule::Adaptive ? ", adaptive" : "",
                    f->dst);
-        print_label_scores(sink.scores);
+        print_label_scores(sink.scores, report);
       }
       return 0;
     };

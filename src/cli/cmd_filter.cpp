@@ -87,6 +87,10 @@ void register_filter(CLI::App& app, Command& run) {
       EventBuffer chunk;
       Geometry g = reader->info().geometry;
       if (!g.known()) {  // text, npy: the extent of all events (first pass)
+        if (is_standard_stream(f->src))
+          throw std::invalid_argument(
+              "standard input: its events carry no geometry (text, npy): give --geometry WxH "
+              "(a stream cannot be read twice to find their extent)");
         auto scan = open_reader(f->src, ro);
         EventStats st;
         while (scan->read_chunk(chunk, size_t(1) << 20)) st.add(chunk);
@@ -137,10 +141,12 @@ void register_filter(CLI::App& app, Command& run) {
       writer->close();
       prog.done(seen);
       if (!f->quiet) {
-        fmt::print("{}: {} events in, {} kept ({:.1f} %), {} removed; {} events ({}) -> {}\n",
+        std::FILE* report = is_standard_stream(f->dst) ? stderr : stdout;  // stdout: the events
+        fmt::print(report,
+                   "{}: {} events in, {} kept ({:.1f} %), {} removed; {} events ({}) -> {}\n",
                    filter->describe(), seen, kept, seen ? 100.0 * double(kept) / double(seen) : 0,
                    seen - kept, written, f->emit, f->dst);
-        print_label_scores(scores);
+        print_label_scores(scores, report);
       }
       return 0;
     };

@@ -17,8 +17,10 @@ void register_info(CLI::App& app, Command& run) {
   cmd->callback([=, &run] {
     run = [=] {
       ReadOptions o = in->options();
-      if (o.format == Format::Auto) o.format = detect_format(*path);
+      // (Standard input is sniffed by open_reader: it cannot be opened twice.)
+      if (o.format == Format::Auto && !is_standard_stream(*path)) o.format = detect_format(*path);
       auto reader = open_reader(*path, o);
+      o.format = reader->info().format;
       EventStats st;
       EventBuffer chunk;
       Progress prog("reading", stderr_is_terminal() && !*json);

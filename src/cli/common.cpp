@@ -106,6 +106,7 @@ std::optional<double> parse_number(const std::string& item) {
 }
 
 void refuse_output_over_input(const std::string& in, const std::string& out) {
+  if (is_standard_stream(in) || is_standard_stream(out)) return;  // "-": a pipe, not a file
   std::error_code ec;
   if (std::filesystem::equivalent(in, out, ec) && !ec)
     throw std::invalid_argument("OUT '" + out + "' is the input file '" + in +
@@ -159,10 +160,11 @@ void Progress::done(uint64_t events) {
              human_duration(el), human_count(el > 0 ? double(events) / el : 0));
 }
 
-void print_label_scores(const Confusion& c) {
+void print_label_scores(const Confusion& c, std::FILE* out) {
   if (!c.events()) return;
   const Score s = official_score(c);
   fmt::print(
+      out,
       "labels in the input: SR {:.4f} (background kept), NR {:.4f} (rain removed), DA {:.4f}\n",
       s.sr, s.nr, s.da);
 }
@@ -171,19 +173,19 @@ void print_label_scores(const Confusion& c) {
 
 namespace premamba::cli {
 
-void print_op_profile(const OpProfile& ops) {
+void print_op_profile(const OpProfile& ops, std::FILE* out) {
   double total = 0;
   for (const auto& [name, st] : ops.ops) total += st.seconds;
   std::vector<std::pair<std::string, OpStats>> rows(ops.ops.begin(), ops.ops.end());
   std::sort(rows.begin(), rows.end(),
             [](const auto& a, const auto& b) { return a.second.seconds > b.second.seconds; });
-  fmt::print("{:<66} {:>8} {:>6} {:>8} {:>8} {:>7} {:>6}\n", "op", "s", "%", "GFLOP", "GFLOP/s",
-             "GB/s", "F/B");
+  fmt::print(out, "{:<66} {:>8} {:>6} {:>8} {:>8} {:>7} {:>6}\n", "op", "s", "%", "GFLOP",
+             "GFLOP/s", "GB/s", "F/B");
   for (const auto& [name, st] : rows) {
     const double s = std::max(st.seconds, 1e-12);
-    fmt::print("{:<66} {:>8.3f} {:>6.1f} {:>8.3f} {:>8.2f} {:>7.2f} {:>6.2f}\n", name, st.seconds,
-               100 * st.seconds / std::max(total, 1e-12), st.flops * 1e-9, st.flops * 1e-9 / s,
-               st.bytes * 1e-9 / s, st.bytes > 0 ? st.flops / st.bytes : 0.0);
+    fmt::print(out, "{:<66} {:>8.3f} {:>6.1f} {:>8.3f} {:>8.2f} {:>7.2f} {:>6.2f}\n", name,
+               st.seconds, 100 * st.seconds / std::max(total, 1e-12), st.flops * 1e-9,
+               st.flops * 1e-9 / s, st.bytes * 1e-9 / s, st.bytes > 0 ? st.flops / st.bytes : 0.0);
   }
 }
 

@@ -1,6 +1,8 @@
 // Flags and helpers shared by the subcommands (thin layer: parse, call the library, report).
 #pragma once
 
+#include <cstdio>
+
 #include <CLI/CLI.hpp>
 
 #include <chrono>
@@ -76,10 +78,11 @@ bool stderr_is_terminal();
 
 /// "labels in the input: SR ... NR ... DA ..." for a command's decisions on a labelled input
 /// (nothing when the input had no labels).
-void print_label_scores(const Confusion& c);
+/// To `out` (stdout; stderr where stdout carries the events: OUT "-").
+void print_label_scores(const Confusion& c, std::FILE* out = stdout);
 
 /// The per-op table of a profile: time, share, GFLOP, GFLOP/s, GB/s, FLOP per byte.
-void print_op_profile(const premamba::OpProfile& ops);
+void print_op_profile(const premamba::OpProfile& ops, std::FILE* out = stdout);
 
 /// `--profile`: while `on`, every op's time and FLOPs are recorded into `ops` (the scopes of
 /// premamba/profile.hpp and flops.hpp for the object's lifetime).

@@ -1,6 +1,7 @@
 // premamba: command-line entry point. One file per subcommand registers its flags.
 #include <fmt/format.h>
 #include <algorithm>
+#include <csignal>
 #include <string>
 
 #include "cli/common.hpp"
@@ -18,6 +19,9 @@ int main(int argc, char** argv) {
     premamba::restart_with_huge_pages(argv);
   premamba::configure_allocator();
   premamba::install_signal_cleanup();  // no OUT.tmp-* left by Ctrl-C or kill
+  // A reader of standard output that goes away (`| head`) is an EPIPE write error, not a
+  // signal: the writers throw BrokenPipe, the run ends quietly below, temporaries removed.
+  std::signal(SIGPIPE, SIG_IGN);
   CLI::App app{"premamba: rain and snow removal for event-camera streams (PRE-Mamba in C++)"};
   app.require_subcommand(1);
   int threads = 0;
@@ -52,6 +56,8 @@ int main(int argc, char** argv) {
     premamba::configure_threads(threads);
     premamba::set_inference_engine(premamba::parse_inference_engine(engine));
     return run();
+  } catch (const premamba::BrokenPipe&) {  // the reader downstream took what it wanted
+    return 0;
   } catch (const premamba::OptionError& e) {  // named by its flag
     std::string flag = e.option();
     std::replace(flag.begin(), flag.end(), '_', '-');

@@ -580,7 +580,10 @@ class Aedat4Reader final : public EventReader {
   }
 
   const StreamInfo& info() const override { return info_; }
-  double progress() const override { return end_ ? double(pos_) / double(end_) : 1.0; }
+  double progress() const override {
+    if (end_ == ByteSource::kUnknownSize) return -1.0;  // a stream without a table
+    return end_ ? double(pos_) / double(end_) : 1.0;
+  }
 
   void decode(EventBuffer& out, size_t max_events) override {
     size_t n = 0;
@@ -627,11 +630,13 @@ class Aedat4Reader final : public EventReader {
     events_ = nullptr;
     while (pos_ < end_) {
       uint8_t ph[8];
-      if (src_->read_at(pos_, ph, 8) != 8)
+      const size_t got = src_->read_at(pos_, ph, 8);
+      if (got == 0 && end_ == ByteSource::kUnknownSize) break;  // a stream's end
+      if (got != 8)
         throw FormatError(
             file, at_byte(pos_),
             "truncated file: expected an 8-byte packet header, the file ends at byte " +
-                std::to_string(file_size_));
+                std::to_string(pos_ + got));
       const int32_t sid = load_le<int32_t>(ph);
       const int32_t size = load_le<int32_t>(ph + 4);
       if (size < 0)
@@ -737,11 +742,17 @@ class Aedat4Writer final : public EventWriter {
       if (pending_.size() == kPacketEvents) flush();
     }
     written_ += n;
+    if (out_.is_stream()) flush();  // a packet per write: downstream sees every chunk
   }
 
   void close() override {
     if (closed_) return;
     flush();
+    if (out_.is_stream()) {  // no data table (dataTablePosition stays -1, as live DV streams)
+      out_.commit();
+      closed_ = true;
+      return;
+    }
     // Data table (no packet header, compressed like the packets).
     const int64_t dtp = int64_t(out_.tell());
     fbb_.Clear();

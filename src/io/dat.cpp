@@ -31,7 +31,8 @@ class DatReader final : public PercentHeaderReader {
                           "event size " + std::to_string(ts[1]) + ", expected 8");
       start += 2;
     }
-    if ((src_->size() - start) % 8 != 0)
+    // (A stream's size is not known: its partial last record is found where it ends.)
+    if (!src_->is_stream() && (src_->size() - start) % 8 != 0)
       throw FormatError(src_->name(), at_byte(src_->size() - (src_->size() - start) % 8),
                         "truncated .dat: " + std::to_string((src_->size() - start) % 8) +
                             " trailing bytes (expected 8-byte events)");
@@ -44,9 +45,12 @@ class DatReader final : public PercentHeaderReader {
   /// read as garbage events.
   void check_headerless_records(uint64_t start) {
     constexpr size_t kProbe = 1024;
-    const uint64_t n = std::min<uint64_t>((src_->size() - start) / 8, kProbe);
-    std::vector<uint32_t> rec(size_t(2 * n));
-    if (n) src_->read_exact(start, rec.data(), size_t(8 * n), "the first records");
+    std::vector<uint32_t> rec(2 * kProbe);
+    uint64_t n = std::min<uint64_t>((src_->size() - start) / 8, kProbe);
+    if (src_->is_stream())
+      n = src_->read_at(start, rec.data(), 8 * kProbe) / 8;
+    else if (n)
+      src_->read_exact(start, rec.data(), size_t(8 * n), "the first records");
     for (uint64_t i = 0; i < n; ++i) {
       const uint32_t t = rec[size_t(2 * i)], d = rec[size_t(2 * i + 1)];
       const bool back = i > 0 && t < rec[size_t(2 * i - 2)] &&
@@ -64,7 +68,11 @@ class DatReader final : public PercentHeaderReader {
     size_t n = 0;
     while (n < max_events) {
       const size_t avail = cursor_->fill(8);
-      if (avail < 8) break;  // a partial record was rejected in the constructor
+      if (avail > 0 && avail < 8)  // a file's partial record was rejected in the constructor
+        throw FormatError(src_->name(), at_byte(cursor_->offset()),
+                          "truncated .dat: " + std::to_string(avail) +
+                              " trailing bytes (expected 8-byte events)");
+      if (avail < 8) break;
       const size_t k = std::min(avail / 8, max_events - n);
       out.resize_events(n + k);
       const uint8_t* b = cursor_->data();

@@ -67,11 +67,13 @@ Format format_from_extension(const std::string& path) {
   return Format::Auto;
 }
 
-Format detect_format(const std::string& path) {
-  Format f = format_from_extension(path);
-  auto src = open_file_source(path);
+namespace {
+
+/// The format of the bytes of `src` (named `name` in errors), `f` the one its extension says
+/// (Auto: none): magic numbers, then the "% " header of RAW and DAT.
+Format sniff_format(const ByteSource& src, Format f, const std::string& name) {
   uint8_t head[16] = {};
-  const size_t n = src->read_at(0, head, sizeof head);
+  const size_t n = src.read_at(0, head, sizeof head);
   auto starts = [&](const char* magic) {
     const size_t m = std::strlen(magic);
     return n >= m && std::memcmp(head, magic, m) == 0;
@@ -82,11 +84,11 @@ Format detect_format(const std::string& path) {
   if (starts("\x89HDF\r\n\x1a\n")) return Format::Hdf5;
   if (f == Format::Evt3 || (f == Format::Auto && starts("% "))) {
     // RAW and DAT both start with "% " lines: the header says which.
-    const auto h = io::read_percent_header(*src);
+    const auto h = io::read_percent_header(src);
     // `% evt 2.0` / `% evt 3.0` (OpenEB writes both "% evt" and "% format EVTn;..."); other
     // versions (EVT 2.1, EVT 4.0) are not decoded as one of these.
     const auto unsupported = [&](const std::string& what) {
-      return FormatError(path, "header",
+      return FormatError(name, "header",
                          what + " is not supported (supported: EVT 2.0 and EVT 3.0 RAW files)");
     };
     if (const std::string* evt = h.find("evt")) {
@@ -102,11 +104,28 @@ Format detect_format(const std::string& path) {
     }
     if (f == Format::Auto && h.find("Version")) return Format::Dat;
   }
+  // A stream has no extension: text is told by its first bytes (digits, a sign or a '#'
+  // comment, then printable characters only).
+  if (f == Format::Auto && src.is_stream() && n > 0 &&
+      (std::isdigit(head[0]) || head[0] == '#' || head[0] == '-' || head[0] == '+') &&
+      std::all_of(head, head + n, [](uint8_t c) { return std::isprint(c) || std::isspace(c); }))
+    return Format::Text;
   if (f == Format::Auto)
-    throw FormatError(path, "",
+    throw FormatError(name, "",
                       "cannot tell the event format from the extension or the first bytes"
                       " (use --format)");
   return f;
+}
+
+}  // namespace
+
+Format detect_format(const std::string& path) {
+  return sniff_format(*open_file_source(path), format_from_extension(path), path);
+}
+
+bool format_can_stream(Format f) {
+  return f == Format::Evt2 || f == Format::Evt3 || f == Format::Dat || f == Format::Aedat4 ||
+         f == Format::Text;
 }
 
 bool format_can_write(Format f) {
@@ -136,7 +155,9 @@ Evt3TimeRule parse_evt3_time_rule(const std::string& s) {
                               "' (expected openeb or expelliarmus)");
 }
 
-std::unique_ptr<EventReader> open_reader(std::unique_ptr<ByteSource> src, const ReadOptions& o) {
+std::unique_ptr<EventReader> open_reader(std::unique_ptr<ByteSource> src, const ReadOptions& opt) {
+  ReadOptions o = opt;
+  if (o.format == Format::Auto) o.format = sniff_format(*src, Format::Auto, src->name());
   switch (o.format) {
     case Format::Npz: return io::make_npz_reader(std::move(src), o);
     case Format::Npy: return io::make_npy_reader(std::move(src), o);
@@ -154,6 +175,16 @@ std::unique_ptr<EventReader> open_reader(std::unique_ptr<ByteSource> src, const 
 
 std::unique_ptr<EventReader> open_reader(const std::string& path, const ReadOptions& opt) {
   ReadOptions o = opt;
+  if (is_standard_stream(path)) {
+    auto src = open_stream_source(0, "standard input");
+    if (o.format == Format::Auto) o.format = sniff_format(*src, Format::Auto, src->name());
+    if (!format_can_stream(o.format))
+      throw FormatError(src->name(), "",
+                        format_name(o.format) +
+                            " cannot be read from a stream (it needs a file; the formats that "
+                            "stream: evt2, evt3, dat, aedat4, text)");
+    return open_reader(std::move(src), o);
+  }
   if (o.format == Format::Auto) o.format = detect_format(path);
   if (o.format == Format::Hdf5) return io::make_hdf5_reader(path, o);
   return open_reader(open_file_source(path), o);
@@ -181,6 +212,15 @@ EventBuffer read_events(const std::string& path, const ReadOptions& opt) {
 std::unique_ptr<EventWriter> open_writer(const std::string& path, const Geometry& g,
                                          const WriteOptions& opt) {
   Format f = opt.format == Format::Auto ? format_from_extension(path) : opt.format;
+  if (is_standard_stream(path)) {
+    if (f == Format::Auto)
+      throw std::invalid_argument(
+          "standard output: name its format (--to evt2, evt3, dat, aedat4 or text)");
+    if (!format_can_stream(f))
+      throw std::invalid_argument("standard output: " + format_name(f) +
+                                  " cannot be written to a stream (it needs a file; the formats "
+                                  "that stream: evt2, evt3, dat, aedat4, text)");
+  }
   switch (f) {
     case Format::Npz: return io::make_npz_writer(path, g, opt);
     case Format::Npy: return io::make_npy_writer(path, g, opt);

@@ -83,13 +83,83 @@ class MemorySource final : public ByteSource {
   size_t size_;
 };
 
+/// A pipe or standard input: read forward, the bytes from kStreamKeepBack behind the furthest
+/// read on kept (a header is read twice: once to tell the format, once by its reader).
+class StreamSource final : public ByteSource {
+ public:
+  StreamSource(int fd, std::string name) : fd_(fd), name_(std::move(name)) {}
+  const std::string& name() const override { return name_; }
+  uint64_t size() const override { return eof_ ? base_ + buf_.size() : kUnknownSize; }
+  bool is_stream() const override { return true; }
+  size_t read_at(uint64_t offset, void* dst, size_t n) const override {
+    return read_some(offset, dst, n, n);
+  }
+  size_t read_some(uint64_t offset, void* dst, size_t min, size_t max) const override {
+    if (offset < base_)
+      throw IoError(name_ + ": cannot go back to byte " + std::to_string(offset) +
+                    " of a stream (it keeps the last " + std::to_string(kStreamKeepBack) +
+                    " bytes, from byte " + std::to_string(base_) + ")");
+    min = std::min(min, max);
+    while (!eof_ && base_ + buf_.size() < offset + min) pull();
+    const uint64_t have = base_ + buf_.size();
+    if (offset >= have) return 0;
+    const size_t k = size_t(std::min<uint64_t>(max, have - offset));
+    if (k) std::memcpy(dst, buf_.data() + (offset - base_), k);
+    furthest_ = std::max(furthest_, offset + k);
+    forget_old_bytes();
+    return k;
+  }
+
+ private:
+  static constexpr size_t kPull = size_t(256) << 10;  // per read(2); a pipe holds 64 KiB
+  void pull() const {
+    const size_t old = buf_.size();
+    buf_.resize(old + kPull);
+    ssize_t r;
+    do r = ::read(fd_, buf_.data() + old, kPull);
+    while (r < 0 && errno == EINTR);
+    if (r < 0) {
+      const int e = errno;
+      buf_.resize(old);
+      throw IoError(name_ + ": read failed at byte " + std::to_string(base_ + old) + ": " +
+                    std::strerror(e));
+    }
+    buf_.resize(old + size_t(r));
+    if (r == 0) eof_ = true;
+  }
+  void forget_old_bytes() const {
+    if (furthest_ <= kStreamKeepBack) return;
+    const uint64_t keep_from = furthest_ - kStreamKeepBack;
+    if (keep_from <= base_) return;
+    const size_t cut = size_t(std::min<uint64_t>(keep_from - base_, buf_.size()));
+    if (cut < buf_.size() / 2) return;  // moves amortised: each byte at most about twice
+    buf_.erase(buf_.begin(), buf_.begin() + std::ptrdiff_t(cut));
+    base_ += cut;
+  }
+  int fd_;
+  std::string name_;
+  mutable std::vector<uint8_t> buf_;  // bytes [base_, base_ + size)
+  mutable uint64_t base_ = 0, furthest_ = 0;
+  mutable bool eof_ = false;
+};
+
 }  // namespace
 
 void ByteSource::read_exact(uint64_t offset, void* dst, size_t n, const char* what) const {
-  if (read_at(offset, dst, n) != n)
+  const size_t got = read_at(offset, dst, n);
+  if (got == n) return;
+  if (is_stream())
     throw FormatError(name(), at_byte(offset),
-                      std::string("truncated file: expected ") + std::to_string(n) + " bytes of " +
-                          what + ", file has " + std::to_string(size()) + " bytes");
+                      std::string("truncated stream: expected ") + std::to_string(n) +
+                          " bytes of " + what + ", the stream ends at byte " +
+                          std::to_string(offset + got));
+  throw FormatError(name(), at_byte(offset),
+                    std::string("truncated file: expected ") + std::to_string(n) + " bytes of " +
+                        what + ", file has " + std::to_string(size()) + " bytes");
+}
+
+std::unique_ptr<ByteSource> open_stream_source(int fd, std::string name) {
+  return std::make_unique<StreamSource>(fd, std::move(name));
 }
 
 std::unique_ptr<ByteSource> open_file_source(const std::string& path) {
@@ -115,6 +185,18 @@ bool EventReader::read_chunk(EventBuffer& out, size_t max_events) {
 namespace io {
 
 AtomicFile::AtomicFile(std::string path) : path_(std::move(path)) {
+  if (is_standard_stream(path_)) {
+    stream_ = true;
+    path_ = "standard output";
+    const int fd = ::dup(STDOUT_FILENO);
+    f_ = fd >= 0 ? ::fdopen(fd, "wb") : nullptr;
+    if (!f_) {
+      const int e = errno;
+      if (fd >= 0) ::close(fd);
+      throw IoError("standard output: cannot write: " + std::string(std::strerror(e)));
+    }
+    return;
+  }
   temp_ = temporary_path_for(path_);
   f_ = std::fopen(temp_.c_str(), "wb");
   if (!f_) {
@@ -127,17 +209,27 @@ AtomicFile::AtomicFile(std::string path) : path_(std::move(path)) {
 AtomicFile::~AtomicFile() {
   if (f_) {
     std::fclose(f_);
-    discard_temporary(temp_);
+    if (!stream_) discard_temporary(temp_);
   }
 }
 
+void AtomicFile::fail_write(int err) const {
+  if (stream_ && err == EPIPE)
+    throw BrokenPipe(path_ + ": the reader closed the pipe after " + std::to_string(written_) +
+                     " bytes");
+  throw IoError(path_ + ": write failed: " + std::strerror(err));
+}
+
 void AtomicFile::write(const void* data, size_t n) {
-  if (n && std::fwrite(data, 1, n, f_) != n)
-    throw IoError(path_ + ": write failed: " + std::strerror(errno));
+  if (n && std::fwrite(data, 1, n, f_) != n) fail_write(errno);
+  if (stream_ && std::fflush(f_) != 0) fail_write(errno);
   written_ += n;
 }
 
 void AtomicFile::pwrite(uint64_t offset, const void* data, size_t n) {
+  if (stream_)
+    throw std::logic_error(path_ + ": a stream cannot be patched at byte " +
+                           std::to_string(offset));
   if (std::fflush(f_) != 0 || ::pwrite(::fileno(f_), data, n, off_t(offset)) != ssize_t(n))
     throw IoError(path_ + ": write failed: " + std::strerror(errno));
 }
@@ -145,6 +237,13 @@ void AtomicFile::pwrite(uint64_t offset, const void* data, size_t n) {
 void AtomicFile::commit() {
   std::FILE* f = f_;
   f_ = nullptr;
+  if (stream_) {
+    const int flushed = std::fflush(f);
+    const int e = errno;
+    std::fclose(f);
+    if (flushed != 0) fail_write(e);
+    return;
+  }
   if (std::fflush(f) != 0 || std::fclose(f) != 0) {
     discard_temporary(temp_);
     throw IoError(path_ + ": write failed: " + std::strerror(errno));
@@ -169,7 +268,10 @@ size_t Cursor::fill(size_t n) {
   end_ = keep;
   if (buf_.size() < n) buf_.resize(n);
   while (end_ < buf_.size()) {
-    const size_t r = src_.read_at(base_ + end_, buf_.data() + end_, buf_.size() - end_);
+    // A stream gives what it has once n bytes are there: a live decoder does not wait for a
+    // whole block.
+    const size_t r = src_.read_some(base_ + end_, buf_.data() + end_, n > end_ ? n - end_ : 1,
+                                    buf_.size() - end_);
     if (r == 0) break;
     end_ += r;
     if (end_ >= n) break;
@@ -185,17 +287,29 @@ const std::string* PercentHeader::find(const std::string& key) const {
 
 PercentHeader read_percent_header(const ByteSource& src) {
   // A header is short "% key value" lines; 1 MiB bounds the whole of it (the longest real ones
-  // are a few KiB), so that a stray '%' file cannot make the reader scan gigabytes.
-  constexpr uint64_t kMaxHeader = 1 << 20;
+  // are a few KiB), so that a stray '%' file cannot make the reader scan gigabytes. Read in
+  // pieces, so that a live stream is not waited on for more than its header.
+  constexpr size_t kMaxHeader = 1 << 20;
   PercentHeader h;
-  const uint64_t avail = std::min<uint64_t>(src.size(), kMaxHeader);
-  std::string head(size_t(avail), '\0');
-  head.resize(src.read_at(0, head.data(), head.size()));
+  std::string head;
+  bool at_end = false;
+  const auto read_more = [&] {
+    const size_t old = head.size();
+    if (at_end || old >= kMaxHeader) return false;
+    head.resize(std::min(kMaxHeader, old + (size_t(64) << 10)));
+    const size_t got = src.read_some(old, head.data() + old, 1, head.size() - old);
+    head.resize(old + got);
+    at_end = got == 0;
+    return got > 0;
+  };
   size_t off = 0;
-  while (off < head.size() && head[off] == '%') {
-    const size_t eol = head.find('\n', off);
-    // (A line that the end of the file cuts is the file's last: read it.)
-    if (eol == std::string::npos && head.size() < src.size())
+  while (true) {
+    if (off == head.size() && !read_more()) break;
+    if (head[off] != '%') break;
+    size_t eol = head.find('\n', off);
+    while (eol == std::string::npos && read_more()) eol = head.find('\n', off);
+    // (A line that the end of the input cuts is its last: read it.)
+    if (eol == std::string::npos && !at_end)
       throw FormatError(src.name(), at_byte(off),
                         "header line without an end of line within the first " +
                             std::to_string(kMaxHeader) +
@@ -211,11 +325,12 @@ PercentHeader read_percent_header(const ByteSource& src) {
       h.fields.emplace_back(body, "");
     else
       h.fields.emplace_back(body.substr(0, sp), body.substr(sp + 1));
+    char next;
+    if (off == kMaxHeader && src.read_some(off, &next, 1, 1) == 1)
+      throw FormatError(src.name(), at_byte(off),
+                        "header longer than " + std::to_string(kMaxHeader) +
+                            " bytes (expected a few '% key value' lines)");
   }
-  if (off == head.size() && head.size() < src.size() && head.size() == kMaxHeader)
-    throw FormatError(src.name(), at_byte(off),
-                      "header longer than " + std::to_string(kMaxHeader) +
-                          " bytes (expected a few '% key value' lines)");
   h.end_offset = off;
   return h;
 }

@@ -17,7 +17,9 @@ namespace premamba::io {
 std::string extension(const std::string& path);
 
 /// Output file written under a temporary name in the same directory and renamed over `path` by
-/// commit(); the destructor removes the temporary if commit() was never reached.
+/// commit(); the destructor removes the temporary if commit() was never reached. Path "-" is
+/// standard output instead: every write() is flushed (a pipe downstream sees each chunk), a
+/// reader gone away (EPIPE) throws BrokenPipe, and pwrite() is not possible.
 class AtomicFile {
  public:
   explicit AtomicFile(std::string path);
@@ -32,9 +34,12 @@ class AtomicFile {
   void commit();
   const std::string& path() const { return path_; }
   const std::string& temp_path() const { return temp_; }
+  bool is_stream() const { return stream_; }
 
  private:
+  [[noreturn]] void fail_write(int err) const;
   std::string path_, temp_;
+  bool stream_ = false;
   std::FILE* f_ = nullptr;
   uint64_t written_ = 0;
 };
@@ -50,7 +55,11 @@ class Cursor {
   void advance(size_t n) { pos_ += n; }
   uint64_t offset() const { return base_ + pos_; }  // absolute offset of data()
   bool at_end() const { return pos_ == end_ && base_ + end_ >= src_.size(); }
-  double progress() const { return src_.size() ? double(offset()) / double(src_.size()) : 1.0; }
+  /// Share of the source consumed; -1 for a stream (its size is not known before its end).
+  double progress() const {
+    if (src_.size() == ByteSource::kUnknownSize) return -1.0;
+    return src_.size() ? double(offset()) / double(src_.size()) : 1.0;
+  }
   const std::string& name() const { return src_.name(); }
 
  private:

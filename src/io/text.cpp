@@ -65,7 +65,7 @@ class TextReader final : public EventReader {
       }
       if (a > (size_t(1) << 20))
         throw FormatError(src_->name(), at_line(line_no_ + 1), "line longer than 1 MiB");
-      if (cursor_.fill(a + (size_t(1) << 16)) > a) continue;
+      if (cursor_.fill(a + 1) > a) continue;  // (a stream: whatever has arrived)
       // End of the input: the last line has no newline.
       if (a == 0) return false;
       line_buf_.assign(reinterpret_cast<const char*>(cursor_.data()), a);  // fill() may move data

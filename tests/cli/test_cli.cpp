@@ -449,3 +449,70 @@ TEST(Cli, AverageWritesTheMeanOfCheckpointsOfOneModel) {
   for (const char* name : {"w.pth", "one.pth", "n.pth"})
     EXPECT_FALSE(std::filesystem::exists(dir.file(name))) << name;
 }
+
+namespace {
+/// A bash command line (pipes, PIPESTATUS) with $P the premamba program; its status and stdout
+/// + stderr.
+CmdResult run_shell(const std::string& line) {
+  std::string quoted;  // for bash -c '...'
+  for (const char c : "P=" + std::string(PREMAMBA_CLI) + "; " + line)
+    quoted += c == '\'' ? std::string("'\\''") : std::string(1, c);
+  return run_command("bash -c '" + quoted + "' 2>&1");
+}
+}  // namespace
+
+// Issue 34, item 3: derain from a pipe to a pipe writes what the file run writes, byte for byte;
+// --stats goes to stderr and leaves the event stream alone; a reader that closes the pipe early
+// ends the run quietly with status 0.
+TEST(Cli, DerainRunsFromAPipeToAPipe) {
+  TempDir dir;
+  const std::string common = "--threads 2 derain --mode chunked ";
+  CmdResult r = run(common + "-q " + kSample + " " + dir.file("file.raw"));
+  ASSERT_EQ(r.code, 0) << r.out;
+  r = run_shell("cat " + kSample + " | $P " + common + "--stats - - --to evt3 > " +
+                dir.file("pipe.raw") + " 2> " + dir.file("stats.txt") + "; exit ${PIPESTATUS[1]}");
+  ASSERT_EQ(r.code, 0) << r.out << file_text(dir.file("stats.txt"));
+  EXPECT_EQ(file_bytes(dir.file("pipe.raw")), file_bytes(dir.file("file.raw")));
+  const std::string stats = file_text(dir.file("stats.txt"));
+  EXPECT_NE(stats.find("stats: batch 1:"), std::string::npos) << stats;
+  EXPECT_NE(stats.find("lag mean"), std::string::npos) << stats;
+  EXPECT_NE(stats.find("events in, "), std::string::npos) << stats;  // the summary, not stdout
+
+  // The reader takes 10 bytes and goes: derain's next write meets a closed pipe.
+  r = run_shell("$P " + common + "-q " + kSample + " - --to evt3 | head -c 10 > /dev/null; " +
+                "exit ${PIPESTATUS[0]}");
+  EXPECT_EQ(r.code, 0) << r.out;
+  EXPECT_EQ(r.out.find("error"), std::string::npos) << r.out;
+}
+
+// A stream that cannot be (npz in, npz out, no format named for stdout) and a stream cut in
+// the middle of a word: errors naming the stream, and no output file left.
+TEST(Cli, PipesRefuseWhatCannotStreamAndNameWhereAStreamBreaks) {
+  TempDir dir;
+  CmdResult r = run("convert -q " + kSample + " " + dir.file("s.npz"));
+  ASSERT_EQ(r.code, 0) << r.out;
+  r = run_shell("cat " + dir.file("s.npz") + " | $P info -");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.out.find("standard input: npz cannot be read from a stream"), std::string::npos)
+      << r.out;
+  r = run_shell("$P convert " + kSample + " - --to npz > /dev/null");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.out.find("npz cannot be written to a stream"), std::string::npos) << r.out;
+  r = run_shell("$P convert " + kSample + " - > /dev/null");
+  EXPECT_NE(r.code, 0);
+  EXPECT_NE(r.out.find("--to"), std::string::npos) << r.out;
+
+  const size_t n = file_bytes(kSample).size();
+  r = run_shell("head -c " + std::to_string(n - 1) + " " + kSample + " | $P convert -q - " +
+                dir.file("cut.dat"));
+  EXPECT_NE(r.code, 0);
+  // (The file has whole 16-bit words: the last one is cut at byte n - 2.)
+  EXPECT_NE(r.out.find("standard input: byte " + std::to_string(n - 2)), std::string::npos)
+      << r.out;
+  EXPECT_NE(r.out.find("truncated"), std::string::npos) << r.out;
+  EXPECT_FALSE(std::filesystem::exists(dir.file("cut.dat")));
+  // The whole stream converts, to a pipe as well, to the file's events.
+  r = run_shell("cat " + kSample + " | $P convert -q - - --to dat > " + dir.file("whole.dat"));
+  ASSERT_EQ(r.code, 0) << r.out;
+  expect_same_events(read_events(dir.file("whole.dat")), read_events(kSample));
+}
