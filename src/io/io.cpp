@@ -100,7 +100,13 @@ class StreamSource final : public ByteSource {
                     " of a stream (it keeps the last " + std::to_string(kStreamKeepBack) +
                     " bytes, from byte " + std::to_string(base_) + ")");
     min = std::min(min, max);
-    while (!eof_ && base_ + buf_.size() < offset + min) pull();
+    // A read ahead of what has arrived (a packet skipped) drops what it passes as it goes:
+    // the buffer stays within kStreamKeepBack plus a pull of the furthest read.
+    furthest_ = std::max(furthest_, offset);
+    while (!eof_ && base_ + buf_.size() < offset + min) {
+      pull();
+      forget_old_bytes();
+    }
     const uint64_t have = base_ + buf_.size();
     if (offset >= have) return 0;
     const size_t k = size_t(std::min<uint64_t>(max, have - offset));
