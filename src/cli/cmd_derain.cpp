@@ -39,7 +39,10 @@ struct LiveStats {
   double lag_sum_ms = 0, lag_max_ms = 0;
 
   void saw_input(const EventBuffer& chunk) {
-    for (const int64_t t : chunk.t) newest_in = any_in ? std::max(newest_in, t) : t, any_in = true;
+    if (chunk.t.empty()) return;
+    const int64_t newest = *std::max_element(chunk.t.begin(), chunk.t.end());
+    newest_in = any_in ? std::max(newest_in, newest) : newest;
+    any_in = true;
   }
   void wrote(const DerainedEvents& d, uint64_t events_in, uint64_t events_out) {
     if (!enabled || d.size() == 0) return;
