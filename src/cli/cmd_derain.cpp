@@ -39,7 +39,7 @@ struct LiveStats {
   double lag_sum_ms = 0, lag_max_ms = 0;
 
   void saw_input(const EventBuffer& chunk) {
-    if (chunk.t.empty()) return;
+    if (!enabled || chunk.t.empty()) return;
     const int64_t newest = *std::max_element(chunk.t.begin(), chunk.t.end());
     newest_in = any_in ? std::max(newest_in, newest) : newest;
     any_in = true;

@@ -128,6 +128,17 @@ bool format_can_stream(Format f) {
          f == Format::Text;
 }
 
+namespace {
+/// "text, evt2, evt3, dat, aedat4": the formats format_can_stream accepts, for messages.
+std::string streaming_formats() {
+  std::string list;
+  for (const Format f : {Format::Npz, Format::Npy, Format::Text, Format::Evt2, Format::Evt3,
+                         Format::Dat, Format::Aedat4, Format::Hdf5})
+    if (format_can_stream(f)) list += (list.empty() ? "" : ", ") + format_name(f);
+  return list;
+}
+}  // namespace
+
 bool format_can_write(Format f) {
   return f != Format::Auto;
 }
@@ -182,7 +193,8 @@ std::unique_ptr<EventReader> open_reader(const std::string& path, const ReadOpti
       throw FormatError(src->name(), "",
                         format_name(o.format) +
                             " cannot be read from a stream (it needs a file; the formats that "
-                            "stream: evt2, evt3, dat, aedat4, text)");
+                            "stream: " +
+                            streaming_formats() + ")");
     return open_reader(std::move(src), o);
   }
   if (o.format == Format::Auto) o.format = detect_format(path);
@@ -214,12 +226,13 @@ std::unique_ptr<EventWriter> open_writer(const std::string& path, const Geometry
   Format f = opt.format == Format::Auto ? format_from_extension(path) : opt.format;
   if (is_standard_stream(path)) {
     if (f == Format::Auto)
-      throw std::invalid_argument(
-          "standard output: name its format (--to evt2, evt3, dat, aedat4 or text)");
+      throw std::invalid_argument("standard output: name its format (--to one of " +
+                                  streaming_formats() + ")");
     if (!format_can_stream(f))
       throw std::invalid_argument("standard output: " + format_name(f) +
                                   " cannot be written to a stream (it needs a file; the formats "
-                                  "that stream: evt2, evt3, dat, aedat4, text)");
+                                  "that stream: " +
+                                  streaming_formats() + ")");
   }
   switch (f) {
     case Format::Npz: return io::make_npz_writer(path, g, opt);
