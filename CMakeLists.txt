@@ -57,15 +57,31 @@ if(PREMAMBA_IO_ONLY)
   return()
 endif()
 
+find_package(PNG REQUIRED)
+find_package(fmt REQUIRED)
+find_package(CLI11 REQUIRED)
+find_package(nlohmann_json REQUIRED)
+
+# The runtime library (issue 34): what needs no LibTorch beyond the I/O (filters, pictures,
+# metrics, thresholds, process set-up), so that the runtime binary `premamba` links no LibTorch.
+set(PREMAMBA_RUNTIME_SOURCES)
+foreach(dir runtime filters viz)
+  file(GLOB dir_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/${dir}/*.cpp)
+  list(APPEND PREMAMBA_RUNTIME_SOURCES ${dir_sources})
+endforeach()
+list(APPEND PREMAMBA_RUNTIME_SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/src/eval/metrics.cpp
+     ${CMAKE_CURRENT_SOURCE_DIR}/src/derain/threshold.cpp)
+add_library(premamba_runtime STATIC ${PREMAMBA_RUNTIME_SOURCES})
+target_include_directories(premamba_runtime
+  PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include
+  PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
+target_link_libraries(premamba_runtime PUBLIC premamba_io PRIVATE PNG::PNG fmt::fmt)
+
 find_package(Torch REQUIRED)
 # LibTorch's at::parallel_for (OpenMP backend in Debian's build) is inline in ATen/Parallel.h:
 # the `#pragma omp parallel` is compiled in OUR translation units, so without -fopenmp every
 # parallel_for here silently runs on one thread, whatever at::set_num_threads says.
 find_package(OpenMP REQUIRED)
-find_package(PNG REQUIRED)
-find_package(fmt REQUIRED)
-find_package(CLI11 REQUIRED)
-find_package(nlohmann_json REQUIRED)
 # Gloo headers for c10d's ProcessGroupGloo (libtorch_cpu has the c10d code; Debian: libgloo-dev).
 find_path(GLOO_INCLUDE_DIR gloo/config.h REQUIRED)  # only checked: a system include dir
 find_library(GLOO_LIBRARY gloo REQUIRED)
@@ -76,7 +92,7 @@ find_library(BLAS_LIBRARY blas REQUIRED)
 file(GLOB_RECURSE PREMAMBA_LIB_SOURCES CONFIGURE_DEPENDS
      ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
 list(FILTER PREMAMBA_LIB_SOURCES EXCLUDE REGEX "/src/cli/")
-list(REMOVE_ITEM PREMAMBA_LIB_SOURCES ${PREMAMBA_IO_SOURCES})
+list(REMOVE_ITEM PREMAMBA_LIB_SOURCES ${PREMAMBA_IO_SOURCES} ${PREMAMBA_RUNTIME_SOURCES})
 
 add_library(premamba ${PREMAMBA_LIB_SOURCES})
 # The inference engine's kernels, one copy per instruction set, chosen at run time
@@ -94,7 +110,7 @@ target_include_directories(premamba
   PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include
   PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src ${FBS_OUT} ${HDF5_INCLUDE_DIRS})
 target_link_libraries(premamba
-  PUBLIC premamba_io ${TORCH_LIBRARIES} OpenMP::OpenMP_CXX
+  PUBLIC premamba_runtime ${TORCH_LIBRARIES} OpenMP::OpenMP_CXX
   PRIVATE ZLIB::ZLIB PNG::PNG ${HDF5_C_LIBRARIES} PkgConfig::LZ4 PkgConfig::ZSTD PkgConfig::BLOSC fmt::fmt
           ${GLOO_LIBRARY} ${BLAS_LIBRARY})
 target_compile_definitions(premamba PRIVATE ${HDF5_DEFINITIONS})
@@ -104,11 +120,28 @@ set_source_files_properties(src/derain/derainer.cpp PROPERTIES
   COMPILE_DEFINITIONS PREMAMBA_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
 # Torch's config already defines USE_C10D_GLOO; the gloo headers sit in /usr/include (system).
 
-file(GLOB PREMAMBA_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/cli/*.cpp)
-add_executable(premamba_cli ${PREMAMBA_CLI_SOURCES})
+# The command line (src/cli/app.hpp): `premamba`, linking no LibTorch, runs the commands that
+# need no model and hands the others to `premamba-torch` (next to it, or ../libexec/premamba/).
+set(CLI_DIR ${CMAKE_CURRENT_SOURCE_DIR}/src/cli)
+add_library(premamba_cli_common STATIC ${CLI_DIR}/app.cpp ${CLI_DIR}/common.cpp
+            ${CLI_DIR}/cmd_info.cpp ${CLI_DIR}/cmd_convert.cpp ${CLI_DIR}/cmd_render.cpp
+            ${CLI_DIR}/cmd_filter.cpp)
+target_include_directories(premamba_cli_common PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
+target_link_libraries(premamba_cli_common
+  PUBLIC premamba_runtime fmt::fmt CLI11::CLI11 PRIVATE nlohmann_json::nlohmann_json)
+add_executable(premamba_cli ${CLI_DIR}/main.cpp)
 set_target_properties(premamba_cli PROPERTIES OUTPUT_NAME premamba)
-target_include_directories(premamba_cli PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
-target_link_libraries(premamba_cli PRIVATE premamba fmt::fmt CLI11::CLI11)
+target_link_libraries(premamba_cli PRIVATE premamba_cli_common)
+
+file(GLOB PREMAMBA_TORCH_CLI_SOURCES CONFIGURE_DEPENDS ${CLI_DIR}/*.cpp)
+list(REMOVE_ITEM PREMAMBA_TORCH_CLI_SOURCES ${CLI_DIR}/main.cpp ${CLI_DIR}/app.cpp
+     ${CLI_DIR}/common.cpp ${CLI_DIR}/cmd_info.cpp ${CLI_DIR}/cmd_convert.cpp
+     ${CLI_DIR}/cmd_render.cpp ${CLI_DIR}/cmd_filter.cpp)
+add_executable(premamba_torch_cli ${PREMAMBA_TORCH_CLI_SOURCES})
+set_target_properties(premamba_torch_cli PROPERTIES OUTPUT_NAME premamba-torch)
+target_link_libraries(premamba_torch_cli PRIVATE premamba_cli_common premamba)
+# Building `premamba` builds what it hands over to.
+add_dependencies(premamba_cli premamba_torch_cli)
 
 if(PREMAMBA_BUILD_PYTHON)
   # Debian's python3 (where python3-numpy and python3-pybind11 live), not a pyenv / venv python

@@ -4,7 +4,7 @@ include(GoogleTest)
 file(GLOB_RECURSE PREMAMBA_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
 add_executable(premamba_tests ${PREMAMBA_TEST_SOURCES})
 target_include_directories(premamba_tests PRIVATE ${PROJECT_SOURCE_DIR}/src ${CMAKE_CURRENT_SOURCE_DIR} ${HDF5_INCLUDE_DIRS})
-target_link_libraries(premamba_tests PRIVATE premamba GTest::gtest_main ZLIB::ZLIB PkgConfig::ZSTD
+target_link_libraries(premamba_tests PRIVATE premamba premamba_cli_common GTest::gtest_main ZLIB::ZLIB PkgConfig::ZSTD
                       ${HDF5_C_LIBRARIES})
 # Tests read ../shared (next to the checkout) in place and need the CLI for end-to-end cases.
 target_compile_definitions(premamba_tests PRIVATE

@@ -2,7 +2,8 @@
 // soup), to be calibrated before use.
 #include <fmt/format.h>
 
-#include "cli/common.hpp"
+#include "cli/app.hpp"
+#include "cli/model_flags.hpp"
 #include "premamba/checkpoint.hpp"
 
 namespace premamba::cli {
@@ -17,9 +18,7 @@ struct AverageFlags {
 }  // namespace
 
 void register_average(CLI::App& app, Command& run) {
-  auto* cmd = app.add_subcommand(
-      "average",
-      "average the weights of checkpoints of one model (a model soup); calibrate the result");
+  auto* cmd = app.add_subcommand("average", handed_over_summary("average"));
   auto f = std::make_shared<AverageFlags>();
   cmd->add_option("IN", f->in, "checkpoints of one model (two or more .pth)")->required();
   cmd->add_option("--out,-o", f->out, "the averaged checkpoint to write (.pth)")->required();

@@ -3,7 +3,8 @@
 // a copy of the checkpoint, which derain, eval and the Python Derainer then use by default.
 #include <fmt/format.h>
 
-#include "cli/common.hpp"
+#include "cli/app.hpp"
+#include "cli/model_flags.hpp"
 #include "premamba/atomic_file.hpp"
 #include "premamba/checkpoint.hpp"
 #include "premamba/evaluation.hpp"
@@ -23,9 +24,7 @@ struct CalibrateFlags {
 }  // namespace
 
 void register_calibrate(CLI::App& app, Command& run) {
-  auto* cmd = app.add_subcommand(
-      "calibrate",
-      "choose a model's rain threshold on labelled validation data and store it in the checkpoint");
+  auto* cmd = app.add_subcommand("calibrate", handed_over_summary("calibrate"));
   auto f = std::make_shared<CalibrateFlags>();
   cmd->add_option("DATA", f->data,
                   "labelled validation data: EventRain-27K roots or labelled recordings (each "

@@ -113,12 +113,12 @@ void register_convert(CLI::App& app, Command& run) {
               "(a stream cannot be read twice to find their extent)");
         auto scan = open_reader(*src, ro);
         EventStats st;
-        while (scan->read_chunk(chunk, size_t(1) << 20)) st.add(chunk);
+        while (scan->read_chunk(chunk, kChunkEvents)) st.add(chunk);
         if (st.count) g = {st.x_max + 1, st.y_max + 1};
       }
       std::unique_ptr<EventWriter> writer;
       uint64_t labelled = 0;  // events that carried labels
-      while (reader->read_chunk(chunk, size_t(1) << 20)) {
+      while (reader->read_chunk(chunk, kChunkEvents)) {
         rebase_times(chunk);
         if (!writer) writer = open_writer(*dst, g, wo);
         writer->write(chunk);

@@ -6,7 +6,8 @@
 #include <chrono>
 #include <optional>
 
-#include "cli/common.hpp"
+#include "cli/app.hpp"
+#include "cli/model_flags.hpp"
 #include "premamba/derainer.hpp"
 #include "premamba/engine.hpp"
 #include "premamba/profile.hpp"
@@ -98,7 +99,7 @@ struct Sink {
 }  // namespace
 
 void register_derain(CLI::App& app, Command& run) {
-  auto* cmd = app.add_subcommand("derain", "remove rain (or snow) events with PRE-Mamba");
+  auto* cmd = app.add_subcommand("derain", handed_over_summary("derain"));
   auto f = std::make_shared<DerainFlags>();
   cmd->add_option("IN", f->src,
                   "input event file; - reads standard input (evt2, evt3, dat, aedat4 or text, "

@@ -4,7 +4,8 @@
 // (premamba/evaluation.hpp); this file parses the flags and prints.
 #include <fmt/format.h>
 
-#include "cli/common.hpp"
+#include "cli/app.hpp"
+#include "cli/model_flags.hpp"
 #include "premamba/derainer.hpp"
 #include "premamba/evaluation.hpp"
 
@@ -23,8 +24,7 @@ struct EvalFlags {
 }  // namespace
 
 void register_eval(CLI::App& app, Command& run) {
-  auto* cmd = app.add_subcommand(
-      "eval", "SR / NR / DA of the model and the filters on labelled data (the paper's tables)");
+  auto* cmd = app.add_subcommand("eval", handed_over_summary("eval"));
   auto f = std::make_shared<EvalFlags>();
   cmd->add_option("DATA", f->data,
                   "EventRain-27K root (synthetic or EVK4 layout), or a labelled "

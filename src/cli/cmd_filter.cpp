@@ -93,7 +93,7 @@ void register_filter(CLI::App& app, Command& run) {
               "(a stream cannot be read twice to find their extent)");
         auto scan = open_reader(f->src, ro);
         EventStats st;
-        while (scan->read_chunk(chunk, size_t(1) << 20)) st.add(chunk);
+        while (scan->read_chunk(chunk, kChunkEvents)) st.add(chunk);
         g = st.count ? Geometry{st.x_max + 1, st.y_max + 1} : Geometry{1, 1};
       }
       auto filter = filters::make_filter(f->method, g, fo);
@@ -106,7 +106,7 @@ void register_filter(CLI::App& app, Command& run) {
       std::vector<uint8_t> keep, mask;
       uint64_t seen = 0, kept = 0, written = 0;
       Confusion scores;  // against the input's labels, where it has them
-      while (reader->read_chunk(chunk, size_t(1) << 20)) {
+      while (reader->read_chunk(chunk, kChunkEvents)) {
         if (!writer) writer = open_writer(f->dst, g, wo);
         filter->classify(chunk, keep);
         const size_t n = chunk.size();

@@ -24,7 +24,7 @@ void register_info(CLI::App& app, Command& run) {
       EventStats st;
       EventBuffer chunk;
       Progress prog("reading", stderr_is_terminal() && !*json);
-      while (reader->read_chunk(chunk, size_t(1) << 20)) {
+      while (reader->read_chunk(chunk, kChunkEvents)) {
         st.add(chunk);
         prog.update(st.count, reader->progress());
       }

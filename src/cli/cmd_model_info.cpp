@@ -5,7 +5,8 @@
 #include <chrono>
 #include <random>
 
-#include "cli/common.hpp"
+#include "cli/app.hpp"
+#include "cli/model_flags.hpp"
 #include "premamba/checkpoint.hpp"
 #include "premamba/flops.hpp"
 #include "premamba/pre_mamba.hpp"
@@ -54,8 +55,7 @@ std::vector<Window> first_windows(const ModelInfoFlags& f, int64_t window_us, st
 }  // namespace
 
 void register_model_info(CLI::App& app, Command& run) {
-  auto* cmd = app.add_subcommand(
-      "model-info", "describe a PRE-Mamba checkpoint and count the FLOPs of one sample");
+  auto* cmd = app.add_subcommand("model-info", handed_over_summary("model-info"));
   auto f = std::make_shared<ModelInfoFlags>();
   cmd->add_option("MODEL", f->path, "checkpoint (.pth)")->required();
   cmd->add_option("--input", f->input,

@@ -63,7 +63,7 @@ void register_render(CLI::App& app, Command& run) {
       bool have_t0 = false;
       int64_t t0 = 0;
       Geometry extent;
-      while (reader->read_chunk(chunk, size_t(1) << 20)) {
+      while (reader->read_chunk(chunk, kChunkEvents)) {
         if (!have_t0 && !chunk.empty()) t0 = chunk.t[0], have_t0 = true;
         const int64_t a = t0 + from_us, b = a + *grid * dur_us;
         for (size_t i = 0; i < chunk.size(); ++i) {

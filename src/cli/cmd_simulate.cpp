@@ -5,7 +5,8 @@
 
 #include <cmath>
 
-#include "cli/common.hpp"
+#include "cli/app.hpp"
+#include "cli/model_flags.hpp"
 #include "premamba/sim.hpp"
 
 namespace premamba::cli {
@@ -38,8 +39,7 @@ std::vector<double> parse_rates(const std::string& s) {
 }  // namespace
 
 void register_simulate(CLI::App& app, Command& run) {
-  auto* cmd = app.add_subcommand(
-      "simulate", "render labelled rain (or snow) events into a clean video (EventRain layout)");
+  auto* cmd = app.add_subcommand("simulate", handed_over_summary("simulate"));
   auto f = std::make_shared<SimulateFlags>();
   cmd->add_option("--out,-o", f->out, "output folder")->required();
   cmd->add_option("--rain", f->rain, "rain rates in mm/h, comma-separated (one run each)")

@@ -5,7 +5,8 @@
 #include <fstream>
 #include <sstream>
 
-#include "cli/common.hpp"
+#include "cli/app.hpp"
+#include "cli/model_flags.hpp"
 #include "premamba/train.hpp"
 
 namespace premamba::cli {
@@ -37,8 +38,7 @@ std::vector<std::string> split_list(const std::vector<std::string>& in) {
 
 void register_train(CLI::App& app, Command& run) {
   auto f = std::make_shared<TrainFlags>();
-  CLI::App* cmd = app.add_subcommand(
-      "train", "train PRE-Mamba (the official synthetic recipe; JSON config, flags override)");
+  CLI::App* cmd = app.add_subcommand("train", handed_over_summary("train"));
   cmd->add_option("--config,-c", f->config, "JSON config (see `premamba train --print-config`)");
   cmd->add_option("--set", f->sets,
                   "override a config field: key=value (e.g. loss.lovasz_weight=1)");

@@ -1,4 +1,6 @@
 // Flags and helpers shared by the subcommands (thin layer: parse, call the library, report).
+// Nothing here needs LibTorch: the runtime binary (`premamba`) is built from it; what the
+// model commands share on top is cli/model_flags.hpp.
 #pragma once
 
 #include <cstdio>
@@ -11,11 +13,11 @@
 #include <string>
 #include <vector>
 
-#include "premamba/derainer.hpp"  // default_model_path, load_model
-#include "premamba/evaluation.hpp"
+#include <functional>
+
 #include "premamba/io.hpp"
 #include "premamba/metrics.hpp"
-#include "premamba/profile.hpp"
+#include "premamba/threshold.hpp"
 
 namespace premamba::cli {
 
@@ -29,17 +31,10 @@ struct InputFlags {
   ReadOptions options() const;
 };
 
-/// The flags eval and calibrate share: the split, how a recording is cut into samples, the
-/// windows scored, the seed, and the input flags.
-struct EvalDataFlags {
-  InputFlags in;
-  std::string split, window = "100ms";
-  int windows = 5, limit = 0;
-  uint64_t seed = 0;
-  explicit EvalDataFlags(std::string default_split) : split(std::move(default_split)) {}
-  void add_to(CLI::App& app, const std::string& limit_help);
-  void fill(EvalOptions& o) const;  // split, read, window_us, windows, limit, seed
-};
+/// Events per read_chunk of the commands that stream a file: a reader sizes (and zero-fills) its
+/// chunk for this many, so 1 M cost a 5 000-event file 20 ms and 13 MB; 64 K stays in the
+/// cache and takes the same time per event on long files.
+constexpr size_t kChunkEvents = size_t(1) << 16;
 
 /// "100ms", "0.5s", "2500us", "3min"; a bare number is microseconds. Throws std::invalid_argument.
 int64_t parse_duration_us(const std::string& s);
@@ -81,35 +76,11 @@ bool stderr_is_terminal();
 /// To `out` (stdout; stderr where stdout carries the events: OUT "-").
 void print_label_scores(const Confusion& c, std::FILE* out = stdout);
 
-/// The per-op table of a profile: time, share, GFLOP, GFLOP/s, GB/s, FLOP per byte.
-void print_op_profile(const premamba::OpProfile& ops, std::FILE* out = stdout);
-
-/// `--profile`: while `on`, every op's time and FLOPs are recorded into `ops` (the scopes of
-/// premamba/profile.hpp and flops.hpp for the object's lifetime).
-struct ProfileRecording {
-  premamba::OpProfile ops;
-  premamba::FlopCount flops;
-  std::optional<premamba::OpProfileScope> op_scope;
-  std::optional<premamba::FlopScope> flop_scope;
-  explicit ProfileRecording(bool on) {
-    if (on) {
-      op_scope.emplace(ops);
-      flop_scope.emplace(flops);
-    }
-  }
-};
-
 using Command = std::function<int()>;
+// The commands of the runtime binary (no LibTorch).
 void register_info(CLI::App& app, Command& run);
 void register_convert(CLI::App& app, Command& run);
 void register_render(CLI::App& app, Command& run);
-void register_derain(CLI::App& app, Command& run);
-void register_model_info(CLI::App& app, Command& run);
-void register_simulate(CLI::App& app, Command& run);
 void register_filter(CLI::App& app, Command& run);
-void register_eval(CLI::App& app, Command& run);
-void register_calibrate(CLI::App& app, Command& run);
-void register_average(CLI::App& app, Command& run);
-void register_train(CLI::App& app, Command& run);
 
 }  // namespace premamba::cli

@@ -23,6 +23,7 @@
 #include "premamba/engine.hpp"
 #include "premamba/eventrain.hpp"
 #include "premamba/metrics.hpp"
+#include "premamba/process.hpp"
 #include "premamba/train.hpp"
 #include "premamba/viz.hpp"
 
@@ -64,11 +65,6 @@ double peak_rss_mib() {
 double anon_huge_mib() {
   return proc_kib_field_mib("/proc/self/smaps_rollup", "AnonHugePages:");
 }
-bool huge_page_tunable() {
-  const char* t = std::getenv("GLIBC_TUNABLES");
-  return t && std::string(t).find("glibc.malloc.hugetlb=1") != std::string::npos;
-}
-
 }  // namespace
 
 struct Trainer::Impl {
@@ -650,7 +646,7 @@ void Trainer::run() {
              {"t_backward", rec.t_backward},
              {"t_optim", rec.t_optim},
              {"peak_rss_mib", peak_rss_mib()},
-             {"huge_pages", huge_page_tunable()},
+             {"huge_pages", huge_page_tunable_set()},
              {"anon_huge_mib", anon_huge_mib()}};
       if (impl_->cache) {
         j["cache_mib"] = double(impl_->cache->bytes()) / (1 << 20);
