@@ -69,13 +69,21 @@ foreach(dir runtime filters viz)
   file(GLOB dir_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/${dir}/*.cpp)
   list(APPEND PREMAMBA_RUNTIME_SOURCES ${dir_sources})
 endforeach()
-list(APPEND PREMAMBA_RUNTIME_SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/src/eval/metrics.cpp
+# The runtime network (src/runtime) and the fast engine.s kernels and drivers on raw rows (src/engine, but not its LibTorch adapter
+# fused_torch.cpp) and the FLOP counters belong to it too.
+file(GLOB engine_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/engine/*.cpp)
+list(REMOVE_ITEM engine_sources ${CMAKE_CURRENT_SOURCE_DIR}/src/engine/fused_torch.cpp)
+list(APPEND PREMAMBA_RUNTIME_SOURCES ${engine_sources}
+     ${CMAKE_CURRENT_SOURCE_DIR}/src/ops/flops.cpp
+     ${CMAKE_CURRENT_SOURCE_DIR}/src/eval/metrics.cpp
      ${CMAKE_CURRENT_SOURCE_DIR}/src/derain/threshold.cpp)
+find_package(OpenMP REQUIRED)
 add_library(premamba_runtime STATIC ${PREMAMBA_RUNTIME_SOURCES})
 target_include_directories(premamba_runtime
   PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include
   PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
-target_link_libraries(premamba_runtime PUBLIC premamba_io PRIVATE PNG::PNG fmt::fmt)
+target_link_libraries(premamba_runtime PUBLIC premamba_io OpenMP::OpenMP_CXX
+                      PRIVATE PNG::PNG fmt::fmt)
 
 find_package(Torch REQUIRED)
 # LibTorch's at::parallel_for (OpenMP backend in Debian's build) is inline in ATen/Parallel.h:

@@ -9,6 +9,8 @@
 #include <string>
 #include <vector>
 
+#include "premamba/geometry.hpp"  // CurveOrder, curve keys, fnv_hash, the array-level cores
+
 namespace premamba {
 
 /// pointcept's GridSample as modified by the PRE-Mamba authors (transform.py:1160-1297):
@@ -17,10 +19,8 @@ namespace premamba {
 /// minus its column minimum. coord: [n, 3] float64 (x, y, t_norm). Returns [n, 3] int64.
 torch::Tensor grid_coordinates(const torch::Tensor& coord, double grid_size);
 
-/// The FNV-1a-style 64-bit hash of the official `fnv_hash_vec` over the three grid columns:
-/// h = 14695981039346656037; for each column: h = h * 1099511628211 (mod 2^64); h ^= column.
-/// (The window index tn is not hashed: events of different windows in one cell collide.)
-uint64_t fnv_hash(int64_t gx, int64_t gy, int64_t gt);
+/// fnv_hash (geometry.hpp) of every row. (The window index tn is not hashed: events of
+/// different windows in one cell collide.)
 torch::Tensor fnv_hash(const torch::Tensor& grid_coord);  // [n, 3] -> [n] (int64 bit pattern)
 
 /// Cells of a voxelization: points sorted by (hash, input row) — a stable order, where the
@@ -42,19 +42,6 @@ torch::Tensor grid_sample_train(const VoxelCells& cells, std::mt19937_64& rng);
 /// point. Returns the input rows of each fragment, [m] each, in cell order.
 std::vector<torch::Tensor> grid_sample_test(const VoxelCells& cells);
 
-/// Serialization orders of `pointcept/models/utils/serialization` (default.py, z_order.py,
-/// hilbert.py). Row k of code/order/inverse belongs to orders[k].
-enum class CurveOrder { Z, ZTrans, Hilbert, HilbertTrans };
-CurveOrder parse_curve_order(
-    const std::string& name);  // "z", "z-trans", "hilbert", "hilbert-trans"
-std::string curve_order_name(CurveOrder o);
-
-/// 3-bit interleaved Morton key over `depth` bits: x -> bit 3i+2, y -> 3i+1, t -> 3i.
-uint64_t z_order_key(uint64_t x, uint64_t y, uint64_t t, int depth);
-/// Skilling's Hilbert transform (AIP Conf. Proc. 707, 2004) with 3 dims and `depth` bits, read
-/// MSB first as pointcept's hilbert.encode does.
-uint64_t hilbert_key(uint64_t x, uint64_t y, uint64_t t, int depth);
-
 struct Serialization {
   int depth = 0;          // bits per coordinate: bit_length(max grid coordinate)
   torch::Tensor code;     // [k, n] int64: batch << 3 depth | curve key
@@ -65,8 +52,6 @@ struct Serialization {
 /// Throws std::invalid_argument when depth > 16 or the batch bits do not fit 63 bits.
 Serialization serialize(const torch::Tensor& grid_coord, const torch::Tensor& batch,
                         const std::vector<CurveOrder>& orders);
-/// The default orders of the official config: z, z-trans, hilbert, hilbert-trans.
-const std::vector<CurveOrder>& default_curve_orders();
 /// order[r] = the stable argsort of code[r] and inverse[r] its inverse, for code [k, n] int64
 /// (rows in parallel). What serialize and the pooled serialization sort with.
 void sort_code_rows(const torch::Tensor& code, torch::Tensor& order, torch::Tensor& inverse);

@@ -11,8 +11,6 @@
 // asks for a narrower one).
 #pragma once
 
-#include <torch/torch.h>
-
 #include <string>
 
 namespace premamba {
@@ -28,14 +26,5 @@ InferenceEngine parse_inference_engine(const std::string& name);
 
 /// The instruction set the engine's kernels run with ("avx512", "avx2" or "generic").
 std::string simd_level();
-
-/// True when a module in this state may take the fast path for input x: the fast engine is
-/// selected, the module is in eval mode, autograd is off and x is a float32 CPU tensor.
-bool fast_path_applies(const torch::nn::Module& m, const torch::Tensor& x);
-
-/// True when the Block's parts that have a fused training pass (ops/mssm_train.hpp,
-/// ops/mlp_train.hpp) take it for input x: the fast engine is selected, autograd records, and x
-/// is a float32 or float64 CPU tensor (float64: the gradient checks).
-bool fused_training_applies(const torch::Tensor& x);
 
 }  // namespace premamba

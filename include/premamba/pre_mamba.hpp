@@ -20,6 +20,7 @@
 #include <vector>
 
 #include "premamba/cloud.hpp"
+#include "premamba/geometry.hpp"  // OrderPermutation
 #include "premamba/kernel_map.hpp"
 #include "premamba/mssm.hpp"
 #include "premamba/stdf.hpp"
@@ -102,20 +103,6 @@ class BlockImpl : public torch::nn::Module {
   std::shared_ptr<engine::PreparedBlock> fast_;
 };
 TORCH_MODULE(Block);
-
-/// How stage 1 permutes its four serialization orders in every forward pass (the official
-/// SerializedPooling draws torch.randperm(4) even in eval mode).
-struct OrderPermutation {
-  /// Fixed permutation (golden tests give the official one).
-  std::optional<std::vector<int64_t>> fixed;
-  /// Otherwise fixed permutations used in turn, one per forward pass (the official tester's
-  /// fragments each draw their own; the golden files record them).
-  std::vector<std::vector<int64_t>> sequence;
-  size_t next = 0;
-  /// Otherwise drawn from this generator (seeded: derain is deterministic).
-  std::mt19937_64* rng = nullptr;
-  std::vector<int64_t> draw();
-};
 
 class SerializedPoolingImpl : public torch::nn::Module {
  public:

@@ -7,15 +7,11 @@
 #include <random>
 #include <vector>
 
+#include "premamba/network.hpp"  // TestProtocolOptions
 #include "premamba/pre_mamba.hpp"
 #include "premamba/windows.hpp"
 
 namespace premamba {
-
-struct TestProtocolOptions {
-  double grid_size = 0.1;        // the config's gride_size (time bins of the normalised window)
-  double presample_grid = 0.05;  // the first GridSample of the test pipeline (half the grid)
-};
 
 /// Per-event outputs of one sample.
 struct SamplePrediction {

@@ -1,34 +1,26 @@
-// Internal interface of the fast engine's drivers (mssm_fused.cpp, block_fused.cpp): weights
-// prepared once per module (and again when a parameter changes: the cache key holds every
-// parameter's storage and version counter), and the fused forwards the modules call.
+// The fast engine's drivers without LibTorch (mssm_fused.cpp, block_fused.cpp): weights packed
+// once from named arrays (weights.hpp), and the fused forwards over raw point-major rows. The
+// LibTorch modules reach them through fused_torch.hpp; the runtime calls them directly.
 #pragma once
 
-#include <torch/torch.h>
-
 #include <memory>
+#include <string>
 #include <utility>
 #include <vector>
 
 #include "engine/kernels.hpp"
-#include "premamba/engine.hpp"
-#include "premamba/kernel_map.hpp"
-#include "premamba/mssm.hpp"
-#include "premamba/stdf.hpp"
-
-namespace premamba {
-class BlockImpl;
-}
+#include "engine/weights.hpp"
 
 namespace premamba::engine {
 
 /// Identity of a module's parameters: storage and version of each (an optimiser step bumps the
-/// version, a load replaces the storage), plus the kernel width the weights were packed for.
+/// version, a load replaces the storage), plus the kernel width the weights were packed for
+/// (fused_torch.hpp's param_key fills it; the runtime's weights never change).
 struct ParamKey {
   std::vector<std::pair<const void*, int64_t>> params;
   int width = 0;
   bool operator==(const ParamKey& o) const { return width == o.width && params == o.params; }
 };
-ParamKey param_key(const torch::nn::Module& m, int width);
 
 /// Owning store of packed weights: float arrays laid out once, pointers fixed afterwards.
 class PackedStore {
@@ -42,50 +34,47 @@ class PackedStore {
   std::vector<float> data_;
 };
 
+/// Packs Linear "name.weight" [out, in] as [in, outp] (transposed, zero-padded to the kernel
+/// width) and "name.bias" as [outp] (zeros when the layer has none) into `s`; returns the
+/// arguments with null pointers: set w and bias from the handles once the store stops growing.
+DenseArgs pack_linear(PackedStore& s, const WeightSource& src, const std::string& name,
+                      int64_t width, size_t* hw, size_t* hb);
+
 struct PreparedMssm {
   ParamKey key;
   PackedStore store;
   MssmParams params;
 };
 
-/// Packs `m` (and the block's norm1 when given: the fused block folds it in) for `kt`.
-std::shared_ptr<PreparedMssm> prepare_mssm(const MultiScaleStateSpaceModelImpl& m,
-                                           const torch::nn::LayerNormImpl* norm1,
+/// Packs an MS3M (`attn.mamba`: names "norm.weight", "in_proj.weight", ... under `w`) and,
+/// when `norm1` is given, the block's norm1 ("weight", "bias" under it: the fused block folds
+/// it in) for `kt`. Throws std::invalid_argument naming a missing or mis-shaped weight.
+std::shared_ptr<PreparedMssm> prepare_mssm(const WeightSource& w, const WeightSource* norm1,
                                            const KernelTable& kt);
 
-/// The fused MS3M over the points of x [n, C] (point order): returns MS3M(norm1(x)) (+ x when
-/// `residual`), [n, C]. `seq` is the layout of the block's order row.
-torch::Tensor mssm_forward(const KernelTable& kt, const PreparedMssm& pm, const MssmSequences& seq,
-                           const torch::Tensor& x, bool residual);
+/// The fused MS3M over the points of x [n, C] (point order, C = params.C): writes
+/// MS3M(norm1(x)) (+ x when `residual`) to out [n, C]. `l` is the layout of the block's order.
+void mssm_forward(const KernelTable& kt, const PreparedMssm& pm, const MssmLayout& l,
+                  const float* x, bool residual, float* out);
 
-/// STDF (B = 1): packed weights and the fused forward over feat [n, 5] in point order with the
-/// z-order serialization `order` [n]; returns [n, C] in point order.
+/// STDF (B = 1): packed weights ("stem.0.weight", ..., "stem_final.1.running_var") and the
+/// fused forward over feat [n, 5] in point order with the z-order serialization order [n];
+/// writes out [n, C] in point order.
 struct PreparedStdf {
   ParamKey key;
   PackedStore store;
   StdfParams params;
 };
-std::shared_ptr<PreparedStdf> prepare_stdf(const StdfEmbeddingImpl& m, const KernelTable& kt);
-torch::Tensor stdf_forward(const KernelTable& kt, const PreparedStdf& ps, const torch::Tensor& feat,
-                           const torch::Tensor& order);
-
-/// The packed weights of module `m` for `kt`, kept in `slot`: packed again by `make()` when the
-/// slot is empty or any parameter of `m` changed since (the key is computed once per call).
-/// What every module's fast path goes through.
-template <class Prepared, class Make>
-const Prepared& prepared_for(std::shared_ptr<Prepared>& slot, const torch::nn::Module& m,
-                             const KernelTable& kt, Make make) {
-  ParamKey key = param_key(m, kt.width);
-  if (!slot || !(slot->key == key)) {
-    slot = make();
-    slot->key = std::move(key);
-  }
-  return *slot;
-}
+/// stem_final's BatchNorm1d eps (stdf.cpp, the official code's default for BatchNorm1d in
+/// pointcept's embedding: 1e-3).
+constexpr double kStdfBatchNormEps = 1e-3;
+std::shared_ptr<PreparedStdf> prepare_stdf(const WeightSource& w, const KernelTable& kt,
+                                           double bn_eps = kStdfBatchNormEps);
+void stdf_forward(const KernelTable& kt, const PreparedStdf& ps, const float* feat,
+                  const int64_t* order, int64_t n, float* out);
 
 /// The whole Block in the engine: cpe (SubMConv3d, Linear, LayerNorm, residual), MS3M with
-/// norm1 and the residual, MLP with norm2 and the residual. Writes p.feat and p.sparse_feat.
-/// `kmap` is the stage's kernel map and `seq` the block's layout.
+/// norm1 and the residual, MLP with norm2 and the residual.
 struct PreparedBlock {
   ParamKey key;
   PackedStore store;
@@ -96,10 +85,19 @@ struct PreparedBlock {
   const float *cpe_ln_w = nullptr, *cpe_ln_b = nullptr, *norm2_w = nullptr, *norm2_b = nullptr;
   std::shared_ptr<PreparedMssm> mssm;  // with norm1 folded in
 };
-std::shared_ptr<PreparedBlock> prepare_block(const BlockImpl& b, const KernelTable& kt);
-/// Returns the block's output [n, C] for features `feat` and sparse-conv input `sparse_feat`.
-torch::Tensor block_forward(const KernelTable& kt, const PreparedBlock& pb,
-                            const torch::Tensor& feat, const torch::Tensor& sparse_feat,
-                            const KernelMap& kmap, const MssmSequences& seq);
+/// Names under `w` as a Block's state dict: "cpe.0.weight", ..., "mlp.0.fc2.bias".
+std::shared_ptr<PreparedBlock> prepare_block(const WeightSource& w, const KernelTable& kt);
+
+/// A stage's submanifold kernel map as the block reads it (kernel_map.hpp).
+struct KernelMapView {
+  int64_t n = 0;
+  const int32_t* nbr = nullptr;  // [n, 27] input row per tap, -1 where none
+  int64_t pairs = 0;             // valid (row, tap) pairs (the FLOP count)
+};
+
+/// The block's output for features feat [n, C] and sparse-conv input sparse [n, C] into
+/// out [n, C] (distinct from both).
+void block_forward(const KernelTable& kt, const PreparedBlock& pb, const float* feat,
+                   const float* sparse, const KernelMapView& kmap, const MssmLayout& l, float* out);
 
 }  // namespace premamba::engine

@@ -100,16 +100,4 @@ std::string simd_level() {
   return engine::kernels().name;
 }
 
-bool fast_path_applies(const torch::nn::Module& m, const torch::Tensor& x) {
-  return inference_engine() == InferenceEngine::fast && !m.is_training() &&
-         !torch::GradMode::is_enabled() && x.defined() && x.scalar_type() == torch::kFloat32 &&
-         x.device().is_cpu();
-}
-
-bool fused_training_applies(const torch::Tensor& x) {
-  return inference_engine() == InferenceEngine::fast && torch::GradMode::is_enabled() &&
-         x.defined() && x.device().is_cpu() &&
-         (x.scalar_type() == torch::kFloat32 || x.scalar_type() == torch::kFloat64);
-}
-
 }  // namespace premamba

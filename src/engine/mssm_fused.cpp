@@ -18,27 +18,21 @@
 //               x_dbl = x_proj(u), dt = softplus(dt_proj(x_dbl[:R]) + bias), B, C
 //   4. scan     per (batch element, channel vector): h, y = C.h + D u, y * SiLU(z) + lf
 //   5. output   per position: out[order[j]] = x + out_proj(y)
-#include <ATen/Parallel.h>
-
 #include <algorithm>
+#include <array>
+#include <cassert>
 #include <cmath>
 #include <memory>
+#include <stdexcept>
+#include <string>
+#include <vector>
 
 #include "engine/fused.hpp"
+#include "engine/parallel.hpp"
 #include "premamba/flops.hpp"
 #include "premamba/profile.hpp"
 
 namespace premamba::engine {
-
-ParamKey param_key(const torch::nn::Module& m, int width) {
-  ParamKey k;
-  k.width = width;
-  for (const auto& p : m.parameters(/*recurse=*/true))
-    k.params.emplace_back(p.data_ptr(), int64_t(p._version()));
-  for (const auto& b : m.buffers(/*recurse=*/true))
-    k.params.emplace_back(b.data_ptr(), int64_t(b._version()));
-  return k;
-}
 
 size_t PackedStore::reserve(size_t n) {
   const size_t h = data_.size();
@@ -46,23 +40,21 @@ size_t PackedStore::reserve(size_t n) {
   return h;
 }
 
-namespace {
-
-/// Contiguous float32 copy of a parameter for reading.
-torch::Tensor host(const torch::Tensor& t) {
-  return t.detach().to(torch::kFloat32).contiguous();
-}
-
-}  // namespace
-
-std::shared_ptr<PreparedMssm> prepare_mssm(const MultiScaleStateSpaceModelImpl& m,
-                                           const torch::nn::LayerNormImpl* norm1,
+std::shared_ptr<PreparedMssm> prepare_mssm(const WeightSource& w, const WeightSource* norm1,
                                            const KernelTable& kt) {
   auto pm = std::make_shared<PreparedMssm>();
-  const int64_t W = kt.width, C = m.d_model, Di = m.d_inner, N = m.d_state, R = m.dt_rank;
   constexpr int K = MssmParams::K;
-  TORCH_CHECK(m.d_conv == K, "fused MS3M: d_conv must be ", K, ", got ", m.d_conv);
-  TORCH_CHECK(N <= 64, "fused MS3M: at most 64 states, got ", N);
+  const WeightView a_log = w.get_rank("A_log", 2);             // [Di, N]
+  const WeightView in_proj = w.get_rank("in_proj.weight", 2);  // [2Di, C]
+  const WeightView dt_w = w.get_rank("dt_proj.weight", 2);     // [Di, R]
+  const int64_t W = kt.width, C = in_proj.shape[1], Di = a_log.shape[0], N = a_log.shape[1],
+                R = dt_w.shape[1];
+  if (in_proj.shape[0] != 2 * Di || dt_w.shape[0] != Di)
+    throw std::invalid_argument("fused MS3M: in_proj.weight " + shape_string(in_proj.shape) +
+                                " and dt_proj.weight " + shape_string(dt_w.shape) +
+                                " do not match A_log " + shape_string(a_log.shape));
+  if (N > 64)
+    throw std::invalid_argument("fused MS3M: at most 64 states, got " + std::to_string(N));
   MssmParams& p = pm->params;
   p.C = C;
   p.Cp = round_up(C, W);
@@ -87,25 +79,21 @@ std::shared_ptr<PreparedMssm> prepare_mssm(const MultiScaleStateSpaceModelImpl& 
   const size_t h_out = s.reserve(size_t(Dp * Cp));
 
   if (norm1) {
-    const torch::Tensor w = host(norm1->weight), b = host(norm1->bias);
-    std::copy_n(w.data_ptr<float>(), C, s.at(h_n1w));
-    std::copy_n(b.data_ptr<float>(), C, s.at(h_n1b));
+    std::copy_n(norm1->get("weight", {C}).data, C, s.at(h_n1w));
+    std::copy_n(norm1->get("bias", {C}).data, C, s.at(h_n1b));
   }
-  const torch::Tensor lnw = host(m.norm->weight), lnb = host(m.norm->bias);  // [C]
-  std::copy_n(lnw.data_ptr<float>(), C, s.at(h_lnw));
-  std::copy_n(lnb.data_ptr<float>(), C, s.at(h_lnb));
-  const float* beta = lnb.data_ptr<float>();
+  std::copy_n(w.get("norm.weight", {C}).data, C, s.at(h_lnw));
+  const float* beta = w.get("norm.bias", {C}).data;  // [C]
+  std::copy_n(beta, C, s.at(h_lnb));
   {
-    const torch::Tensor wi = host(m.in_proj->weight);         // [2Di, C]
-    const torch::Tensor ws = host(m.in_proj_single->weight);  // [Di, C]
-    const float* a = wi.data_ptr<float>();
-    const float* b = ws.data_ptr<float>();
-    float* w = s.at(h_win);
+    const float* a = in_proj.data;                                  // [2Di, C]
+    const float* b = w.get("in_proj_single.weight", {Di, C}).data;  // [Di, C]
+    float* win = s.at(h_win);
     for (int64_t c = 0; c < C; ++c)
       for (int64_t d = 0; d < Di; ++d) {
-        w[c * 3 * Dp + d] = a[d * C + c];
-        w[c * 3 * Dp + Dp + d] = a[(Di + d) * C + c];
-        w[c * 3 * Dp + 2 * Dp + d] = b[d * C + c];
+        win[c * 3 * Dp + d] = a[d * C + c];
+        win[c * 3 * Dp + Dp + d] = a[(Di + d) * C + c];
+        win[c * 3 * Dp + 2 * Dp + d] = b[d * C + c];
       }
     for (int64_t d = 0; d < Di; ++d) {  // the projections of a padded row LN(0) = beta
       double x = 0, l = 0;
@@ -117,53 +105,49 @@ std::shared_ptr<PreparedMssm> prepare_mssm(const MultiScaleStateSpaceModelImpl& 
       s.at(h_padlx)[d] = float(l);
     }
   }
-  auto depthwise = [&](const torch::nn::Conv1dImpl& conv, size_t hw, size_t hb) {
-    const torch::Tensor w = host(conv.weight), b = host(conv.bias);  // [Di, 1, K], [Di]
+  auto depthwise = [&](const std::string& name, size_t hw, size_t hb) {
+    const float* cw = w.get(name + ".weight", {Di, 1, K}).data;  // [Di, 1, K]
+    const float* cb = w.get(name + ".bias", {Di}).data;          // [Di]
     for (int64_t d = 0; d < Di; ++d) {
-      for (int k = 0; k < K; ++k) s.at(hw)[k * Dp + d] = w.data_ptr<float>()[d * K + k];
-      s.at(hb)[d] = b.data_ptr<float>()[d];
+      for (int k = 0; k < K; ++k) s.at(hw)[k * Dp + d] = cw[d * K + k];
+      s.at(hb)[d] = cb[d];
     }
   };
-  depthwise(*m.conv1d, h_cw, h_cb);
-  depthwise(*m.conv1d_single, h_sw, h_sb);
+  depthwise("conv1d", h_cw, h_cb);
+  depthwise("conv1d_single", h_sw, h_sb);
   {
-    // adapt_up: [2Di, 1, K], groups Di: output 2g + e reads input g.
-    const torch::Tensor w = host(m.conv1d_single_adapt_up->weight);
-    const torch::Tensor b = host(m.conv1d_single_adapt_up->bias);
+    const float* uw = w.get("conv1d_single_adapt_up.weight", {2 * Di, 1, K}).data;
+    const float* ub = w.get("conv1d_single_adapt_up.bias", {2 * Di}).data;
     for (int64_t g = 0; g < Di; ++g)
       for (int e = 0; e < 2; ++e) {
-        for (int k = 0; k < K; ++k)
-          s.at(h_uw)[(e * K + k) * Dp + g] = w.data_ptr<float>()[(2 * g + e) * K + k];
-        s.at(h_ub)[e * Dp + g] = b.data_ptr<float>()[2 * g + e];
+        for (int k = 0; k < K; ++k) s.at(h_uw)[(e * K + k) * Dp + g] = uw[(2 * g + e) * K + k];
+        s.at(h_ub)[e * Dp + g] = ub[2 * g + e];
       }
-    // adapt_down: [Di, 2, K], groups Di: output g reads inputs 2g + e.
-    const torch::Tensor v = host(m.conv1d_single_adapt_down->weight);
-    const torch::Tensor c = host(m.conv1d_single_adapt_down->bias);
+    const float* dw = w.get("conv1d_single_adapt_down.weight", {Di, 2, K}).data;
+    const float* db = w.get("conv1d_single_adapt_down.bias", {Di}).data;
     for (int64_t g = 0; g < Di; ++g) {
       for (int e = 0; e < 2; ++e)
-        for (int k = 0; k < K; ++k)
-          s.at(h_dw)[(e * K + k) * Dp + g] = v.data_ptr<float>()[(g * 2 + e) * K + k];
-      s.at(h_db)[g] = c.data_ptr<float>()[g];
+        for (int k = 0; k < K; ++k) s.at(h_dw)[(e * K + k) * Dp + g] = dw[(g * 2 + e) * K + k];
+      s.at(h_db)[g] = db[g];
     }
   }
   {
-    const torch::Tensor xp = host(m.x_proj->weight);  // [R + 2N, Di]
+    const float* xp = w.get("x_proj.weight", {R + 2 * N, Di}).data;  // [R + 2N, Di]
     for (int64_t o = 0; o < R + 2 * N; ++o)
-      for (int64_t d = 0; d < Di; ++d) s.at(h_xp)[d * XPp + o] = xp.data_ptr<float>()[o * Di + d];
-    const torch::Tensor dw = host(m.dt_proj->weight), db = host(m.dt_proj->bias);  // [Di, R]
+      for (int64_t d = 0; d < Di; ++d) s.at(h_xp)[d * XPp + o] = xp[o * Di + d];
+    const float* dtb = w.get("dt_proj.bias", {Di}).data;  // [Di]
     for (int64_t d = 0; d < Di; ++d) {
-      for (int64_t r = 0; r < R; ++r) s.at(h_dt)[r * Dp + d] = dw.data_ptr<float>()[d * R + r];
-      s.at(h_bdt)[d] = db.data_ptr<float>()[d];
+      for (int64_t r = 0; r < R; ++r) s.at(h_dt)[r * Dp + d] = dt_w.data[d * R + r];
+      s.at(h_bdt)[d] = dtb[d];
     }
-    // A = -exp(A_log) as the reference computes it (in float32, by torch).
-    const torch::Tensor A = host(-torch::exp(m.A_log.detach()));  // [Di, N]
+    // A = -exp(A_log), rounded once from double (the reference's float32 exp is within an ulp).
     for (int64_t d = 0; d < Di; ++d)
-      for (int64_t n = 0; n < N; ++n) s.at(h_A)[n * Dp + d] = A.data_ptr<float>()[d * N + n];
-    const torch::Tensor Dk = host(m.D);
-    std::copy_n(Dk.data_ptr<float>(), Di, s.at(h_D));
-    const torch::Tensor wo = host(m.out_proj->weight);  // [C, Di]
+      for (int64_t n = 0; n < N; ++n)
+        s.at(h_A)[n * Dp + d] = float(-std::exp(double(a_log.data[d * N + n])));
+    std::copy_n(w.get("D", {Di}).data, Di, s.at(h_D));
+    const float* wo = w.get("out_proj.weight", {C, Di}).data;  // [C, Di]
     for (int64_t d = 0; d < Di; ++d)
-      for (int64_t c = 0; c < C; ++c) s.at(h_out)[d * Cp + c] = wo.data_ptr<float>()[c * Di + d];
+      for (int64_t c = 0; c < C; ++c) s.at(h_out)[d * Cp + c] = wo[c * Di + d];
   }
   p.norm1_w = norm1 ? s.at(h_n1w) : nullptr;
   p.norm1_b = norm1 ? s.at(h_n1b) : nullptr;
@@ -189,27 +173,12 @@ std::shared_ptr<PreparedMssm> prepare_mssm(const MultiScaleStateSpaceModelImpl& 
   return pm;
 }
 
-torch::Tensor mssm_forward(const KernelTable& kt, const PreparedMssm& pm, const MssmSequences& seq,
-                           const torch::Tensor& x_in, bool residual) {
+void mssm_forward(const KernelTable& kt, const PreparedMssm& pm, const MssmLayout& l,
+                  const float* xp, bool residual, float* op) {
   const MssmParams& p = pm.params;
-  const int64_t n = seq.n, C = p.C, Dp = p.Dp, N = p.N, W = kt.width;
-  TORCH_CHECK(x_in.dim() == 2 && x_in.size(0) == n && x_in.size(1) == C,
-              "fused MS3M: x must be [n, C] = [", n, ", ", C, "], got ", x_in.sizes());
-  TORCH_CHECK(int64_t(seq.batch_begin.size()) == seq.B + 1 &&
-                  int64_t(seq.window_begin.size()) == seq.BT + 1,
-              "fused MS3M: the layout has no batch / window bounds");
-  const torch::Tensor x = x_in.contiguous();
-  torch::Tensor out = torch::empty({n, C}, torch::kFloat32);  // [n, C]
-  if (n == 0) return out;
-  const MssmLayout l{n,
-                     seq.B,
-                     seq.L,
-                     seq.BT,
-                     seq.BT_L,
-                     seq.order.data_ptr<int64_t>(),
-                     seq.batch_begin.data(),
-                     seq.sptn_inds.data_ptr<int64_t>(),
-                     seq.window_begin.data()};
+  const int64_t n = l.n, C = p.C, Dp = p.Dp, N = p.N, W = kt.width;
+  assert(l.batch_begin && l.win_begin);
+  if (n == 0) return;
 
   // Work buffers, reused across calls on this thread (fresh pages are expensive here). Grown
   // by half again when too small and never initialised (every element is written before it is
@@ -238,8 +207,6 @@ torch::Tensor mssm_forward(const KernelTable& kt, const PreparedMssm& pm, const 
   buf.U = buf.SF;           // [n, Dp]
   buf.DT = buf.P + 2 * Dp;  // [n, 3Dp], Dp columns used
   buf.ld_dt = 3 * Dp;
-  const float* xp = x.data_ptr<float>();
-  float* op = out.data_ptr<float>();
   const double Di = double(p.Di), Cd = double(C), nd = double(n), f4 = 4.0;
 
   // FLOPs as the reference counts them (flops.hpp), over the rows computed here.
@@ -248,8 +215,7 @@ torch::Tensor mssm_forward(const KernelTable& kt, const PreparedMssm& pm, const 
     if (p.norm1_w) flops::layer_norm(nd * Cd);
     flops::layer_norm(nd * Cd);
     flops::linear(nd, Cd, 3 * Di, false);
-    at::parallel_for(0, n, 256,
-                     [&](int64_t b, int64_t e) { kt.mssm_project(p, l, xp, buf, b, e); });
+    parallel_for(0, n, 256, [&](int64_t b, int64_t e) { kt.mssm_project(p, l, xp, buf, b, e); });
   }
   {
     // Tasks: (window, tile of ranks); adapt_up is recomputed on the 2-row halo of each tile.
@@ -271,7 +237,7 @@ torch::Tensor mssm_forward(const KernelTable& kt, const PreparedMssm& pm, const 
     flops::conv1d(1, up_rows, Di, 2 * Di, 5, Di, true);
     flops::elementwise(up_rows * 2 * Di);
     flops::conv1d(1, nd, 2 * Di, Di, 5, Di, true);
-    at::parallel_for(0, int64_t(tasks.size()), 1, [&](int64_t b, int64_t e) {
+    parallel_for(0, int64_t(tasks.size()), 1, [&](int64_t b, int64_t e) {
       for (int64_t i = b; i < e; ++i)
         kt.mssm_single(p, l, buf, tasks[i][0], tasks[i][1], tasks[i][2]);
     });
@@ -289,7 +255,7 @@ torch::Tensor mssm_forward(const KernelTable& kt, const PreparedMssm& pm, const 
     flops::elementwise(nd * Di, 4);  // sigmoid, gate * sf + mc, SiLU
     flops::linear(nd, Di, XP, false);
     flops::linear(nd, R, Di, false);
-    at::parallel_for(0, int64_t(tasks.size()), 1, [&](int64_t b, int64_t e) {
+    parallel_for(0, int64_t(tasks.size()), 1, [&](int64_t b, int64_t e) {
       for (int64_t i = b; i < e; ++i)
         kt.mssm_gate(p, l, buf, tasks[i][0], tasks[i][1], tasks[i][2]);
     });
@@ -300,7 +266,7 @@ torch::Tensor mssm_forward(const KernelTable& kt, const PreparedMssm& pm, const 
               nd * f4 * (5 * Di + 2 * N));
     flops::selective_scan(1, Di, nd, double(N), true, true);
     flops::elementwise(nd * Di);  // + lf
-    at::parallel_for(0, l.B * vecs, 1, [&](int64_t b, int64_t e) {
+    parallel_for(0, l.B * vecs, 1, [&](int64_t b, int64_t e) {
       for (int64_t i = b; i < e; ++i) kt.mssm_scan(p, l, buf, i / vecs, (i % vecs) * W);
     });
   }
@@ -309,10 +275,9 @@ torch::Tensor mssm_forward(const KernelTable& kt, const PreparedMssm& pm, const 
     flops::linear(nd, Di, Cd, false);
     if (residual) flops::elementwise(nd * Cd);
     const float* resid = residual ? xp : nullptr;
-    at::parallel_for(0, n, 256,
-                     [&](int64_t b, int64_t e) { kt.mssm_output(p, l, buf, resid, op, b, e); });
+    parallel_for(0, n, 256,
+                 [&](int64_t b, int64_t e) { kt.mssm_output(p, l, buf, resid, op, b, e); });
   }
-  return out;
 }
 
 }  // namespace premamba::engine

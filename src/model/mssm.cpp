@@ -6,7 +6,7 @@
 #include <cmath>
 #include <vector>
 
-#include "engine/fused.hpp"
+#include "engine/fused_torch.hpp"
 #include "model/counted.hpp"
 #include "premamba/ops/mssm_train.hpp"
 #include "premamba/ops/row_gather.hpp"

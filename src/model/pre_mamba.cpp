@@ -4,7 +4,7 @@
 #include <limits>
 #include <numeric>
 
-#include "engine/fused.hpp"
+#include "engine/fused_torch.hpp"
 #include "model/counted.hpp"
 #include "premamba/ops/mlp_train.hpp"
 #include "premamba/ops/segment_reduce.hpp"
@@ -164,14 +164,6 @@ void BlockImpl::forward(PointState& p) {
   }
   p.feat = x;
   p.sparse_feat = x;
-}
-
-std::vector<int64_t> OrderPermutation::draw() {
-  if (fixed) return *fixed;
-  if (!sequence.empty()) return sequence[next++ % sequence.size()];
-  std::vector<int64_t> perm = {0, 1, 2, 3};
-  if (rng) std::shuffle(perm.begin(), perm.end(), *rng);
-  return perm;
 }
 
 SerializedPoolingImpl::SerializedPoolingImpl(int64_t in, int64_t out) {

@@ -1,6 +1,6 @@
 #include "premamba/stdf.hpp"
 
-#include "engine/fused.hpp"
+#include "engine/fused_torch.hpp"
 #include "model/counted.hpp"
 
 namespace premamba {

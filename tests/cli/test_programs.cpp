@@ -26,7 +26,7 @@ std::optional<std::string> subcommand_of(std::vector<std::string> args) {
 TEST(Programs, TheRuntimeBinaryLinksNoLibTorch) {
   const CmdResult rt = run_command(std::string("ldd ") + PREMAMBA_CLI + " 2>&1");
   ASSERT_EQ(rt.code, 0) << rt.out;
-  for (const char* lib : {"libtorch", "libc10", "libgomp", "libblas"})
+  for (const char* lib : {"libtorch", "libc10"})
     EXPECT_EQ(rt.out.find(lib), std::string::npos) << lib << " in\n" << rt.out;
   // The same check on premamba-torch finds LibTorch: the test reads what ldd says.
   const CmdResult t = run_command("ldd " + torch_cli() + " 2>&1");

@@ -10,7 +10,7 @@
 #include <cmath>
 #include <random>
 
-#include "engine/fused.hpp"
+#include "engine/fused_torch.hpp"
 #include "golden_support.hpp"
 #include "premamba/cloud.hpp"
 #include "premamba/engine.hpp"

@@ -11,6 +11,7 @@
 #include <string>
 #include <vector>
 
+#include "engine/fused_torch.hpp"
 #include "grad_check.hpp"
 #include "premamba/engine.hpp"
 #include "premamba/mssm.hpp"
