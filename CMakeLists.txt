@@ -76,7 +76,8 @@ list(REMOVE_ITEM engine_sources ${CMAKE_CURRENT_SOURCE_DIR}/src/engine/fused_tor
 list(APPEND PREMAMBA_RUNTIME_SOURCES ${engine_sources}
      ${CMAKE_CURRENT_SOURCE_DIR}/src/ops/flops.cpp
      ${CMAKE_CURRENT_SOURCE_DIR}/src/eval/metrics.cpp
-     ${CMAKE_CURRENT_SOURCE_DIR}/src/derain/threshold.cpp)
+     ${CMAKE_CURRENT_SOURCE_DIR}/src/derain/threshold.cpp
+     ${CMAKE_CURRENT_SOURCE_DIR}/src/derain/derainer.cpp)
 find_package(OpenMP REQUIRED)
 add_library(premamba_runtime STATIC ${PREMAMBA_RUNTIME_SOURCES})
 target_include_directories(premamba_runtime
@@ -133,7 +134,7 @@ set_source_files_properties(src/derain/derainer.cpp PROPERTIES
 set(CLI_DIR ${CMAKE_CURRENT_SOURCE_DIR}/src/cli)
 add_library(premamba_cli_common STATIC ${CLI_DIR}/app.cpp ${CLI_DIR}/common.cpp
             ${CLI_DIR}/cmd_info.cpp ${CLI_DIR}/cmd_convert.cpp ${CLI_DIR}/cmd_render.cpp
-            ${CLI_DIR}/cmd_filter.cpp)
+            ${CLI_DIR}/cmd_filter.cpp ${CLI_DIR}/cmd_derain.cpp)
 target_include_directories(premamba_cli_common PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(premamba_cli_common
   PUBLIC premamba_runtime fmt::fmt CLI11::CLI11 PRIVATE nlohmann_json::nlohmann_json)
@@ -144,7 +145,7 @@ target_link_libraries(premamba_cli PRIVATE premamba_cli_common)
 file(GLOB PREMAMBA_TORCH_CLI_SOURCES CONFIGURE_DEPENDS ${CLI_DIR}/*.cpp)
 list(REMOVE_ITEM PREMAMBA_TORCH_CLI_SOURCES ${CLI_DIR}/main.cpp ${CLI_DIR}/app.cpp
      ${CLI_DIR}/common.cpp ${CLI_DIR}/cmd_info.cpp ${CLI_DIR}/cmd_convert.cpp
-     ${CLI_DIR}/cmd_render.cpp ${CLI_DIR}/cmd_filter.cpp)
+     ${CLI_DIR}/cmd_render.cpp ${CLI_DIR}/cmd_filter.cpp ${CLI_DIR}/cmd_derain.cpp)
 add_executable(premamba_torch_cli ${PREMAMBA_TORCH_CLI_SOURCES})
 set_target_properties(premamba_torch_cli PROPERTIES OUTPUT_NAME premamba-torch)
 target_link_libraries(premamba_torch_cli PRIVATE premamba_cli_common premamba)

@@ -16,6 +16,7 @@
 
 #include "premamba/checkpoint.hpp"
 #include "premamba/derainer.hpp"
+#include "premamba/derainer_torch.hpp"
 #include "premamba/engine.hpp"
 #include "premamba/flops.hpp"
 #include "premamba/test_protocol.hpp"

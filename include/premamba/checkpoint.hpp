@@ -6,6 +6,8 @@
 
 #include <torch/torch.h>
 
+#include "premamba/model_file.hpp"  // load_pickle, save_pickle, ModelFile
+#include "premamba/pickle_torch.hpp"
 #include "premamba/pickle_value.hpp"
 #include "premamba/threshold.hpp"
 
@@ -42,12 +44,6 @@ void load_into(torch::nn::Module& module, const Checkpoint& ck, const std::strin
 /// an unknown pickle opcode, a storage missing from the archive or of the wrong size, no
 /// state_dict. A bare state dict (torch.save(model.state_dict())) is accepted too.
 Checkpoint load_checkpoint(const std::string& path);
-
-/// Whether t can be a rain threshold (rain when the rain probability exceeds t): in [0, 1), so
-/// that a probability of 1 is always rain. NaN is not.
-inline bool is_rain_threshold(double t) {
-  return t >= 0 && t < 1;
-}
 
 /// Writes the model of checkpoint `in` as `out` with its calibrated threshold: epoch,
 /// state_dict, best_metric_value and our "premamba" data are kept, with "premamba" ->
@@ -108,11 +104,5 @@ TrainingCheckpoint load_training_checkpoint(const std::string& path);
 /// key for a key that is missing, extra, or of another shape or dtype than in the first file.
 TrainingCheckpoint average_checkpoints(const std::vector<std::string>& paths,
                                        const std::vector<double>& weights = {});
-
-/// Any value tree as a torch.save archive named `archive` inside the zip, and its reverse
-/// (what torch.load would return, tensors on the CPU, unknown objects kept opaque).
-void save_pickle(const std::string& path, const pickle::Value& root,
-                 const std::string& archive = "archive");
-pickle::ValuePtr load_pickle(const std::string& path);
 
 }  // namespace premamba

@@ -14,9 +14,10 @@
 #include <string>
 #include <vector>
 
+#include <memory>
+
 #include "premamba/events.hpp"
-#include "premamba/pre_mamba.hpp"
-#include "premamba/test_protocol.hpp"
+#include "premamba/network.hpp"
 #include "premamba/threshold.hpp"
 #include "premamba/windows.hpp"
 
@@ -28,20 +29,26 @@ namespace premamba {
 /// tried.
 std::string default_model_path();
 
-/// A checkpoint (.pth: ours or the official layout) as an eval-mode model; "" = the default
-/// model. Throws what load_checkpoint / load_into throw (FormatError / IoError naming the file).
-PreMamba load_model(const std::string& path = "");
-
 /// The official argmax of the summed softmax: the threshold of a model that was not calibrated.
 constexpr double kDefaultThreshold = 0.5;
 
-/// A model and the rain threshold it was calibrated for (none: not calibrated), with its rule.
-struct CalibratedModel {
-  PreMamba model;
-  std::optional<double> threshold;
-  ThresholdRule threshold_rule = ThresholdRule::Fixed;
+class PreMamba;          // pre_mamba.hpp (LibTorch)
+struct CalibratedModel;  // derainer_torch.hpp (LibTorch)
+
+/// What runs the network for a Derainer: the official test protocol on one sample, drawing
+/// from the Derainer's generator and order permutation.
+class SamplePredictor {
+ public:
+  virtual ~SamplePredictor() = default;
+  virtual runtime::SampleProbabilities predict(const Sample& s, std::mt19937_64& rng,
+                                               OrderPermutation& perm) = 0;
+  virtual int64_t parameter_count() const = 0;
 };
-CalibratedModel load_calibrated_model(const std::string& path = "");
+
+/// The runtime network (network.hpp) as a predictor: what every Derainer built from a path
+/// runs, without LibTorch.
+std::shared_ptr<SamplePredictor> runtime_predictor(std::shared_ptr<const runtime::Network> net,
+                                                   int64_t parameters);
 
 /// Which windows form the network's samples.
 enum class ContextMode {
@@ -98,12 +105,18 @@ struct DerainedEvents {
 
 class Derainer {
  public:
-  /// model_path "" = default_model_path(). Throws std::invalid_argument for bad options (before
-  /// the model is read) and what load_model throws.
+  /// model_path "" = default_model_path(); the network runs on the runtime (no LibTorch).
+  /// Throws std::invalid_argument for bad options (before the model is read) and what
+  /// runtime::load_network throws.
   explicit Derainer(const std::string& model_path = "", const DerainerOptions& opt = {});
-  /// A model without a calibrated threshold: options().threshold, else kDefaultThreshold.
+  /// Any predictor, with the threshold and rule its model was calibrated for (none: not).
+  Derainer(std::shared_ptr<SamplePredictor> predictor, std::optional<double> model_threshold,
+           ThresholdRule model_rule, const DerainerOptions& opt);
+  /// A LibTorch model (the reference engine, training's validation): defined in libpremamba
+  /// (derainer_torch.cpp), so only programs that link LibTorch call these. A model without a
+  /// calibrated threshold: options().threshold, else kDefaultThreshold.
   Derainer(PreMamba model, const DerainerOptions& opt);
-  Derainer(CalibratedModel model, const DerainerOptions& opt);
+  Derainer(const CalibratedModel& model, const DerainerOptions& opt);
   Derainer(const Derainer&) = delete;  // holds a pointer to its own generator
   Derainer& operator=(const Derainer&) = delete;
 
@@ -117,7 +130,7 @@ class Derainer {
 
   /// The official test protocol on one ready-made sample (eval on dataset samples): the rain
   /// probability of each of its events. Uses and advances the Derainer's random state.
-  SamplePrediction predict(const Sample& s);
+  runtime::SampleProbabilities predict(const Sample& s);
 
   const DerainerOptions& options() const { return opt_; }
   /// The threshold in use: the options', else the model's calibrated one, else 0.5.
@@ -126,12 +139,13 @@ class Derainer {
   std::optional<double> model_threshold() const { return model_threshold_; }
   /// The rule in use: the options', else the model's calibrated one (fixed when it has none).
   ThresholdRule threshold_rule() const { return rule_; }
-  PreMamba& model() { return model_; }
+  SamplePredictor& predictor() { return *predictor_; }
   /// Events pushed and events handed back since construction (over every stream).
   uint64_t events_in() const { return events_in_; }
   uint64_t events_out() const { return events_out_; }
 
  private:
+  void init(ThresholdRule model_rule);
   void reset();
   void drain(DerainedEvents& out);
   void classify_pending(DerainedEvents& out);
@@ -139,7 +153,7 @@ class Derainer {
   void emit(const EventBuffer& events, const std::vector<float>& prob, int64_t begin,
             DerainedEvents& out);
 
-  PreMamba model_;
+  std::shared_ptr<SamplePredictor> predictor_;
   DerainerOptions opt_;
   double threshold_ = kDefaultThreshold;
   std::optional<double> model_threshold_;

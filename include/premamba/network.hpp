@@ -7,10 +7,12 @@
 
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
 #include "premamba/geometry.hpp"
+#include "premamba/threshold.hpp"
 #include "premamba/windows.hpp"
 
 namespace premamba {
@@ -59,6 +61,19 @@ class Network {
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };
+
+/// A checkpoint's network and the threshold it was calibrated for, read without LibTorch
+/// (model_file.hpp: ours or the official layout).
+struct LoadedNetwork {
+  std::string path;
+  std::unique_ptr<Network> network;
+  std::optional<double> threshold;  // none: not calibrated
+  ThresholdRule threshold_rule = ThresholdRule::Fixed;
+  int64_t parameters = 0;  // learned parameters (BatchNorm statistics not counted)
+};
+/// Throws FormatError / IoError naming the file, std::invalid_argument naming a weight that is
+/// missing or of the wrong shape.
+LoadedNetwork load_network(const std::string& path);
 
 /// What the test protocol gives one sample's events.
 struct SampleProbabilities {

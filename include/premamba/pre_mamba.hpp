@@ -20,9 +20,10 @@
 #include <vector>
 
 #include "premamba/cloud.hpp"
-#include "premamba/geometry.hpp"  // OrderPermutation
+#include "premamba/geometry.hpp"
 #include "premamba/kernel_map.hpp"
 #include "premamba/mssm.hpp"
+#include "premamba/profile.hpp"  // StageProfile  // OrderPermutation
 #include "premamba/stdf.hpp"
 
 namespace premamba {
@@ -50,20 +51,6 @@ struct PointState {
   std::vector<std::shared_ptr<MssmSequences>> mssm;  // [rows], null until built
   const MssmSequences& mssm_layout(int64_t k, int64_t gather_num);
 };
-
-/// Wall time per stage kind, accumulated while `enabled` (premamba derain --profile and the
-/// benchmarks report it). Not thread-safe: one model forward at a time.
-struct StageProfile {
-  bool enabled = false;
-  double voxelize = 0, serialize = 0, kernel_map = 0, stdf = 0, cpe = 0, mssm = 0, mlp = 0,
-         pool = 0, unpool = 0, head = 0;
-  double block = 0;  // whole blocks run by the fast engine (cpe + MS3M + MLP fused)
-  double total() const {
-    return voxelize + serialize + kernel_map + stdf + cpe + mssm + mlp + pool + unpool + head +
-           block;
-  }
-};
-StageProfile& stage_profile();
 
 /// spconv SubMConv3d(C, C, 3, bias) with KRSC weights [C, 3, 3, 3, C].
 class SubMConv3dImpl : public torch::nn::Module {

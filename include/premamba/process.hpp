@@ -34,5 +34,8 @@ int available_cores();
 /// at most available_cores() (more threads than cores only slow compute-bound work down, and
 /// thousands of them exhaust the address space under a limit).
 int resolve_thread_count(int requested = 0);
+/// Sets the OpenMP thread count the engine runs with (premamba, without LibTorch) to
+/// resolve_thread_count(requested); returns it.
+int configure_runtime_threads(int requested = 0);
 
 }  // namespace premamba

@@ -59,4 +59,31 @@ class OpTimer {
   std::chrono::steady_clock::time_point start_;
 };
 
+/// Wall time per stage kind, accumulated while `enabled` (premamba derain --profile and the
+/// benchmarks report it). Not thread-safe: one model forward at a time.
+struct StageProfile {
+  bool enabled = false;
+  double voxelize = 0, serialize = 0, kernel_map = 0, stdf = 0, cpe = 0, mssm = 0, mlp = 0,
+         pool = 0, unpool = 0, head = 0;
+  double block = 0;  // whole blocks run by the fast engine (cpe + MS3M + MLP fused)
+  double total() const {
+    return voxelize + serialize + kernel_map + stdf + cpe + mssm + mlp + pool + unpool + head +
+           block;
+  }
+};
+StageProfile& stage_profile();
+
+/// Adds the wall time of its scope to one StageProfile field when profiling is on.
+class StageTimer {
+ public:
+  explicit StageTimer(double StageProfile::*field);
+  ~StageTimer();
+  StageTimer(const StageTimer&) = delete;
+  StageTimer& operator=(const StageTimer&) = delete;
+
+ private:
+  double StageProfile::*field_;
+  std::chrono::steady_clock::time_point start_;
+};
+
 }  // namespace premamba

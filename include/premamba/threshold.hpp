@@ -30,4 +30,10 @@ std::string to_string(ThresholdRule rule);
 /// the fixed rule, else the adaptive one (T itself for an empty window).
 double window_threshold(ThresholdRule rule, double threshold, const float* prob, size_t n);
 
+/// Whether t can be a rain threshold (rain when the rain probability exceeds t): in [0, 1), so
+/// that a probability of 1 is always rain. NaN is not.
+inline bool is_rain_threshold(double t) {
+  return t >= 0 && t < 1;
+}
+
 }  // namespace premamba

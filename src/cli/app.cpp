@@ -21,7 +21,6 @@ namespace fs = std::filesystem;
 
 const std::vector<HandedOverCommand>& handed_over_commands() {
   static const std::vector<HandedOverCommand> commands = {
-      {"derain", "remove rain (or snow) events with PRE-Mamba"},
       {"model-info", "describe a PRE-Mamba checkpoint and count the FLOPs of one sample"},
       {"simulate", "render labelled rain (or snow) events into a clean video (EventRain layout)"},
       {"eval", "SR / NR / DA of the model and the filters on labelled data (the paper's tables)"},
@@ -39,6 +38,23 @@ const char* handed_over_summary(const std::string& name) {
   for (const HandedOverCommand& c : handed_over_commands())
     if (name == c.name) return c.summary;
   throw std::out_of_range("no handed-over command '" + name + "'");
+}
+
+bool reference_engine_in(int argc, char** argv) {
+  std::string engine;
+  if (const char* e = std::getenv("PREMAMBA_ENGINE")) engine = e;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    if (a == "--threads" || a == "--engine") {
+      if (a == "--engine" && i + 1 < argc) engine = argv[i + 1];
+      ++i;  // its value
+    } else if (a.rfind("--engine=", 0) == 0) {
+      engine = a.substr(9);
+    } else if (a.empty() || a[0] != '-') {
+      break;  // the subcommand: the global flags end here
+    }
+  }
+  return engine == "reference";
 }
 
 std::optional<std::string> subcommand_in(int argc, char** argv) {

@@ -28,6 +28,10 @@ const char* handed_over_summary(const std::string& name);
 /// none or when --help / --version come first.
 std::optional<std::string> subcommand_in(int argc, char** argv);
 
+/// Whether the run asks for the reference engine (--engine reference before the subcommand,
+/// else $PREMAMBA_ENGINE): the LibTorch modules, which premamba-torch runs.
+bool reference_engine_in(int argc, char** argv);
+
 /// Where premamba-torch is: $PREMAMBA_EXEC_PATH/premamba-torch when that is set, else next to
 /// the running program, else in ../libexec/premamba/ from its folder (an installed tree). Empty
 /// when none exists; `tried` gets the places looked at.

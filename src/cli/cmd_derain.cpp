@@ -6,12 +6,12 @@
 #include <chrono>
 #include <optional>
 
-#include "cli/app.hpp"
-#include "cli/model_flags.hpp"
+#include <omp.h>
+
+#include "cli/common.hpp"
 #include "premamba/derainer.hpp"
 #include "premamba/engine.hpp"
 #include "premamba/profile.hpp"
-#include "premamba/test_protocol.hpp"
 
 namespace premamba::cli {
 
@@ -99,7 +99,7 @@ struct Sink {
 }  // namespace
 
 void register_derain(CLI::App& app, Command& run) {
-  auto* cmd = app.add_subcommand("derain", handed_over_summary("derain"));
+  auto* cmd = app.add_subcommand("derain", "remove rain (or snow) events with PRE-Mamba");
   auto f = std::make_shared<DerainFlags>();
   cmd->add_option("IN", f->src,
                   "input event file; - reads standard input (evt2, evt3, dat, aedat4 or text, "
@@ -183,7 +183,14 @@ void register_derain(CLI::App& app, Command& run) {
       refuse_output_over_input(f->src, f->dst);
       auto reader = open_reader(f->src, f->in.options());
       dopt.geometry = reader->info().geometry;
-      Derainer derainer(f->model, dopt);
+      // The runtime network, or the LibTorch modules for --engine reference.
+      const bool reference = inference_engine() == InferenceEngine::reference;
+      if (reference && !reference_derainer())
+        throw std::invalid_argument("--engine reference runs in premamba-torch");
+      const std::unique_ptr<Derainer> owned = reference
+                                                  ? reference_derainer()(f->model, dopt)
+                                                  : std::make_unique<Derainer>(f->model, dopt);
+      Derainer& derainer = *owned;
       WriteOptions wo;
       wo.format = parse_format(f->to);
       Sink sink;
@@ -237,7 +244,7 @@ void register_derain(CLI::App& app, Command& run) {
         fmt::print(
             report,
             "engine {} ({}), {} threads; {:.2f} GFLOP counted, {:.2f} GFLOP/s of wall time\n",
-            to_string(inference_engine()), simd_level(), torch::get_num_threads(),
+            to_string(inference_engine()), simd_level(), omp_get_max_threads(),
             profile.flops.total() * 1e-9, profile.flops.total() * 1e-9 / wall);
         print_op_profile(profile.ops, report);
       }

@@ -176,4 +176,25 @@ std::vector<double> parse_numbers(const std::string& text, const std::string& fl
   return out;
 }
 
+void print_op_profile(const OpProfile& ops, std::FILE* out) {
+  double total = 0;
+  for (const auto& [name, st] : ops.ops) total += st.seconds;
+  std::vector<std::pair<std::string, OpStats>> rows(ops.ops.begin(), ops.ops.end());
+  std::sort(rows.begin(), rows.end(),
+            [](const auto& a, const auto& b) { return a.second.seconds > b.second.seconds; });
+  fmt::print(out, "{:<66} {:>8} {:>6} {:>8} {:>8} {:>7} {:>6}\n", "op", "s", "%", "GFLOP",
+             "GFLOP/s", "GB/s", "F/B");
+  for (const auto& [name, st] : rows) {
+    const double s = std::max(st.seconds, 1e-12);
+    fmt::print(out, "{:<66} {:>8.3f} {:>6.1f} {:>8.3f} {:>8.2f} {:>7.2f} {:>6.2f}\n", name,
+               st.seconds, 100 * st.seconds / std::max(total, 1e-12), st.flops * 1e-9,
+               st.flops * 1e-9 / s, st.bytes * 1e-9 / s, st.bytes > 0 ? st.flops / st.bytes : 0.0);
+  }
+}
+
+ReferenceDerainer& reference_derainer() {
+  static ReferenceDerainer f;
+  return f;
+}
+
 }  // namespace premamba::cli

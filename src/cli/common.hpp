@@ -14,9 +14,12 @@
 #include <vector>
 
 #include <functional>
+#include <memory>
 
+#include "premamba/derainer.hpp"
 #include "premamba/io.hpp"
 #include "premamba/metrics.hpp"
+#include "premamba/profile.hpp"
 #include "premamba/threshold.hpp"
 
 namespace premamba::cli {
@@ -76,11 +79,36 @@ bool stderr_is_terminal();
 /// To `out` (stdout; stderr where stdout carries the events: OUT "-").
 void print_label_scores(const Confusion& c, std::FILE* out = stdout);
 
+/// The per-op table of a profile: time, share, GFLOP, GFLOP/s, GB/s, FLOP per byte.
+void print_op_profile(const premamba::OpProfile& ops, std::FILE* out = stdout);
+
+/// `--profile`: while `on`, every op's time and FLOPs are recorded into `ops` (the scopes of
+/// premamba/profile.hpp and flops.hpp for the object's lifetime).
+struct ProfileRecording {
+  premamba::OpProfile ops;
+  premamba::FlopCount flops;
+  std::optional<premamba::OpProfileScope> op_scope;
+  std::optional<premamba::FlopScope> flop_scope;
+  explicit ProfileRecording(bool on) {
+    if (on) {
+      op_scope.emplace(ops);
+      flop_scope.emplace(flops);
+    }
+  }
+};
+
 using Command = std::function<int()>;
 // The commands of the runtime binary (no LibTorch).
 void register_info(CLI::App& app, Command& run);
 void register_convert(CLI::App& app, Command& run);
 void register_render(CLI::App& app, Command& run);
 void register_filter(CLI::App& app, Command& run);
+void register_derain(CLI::App& app, Command& run);
+
+/// How `derain --engine reference` builds its Derainer (on the LibTorch modules): set by
+/// premamba-torch's main; empty in premamba, which hands such runs over.
+using ReferenceDerainer =
+    std::function<std::unique_ptr<Derainer>(const std::string& model, const DerainerOptions&)>;
+ReferenceDerainer& reference_derainer();
 
 }  // namespace premamba::cli

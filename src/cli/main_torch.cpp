@@ -17,6 +17,9 @@ int main(int argc, char** argv) {
   if (subcommand_in(argc, argv) == std::optional<std::string>("train"))
     premamba::restart_with_huge_pages(argv);
   start_process();
+  reference_derainer() = [](const std::string& model, const premamba::DerainerOptions& o) {
+    return std::make_unique<premamba::Derainer>(premamba::load_calibrated_model(model), o);
+  };
   CLI::App app{"premamba: rain and snow removal for event-camera streams (PRE-Mamba in C++)",
                "premamba"};
   app.require_subcommand(1);

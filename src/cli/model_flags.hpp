@@ -4,7 +4,7 @@
 #include <optional>
 
 #include "cli/common.hpp"
-#include "premamba/derainer.hpp"  // default_model_path, load_model
+#include "premamba/derainer_torch.hpp"  // default_model_path, load_model
 #include "premamba/evaluation.hpp"
 #include "premamba/profile.hpp"
 
@@ -22,26 +22,7 @@ struct EvalDataFlags {
   void fill(EvalOptions& o) const;  // split, read, window_us, windows, limit, seed
 };
 
-/// The per-op table of a profile: time, share, GFLOP, GFLOP/s, GB/s, FLOP per byte.
-void print_op_profile(const premamba::OpProfile& ops, std::FILE* out = stdout);
-
-/// `--profile`: while `on`, every op's time and FLOPs are recorded into `ops` (the scopes of
-/// premamba/profile.hpp and flops.hpp for the object's lifetime).
-struct ProfileRecording {
-  premamba::OpProfile ops;
-  premamba::FlopCount flops;
-  std::optional<premamba::OpProfileScope> op_scope;
-  std::optional<premamba::FlopScope> flop_scope;
-  explicit ProfileRecording(bool on) {
-    if (on) {
-      op_scope.emplace(ops);
-      flop_scope.emplace(flops);
-    }
-  }
-};
-
 // The commands of premamba-torch (the runtime binary hands them over, see cli/app.hpp).
-void register_derain(CLI::App& app, Command& run);
 void register_model_info(CLI::App& app, Command& run);
 void register_simulate(CLI::App& app, Command& run);
 void register_eval(CLI::App& app, Command& run);

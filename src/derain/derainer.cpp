@@ -1,8 +1,6 @@
 // Derainer (derainer.hpp): windows from chunks, the context modes, the test protocol per sample.
 #include "premamba/derainer.hpp"
 
-#include <torch/torch.h>
-
 #include <cassert>
 #include <cmath>
 #include <cstdlib>
@@ -12,7 +10,6 @@
 
 #include <fmt/format.h>
 
-#include "premamba/checkpoint.hpp"
 #include "premamba/error.hpp"
 
 #ifndef PREMAMBA_SOURCE_DIR
@@ -41,18 +38,38 @@ std::string default_model_path() {
                               "; set PREMAMBA_MODEL or pass a model path)");
 }
 
-CalibratedModel load_calibrated_model(const std::string& path) {
-  const Checkpoint ck = load_checkpoint(path.empty() ? default_model_path() : path);
-  CalibratedModel m;
-  load_into(*m.model, ck);
-  m.model->eval();
-  m.threshold = ck.threshold;
-  m.threshold_rule = ck.threshold_rule;
-  return m;
-}
+namespace {
+class RuntimePredictor final : public SamplePredictor {
+ public:
+  RuntimePredictor(std::shared_ptr<const runtime::Network> net, int64_t parameters)
+      : net_(std::move(net)), parameters_(parameters) {}
+  runtime::SampleProbabilities predict(const Sample& s, std::mt19937_64& rng,
+                                       OrderPermutation& perm) override {
+    return runtime::predict_sample(*net_, s, TestProtocolOptions{}, rng, perm);
+  }
+  int64_t parameter_count() const override { return parameters_; }
 
-PreMamba load_model(const std::string& path) {
-  return load_calibrated_model(path).model;
+ private:
+  std::shared_ptr<const runtime::Network> net_;
+  int64_t parameters_;
+};
+
+/// The model at `path` ("" = the default) on the runtime, with its calibration.
+struct RuntimeModel {
+  std::shared_ptr<SamplePredictor> predictor;
+  std::optional<double> threshold;
+  ThresholdRule rule = ThresholdRule::Fixed;
+};
+RuntimeModel load_runtime_model(const std::string& path) {
+  runtime::LoadedNetwork l = runtime::load_network(path.empty() ? default_model_path() : path);
+  return RuntimeModel{runtime_predictor(std::move(l.network), l.parameters), l.threshold,
+                      l.threshold_rule};
+}
+}  // namespace
+
+std::shared_ptr<SamplePredictor> runtime_predictor(std::shared_ptr<const runtime::Network> net,
+                                                   int64_t parameters) {
+  return std::make_shared<RuntimePredictor>(std::move(net), parameters);
 }
 
 ContextMode parse_context_mode(const std::string& name) {
@@ -108,18 +125,25 @@ const DerainerOptions& checked(const DerainerOptions& opt) {
 
 }  // namespace
 
-// The options are checked before the (slow) model load.
-Derainer::Derainer(const std::string& model_path, const DerainerOptions& opt)
-    : Derainer((checked(opt), load_calibrated_model(model_path)), opt) {}
+// The options are checked before the model load.
+Derainer::Derainer(const std::string& model_path, const DerainerOptions& opt) : opt_(checked(opt)) {
+  RuntimeModel m = load_runtime_model(model_path);
+  predictor_ = std::move(m.predictor);
+  model_threshold_ = m.threshold;
+  init(m.rule);
+}
 
-Derainer::Derainer(PreMamba model, const DerainerOptions& opt)
-    : Derainer(CalibratedModel{std::move(model), std::nullopt}, opt) {}
+Derainer::Derainer(std::shared_ptr<SamplePredictor> predictor,
+                   std::optional<double> model_threshold, ThresholdRule model_rule,
+                   const DerainerOptions& opt)
+    : predictor_(std::move(predictor)), opt_(checked(opt)), model_threshold_(model_threshold) {
+  if (!predictor_) throw std::invalid_argument("Derainer: no predictor");
+  init(model_rule);
+}
 
-Derainer::Derainer(CalibratedModel model, const DerainerOptions& opt)
-    : model_(std::move(model.model)), opt_(checked(opt)), model_threshold_(model.threshold) {
+void Derainer::init(ThresholdRule model_rule) {
   threshold_ = opt_.threshold.value_or(model_threshold_.value_or(kDefaultThreshold));
-  rule_ = opt_.threshold_rule.value_or(model.threshold_rule);
-  model_->eval();
+  rule_ = opt_.threshold_rule.value_or(model_rule);
   perm_.rng = &rng_;
   reset();
 }
@@ -138,9 +162,8 @@ void Derainer::reset() {
   group_.clear();
 }
 
-SamplePrediction Derainer::predict(const Sample& s) {
-  torch::NoGradGuard no_grad;
-  return predict_sample(model_, s, TestProtocolOptions{}, rng_, perm_);
+runtime::SampleProbabilities Derainer::predict(const Sample& s) {
+  return predictor_->predict(s, rng_, perm_);
 }
 
 void Derainer::emit(const EventBuffer& events, const std::vector<float>& prob, int64_t begin,
@@ -161,7 +184,7 @@ void Derainer::emit(const EventBuffer& events, const std::vector<float>& prob, i
 // sample, positions 0 .. pending - 1 (newest first), with pending <= n.
 void Derainer::classify_pending(DerainedEvents& out) {
   if (pending_.empty()) return;
-  const SamplePrediction pr = predict(*newest_);
+  const runtime::SampleProbabilities pr = predict(*newest_);
   for (size_t i = 0; i < pending_.size(); ++i) {  // oldest first
     const size_t k = pending_.size() - 1 - i;     // its position in the sample
     assert(newest_->offsets[k + 1] - newest_->offsets[k] == int64_t(pending_[i].size()));
@@ -175,7 +198,7 @@ void Derainer::classify_group(DerainedEvents& out) {
   std::vector<const Window*> ws;
   for (auto it = group_.rbegin(); it != group_.rend(); ++it) ws.push_back(&*it);  // newest first
   const Sample s = make_sample(ws);
-  const SamplePrediction pr = predict(s);
+  const runtime::SampleProbabilities pr = predict(s);
   for (size_t tn = 0; tn < group_.size(); ++tn) {  // oldest first
     const size_t k = group_.size() - 1 - tn;       // its position in the sample
     emit(group_[tn].events, pr.rain_probability, s.offsets[k], out);

@@ -30,4 +30,19 @@ OpTimer::~OpTimer() {
   ++s.calls;
 }
 
+StageProfile& stage_profile() {
+  static StageProfile p;
+  return p;
+}
+
+StageTimer::StageTimer(double StageProfile::*field) : field_(field) {
+  if (stage_profile().enabled) start_ = std::chrono::steady_clock::now();
+}
+
+StageTimer::~StageTimer() {
+  if (stage_profile().enabled)
+    stage_profile().*field_ +=
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
+}
+
 }  // namespace premamba

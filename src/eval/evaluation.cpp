@@ -3,6 +3,9 @@
 // sample SR / NR on the current window's events, then the mean over samples.
 #include "premamba/evaluation.hpp"
 
+#include "premamba/derainer_torch.hpp"
+#include "premamba/engine.hpp"
+
 #include <fmt/format.h>
 
 #include <algorithm>
@@ -177,7 +180,12 @@ std::vector<MethodResult> Evaluation::score_model(const std::vector<ThresholdRul
   dopt.windows = opt_.windows;
   dopt.stride = 1;
   dopt.threshold_rule = opt_.threshold_rule;
-  Derainer derainer(opt_.model, dopt);
+  // The runtime network, or the LibTorch modules for --engine reference.
+  const std::unique_ptr<Derainer> owned =
+      inference_engine() == InferenceEngine::reference
+          ? std::make_unique<Derainer>(load_calibrated_model(opt_.model), dopt)
+          : std::make_unique<Derainer>(opt_.model, dopt);
+  Derainer& derainer = *owned;
   // No thresholds given: the model's calibrated one (else 0.5), as derain uses it; likewise the
   // rule.
   const std::vector<double> thresholds =
@@ -188,7 +196,7 @@ std::vector<MethodResult> Evaluation::score_model(const std::vector<ThresholdRul
   std::vector<MethodResult> rows(rules.size() * nt);  // [rule, threshold]
   MethodResult& r = rows[0];  // the pass's cost and sizes, copied to the other rows at the end
   r.title = "PRE-Mamba (" + fs::path(opt_.model).filename().string() + ")";
-  for (const auto& p : derainer.model()->parameters()) r.parameters += p.numel();
+  r.parameters = derainer.predictor().parameter_count();
   FlopCount fc;
   std::vector<int8_t> label;
   std::vector<uint8_t> removed;
@@ -204,7 +212,7 @@ std::vector<MethodResult> Evaluation::score_model(const std::vector<ThresholdRul
         if (!g.scored[k]) continue;
       }
       const auto t0 = std::chrono::steady_clock::now();
-      SamplePrediction pr;
+      runtime::SampleProbabilities pr;
       {
         FlopScope scope(fc);
         pr = derainer.predict(s);

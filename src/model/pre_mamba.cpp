@@ -14,28 +14,7 @@
 
 namespace premamba {
 
-StageProfile& stage_profile() {
-  static StageProfile p;
-  return p;
-}
-
 namespace {
-/// Adds the wall time of its scope to one StageProfile field when profiling is on.
-class StageTimer {
- public:
-  explicit StageTimer(double StageProfile::*field) : field_(field) {
-    if (stage_profile().enabled) start_ = std::chrono::steady_clock::now();
-  }
-  ~StageTimer() {
-    if (stage_profile().enabled)
-      stage_profile().*field_ +=
-          std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
-  }
-
- private:
-  double StageProfile::*field_;
-  std::chrono::steady_clock::time_point start_;
-};
 std::shared_ptr<torch::nn::Module> container(torch::nn::Module& parent, const std::string& name) {
   return parent.register_module(name, std::make_shared<torch::nn::Module>());
 }

@@ -12,6 +12,8 @@
 
 #include "engine/fused.hpp"
 #include "engine/parallel.hpp"
+#include "premamba/flops.hpp"
+#include "premamba/model_file.hpp"
 #include "premamba/profile.hpp"
 
 namespace premamba::runtime {
@@ -39,6 +41,7 @@ struct Dense {
   /// out[i, :this->out] for in [m, args.K] rows (strides in elements).
   void apply(const KernelTable& kt, const float* in, int64_t ldi, int64_t m, float* y,
              int64_t ldo) const {
+    flops::linear(double(m), double(args.K), double(out), true);
     engine::parallel_for(0, m, 256,
                          [&](int64_t b, int64_t e) { kt.dense(in, ldi, args, y, ldo, out, b, e); });
   }
@@ -63,6 +66,8 @@ struct BatchNorm {
   /// x [m, C] <- GELU(x * scale + shift), in place.
   void apply_gelu(const KernelTable& kt, float* x, int64_t m) const {
     const int64_t C = int64_t(scale.size());
+    flops::batch_norm(double(m * C));
+    flops::elementwise(double(m * C));  // GELU
     engine::parallel_for(0, m, 256, [&](int64_t b, int64_t e) {
       for (int64_t i = b; i < e; ++i)
         for (int64_t c = 0; c < C; ++c)
@@ -157,6 +162,7 @@ struct Network::Impl {
     const engine::KernelMapView kmap{st.n, st.nbr.data(), st.pairs};
     for (size_t i = 0; i < blocks.size(); ++i) {
       const int64_t k = int64_t(i) % 4;  // Block(c, i): order_index i over four orders
+      StageTimer timer(&StageProfile::block);
       spare.resize(feat.size());
       const float* sp = i == 0 && sparse ? sparse->data() : feat.data();
       engine::block_forward(*kt, *blocks[i], feat.data(), sp, kmap, st.layout(k, windows),
@@ -188,6 +194,7 @@ std::vector<float> Network::forward(const NetworkInput& in, OrderPermutation& pe
   s0.grid.assign(in.grid, in.grid + 3 * n);
   s0.tn.assign(in.tn, in.tn + n);
   {
+    StageTimer st(&StageProfile::serialize);
     OpTimer t("runtime.serialize", 8.0 * 8 * double(n));
     const int depth = geometry::serialization_depth(s0.grid.data(), n);
     s0.code.resize(size_t(4 * n));
@@ -200,12 +207,14 @@ std::vector<float> Network::forward(const NetworkInput& in, OrderPermutation& pe
     s0.sort_rows();
   }
   {
+    StageTimer st(&StageProfile::kernel_map);
     OpTimer t("runtime.kernel_map", 8.0 * 27 * double(n));
     s0.build_kernel_map();
   }
   const int64_t C0 = m.stdf->params.C;
   std::vector<float> feat(size_t(n * C0)), spare;  // [n, C0]
   {
+    StageTimer st(&StageProfile::stdf);
     OpTimer t("runtime.stdf", 4.0 * 21 * double(n));
     engine::stdf_forward(kt, *m.stdf, in.feat, s0.order.data(), n, feat.data());
   }
@@ -217,6 +226,7 @@ std::vector<float> Network::forward(const NetworkInput& in, OrderPermutation& pe
   std::vector<int64_t> cluster(static_cast<size_t>(n));  // [n] point -> cluster
   std::vector<float> feat1;                              // [m, C1]
   {
+    StageTimer st(&StageProfile::pool);
     OpTimer t("runtime.pool", 4.0 * 80 * double(n));
     std::vector<int64_t> head;
     const int64_t* c0 = s0.code.data();
@@ -246,6 +256,7 @@ std::vector<float> Network::forward(const NetworkInput& in, OrderPermutation& pe
     const int64_t C1 = m.pool_proj.out;
     std::vector<float> projected(size_t(n * C1));  // [n, C1]
     m.pool_proj.apply(kt, feat.data(), C0, n, projected.data(), C1);
+    flops::elementwise(double(n * C1));  // the max
     feat1.assign(size_t(mc * C1), -std::numeric_limits<float>::infinity());
     for (int64_t i = 0; i < n; ++i) {
       float* dst = feat1.data() + cluster[size_t(i)] * C1;
@@ -264,12 +275,14 @@ std::vector<float> Network::forward(const NetworkInput& in, OrderPermutation& pe
   const int64_t Cu = m.unpool_proj.out;
   std::vector<float> skip(size_t(n * Cu));  // [n, Cu]
   {
+    StageTimer st(&StageProfile::unpool);
     OpTimer t("runtime.unpool", 4.0 * 80 * double(n));
     std::vector<float> up(size_t(s1.n * Cu));  // [m, Cu]
     m.unpool_proj.apply(kt, feat1.data(), m.pool_proj.out, s1.n, up.data(), Cu);
     m.unpool_norm.apply_gelu(kt, up.data(), s1.n);
     m.unpool_skip.apply(kt, feat.data(), C0, n, skip.data(), Cu);
     m.skip_norm.apply_gelu(kt, skip.data(), n);
+    flops::elementwise(double(n * Cu));  // the sum
     feat.resize(size_t(n * Cu));
     for (int64_t i = 0; i < n; ++i)
       for (int64_t c = 0; c < Cu; ++c)
@@ -278,10 +291,41 @@ std::vector<float> Network::forward(const NetworkInput& in, OrderPermutation& pe
   }
   m.run_blocks(m.dec0, s0, feat, &skip, spare);
   {
+    StageTimer st(&StageProfile::head);
     OpTimer t("runtime.head", 4.0 * 18 * double(n));
     m.head.apply(kt, feat.data(), Cu, n, logits.data(), 2);
   }
   return logits;
+}
+
+LoadedNetwork load_network(const std::string& path) {
+  const ModelFile f = read_model_file(path);
+  engine::OwnedWeights w;
+  for (const auto& [name, a] : f.state_dict) {
+    const bool floating = a->dtype == pickle::DType::Float32 ||
+                          a->dtype == pickle::DType::Float64 ||
+                          a->dtype == pickle::DType::Float16 || a->dtype == pickle::DType::BFloat16;
+    if (floating) w.put(name, a->shape, a->to_float());  // num_batches_tracked (int64) is unused
+  }
+  LoadedNetwork out;
+  out.path = path;
+  // As Checkpoint::parameter_count: floating tensors except the BatchNorm statistics.
+  for (const auto& [name, a] : f.state_dict) {
+    const auto ends = [&](const std::string& tail) {
+      return name.size() >= tail.size() &&
+             name.compare(name.size() - tail.size(), tail.size(), tail) == 0;
+    };
+    if (w.find(name).data && !ends(".running_mean") && !ends(".running_var"))
+      out.parameters += a->numel();
+  }
+  try {
+    out.network = std::make_unique<Network>(w);
+  } catch (const std::invalid_argument& e) {
+    throw std::invalid_argument(path + ": " + e.what());
+  }
+  out.threshold = f.threshold;
+  out.threshold_rule = f.threshold_rule;
+  return out;
 }
 
 }  // namespace premamba::runtime

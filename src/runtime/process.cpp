@@ -1,5 +1,7 @@
 #include "premamba/process.hpp"
 
+#include <omp.h>
+
 #include <algorithm>
 #include <cstdlib>
 #if defined(__GLIBC__)
@@ -88,6 +90,12 @@ int resolve_thread_count(int requested) {
     if (const char* e = std::getenv("PREMAMBA_THREADS")) n = std::atoi(e);
   const int cores = available_cores();
   if (n <= 0 || n > cores) n = cores;
+  return n;
+}
+
+int configure_runtime_threads(int requested) {
+  const int n = resolve_thread_count(requested);
+  omp_set_num_threads(n);
   return n;
 }
 

@@ -2,8 +2,10 @@
 // src/model/test_protocol.cpp, drawing the same random numbers in the same order.
 #include <algorithm>
 #include <cmath>
+#include <optional>
 #include <random>
 
+#include "premamba/flops.hpp"
 #include "premamba/network.hpp"
 #include "premamba/profile.hpp"
 
@@ -30,6 +32,7 @@ SampleProbabilities predict_sample(const Network& net, const Sample& s,
   }
   // Pre-sample: one event per half-grid cell, drawn as the official 'train' mode draws it
   // (r uniform below the largest count, sorted[start + r % count]).
+  std::optional<StageTimer> voxelize(std::in_place, &StageProfile::voxelize);
   std::vector<int64_t> grid(size_t(3 * n));  // [n, 3]
   geometry::grid_coordinates(coord.data(), n, opt.presample_grid, grid.data());
   const geometry::Cells pre = geometry::voxel_cells(grid.data(), n);
@@ -50,6 +53,7 @@ SampleProbabilities predict_sample(const Network& net, const Sample& s,
   geometry::grid_coordinates(kept_coord.data(), m, opt.grid_size, kept_grid.data());
   const geometry::Cells cells = geometry::voxel_cells(kept_grid.data(), m);
   const int64_t fragments = cells.max_count(), mc = int64_t(cells.start.size());
+  voxelize.reset();
   std::vector<float> prob_sum(size_t(2 * m), 0.f);  // [m, 2]
   std::vector<float> feat(size_t(5 * mc));          // [mc, 5]
   std::vector<int64_t> frag_grid(size_t(3 * mc)), frag_tn(static_cast<size_t>(mc)),
@@ -71,7 +75,8 @@ SampleProbabilities predict_sample(const Network& net, const Sample& s,
     const std::vector<float> logits =
         net.forward(NetworkInput{mc, feat.data(), frag_grid.data(), frag_tn.data()}, perm);
     out.network_points += mc;
-    for (int64_t c = 0; c < mc; ++c) {  // softmax over the two classes, summed per kept point
+    flops::elementwise(double(2 * mc), 4);  // softmax and the sum
+    for (int64_t c = 0; c < mc; ++c) {      // softmax over the two classes, summed per kept point
       const float a = logits[size_t(2 * c)], b = logits[size_t(2 * c + 1)];
       const float hi = std::max(a, b), ea = std::exp(a - hi), eb = std::exp(b - hi);
       prob_sum[size_t(2 * rows[size_t(c)])] += ea / (ea + eb);

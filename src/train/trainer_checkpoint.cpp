@@ -158,8 +158,8 @@ std::pair<int64_t, double> Trainer::load(const std::string& path) {
       if (!entry) continue;
       auto st = std::make_unique<torch::optim::AdamWParamState>();
       st->step(int64_t(entry->at("step")->as_float()));
-      st->exp_avg(entry->at("exp_avg")->as_tensor().to(p.options()).clone());
-      st->exp_avg_sq(entry->at("exp_avg_sq")->as_tensor().to(p.options()).clone());
+      st->exp_avg(pk::as_tensor(*entry->at("exp_avg")).to(p.options()).clone());
+      st->exp_avg_sq(pk::as_tensor(*entry->at("exp_avg_sq")).to(p.options()).clone());
       opt_state[state_key(p)] = std::move(st);
     }
   }

@@ -8,9 +8,9 @@
 #include "golden_support.hpp"
 #include "io/io_internal.hpp"
 #include "io/zip.hpp"
-#include "model/pickle.hpp"
 #include "premamba/checkpoint.hpp"
 #include "premamba/error.hpp"
+#include "runtime/pickle.hpp"
 
 using namespace premamba;
 using namespace premamba::testing;
@@ -41,9 +41,9 @@ namespace {
       if (a.s != b.s) return fail("'" + a.s + "' != '" + b.s + "'");
       break;
     case K::Tensor:
-      if (a.tensor.scalar_type() != b.tensor.scalar_type()) return fail("dtype");
-      if (a.tensor.sizes() != b.tensor.sizes()) return fail("shape");
-      if (!a.tensor.equal(b.tensor)) return fail("values");
+      if (a.array->dtype != b.array->dtype) return fail("dtype");
+      if (a.array->shape != b.array->shape) return fail("shape");
+      if (a.array->bytes != b.array->bytes) return fail("values");
       break;
     case K::Object:
       if (a.s != b.s) return fail("class");
@@ -231,7 +231,7 @@ TEST(CheckpointWriter, ValueTreeOfEveryKindRoundTrips) {
   EXPECT_EQ(entries.back().name, "archive/version");
   const auto v = io::zip_read(*src, entries.back());
   EXPECT_EQ(std::string(v.begin(), v.end()), "3\n");
-  EXPECT_EQ(back->at("tensors")->at("bool")->as_tensor().scalar_type(), torch::kBool);
+  EXPECT_EQ(pk::as_tensor(*back->at("tensors")->at("bool")).scalar_type(), torch::kBool);
   EXPECT_EQ(back->at("by_int")->get(int64_t(1199))->as_float(), 599.5);
   EXPECT_TRUE(back->at("ordered")->ordered);
   EXPECT_FALSE(back->ordered);

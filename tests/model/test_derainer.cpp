@@ -256,7 +256,7 @@ TEST(Derainer, TheModelsCalibratedThresholdIsTheDefault) {
   EXPECT_DOUBLE_EQ(*from_file.model_threshold(), 0.2);
   const auto calibrated = run(from_file, 4096);
   o.threshold = 0.2;
-  Derainer explicit_02(model(), o);
+  Derainer explicit_02(official, o);  // the same runtime network, the threshold given
   const auto explicit_run = run(explicit_02, 4096);
   EXPECT_EQ(calibrated.rain_probability, explicit_run.rain_probability);
   EXPECT_EQ(calibrated.rain, explicit_run.rain);

@@ -5,8 +5,6 @@
 // (protocol 2, the opcodes torch.save emits) for the same tree.
 #pragma once
 
-#include <torch/torch.h>
-
 #include <functional>
 #include <memory>
 #include <string>
@@ -16,19 +14,19 @@
 
 namespace premamba::pickle {
 
-/// Loads storage `key` (the persistent id's third field) as a flat tensor of `dtype`.
+/// Loads storage `key` (the persistent id's third field) as a flat array of `numel` `dtype`s.
 using StorageLoader =
-    std::function<torch::Tensor(const std::string& key, torch::ScalarType dtype, int64_t numel)>;
+    std::function<ArrayPtr(const std::string& key, DType dtype, int64_t numel)>;
 
 /// Runs the pickle program `bytes`. `file` names it in errors (FormatError with the byte offset).
 ValuePtr unpickle(const std::vector<uint8_t>& bytes, const std::string& file,
                   const StorageLoader& load_storage);
 
 /// A pickle program and the storages its tensors refer to (key "0", "1", ... in order of
-/// appearance; each a flat contiguous CPU tensor whose bytes go to <archive>/data/<key>).
+/// appearance; each an array whose bytes go to <archive>/data/<key>).
 struct Pickled {
   std::vector<uint8_t> program;
-  std::vector<std::pair<std::string, torch::Tensor>> storages;
+  std::vector<std::pair<std::string, ArrayPtr>> storages;
 };
 
 /// Writes `root` as torch.save does (protocol 2). Tensors become _rebuild_tensor_v2 over a

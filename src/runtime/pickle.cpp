@@ -1,29 +1,113 @@
-#include "model/pickle.hpp"
+#include "runtime/pickle.hpp"
 
 #include <algorithm>
+#include <cmath>
 #include <cstring>
+#include <limits>
+#include <stdexcept>
 #include <unordered_map>
 
 #include "premamba/error.hpp"
 
 namespace premamba::pickle {
+
+namespace {
+struct DTypeInfo {
+  DType dtype;
+  const char* storage;
+  size_t size;
+};
+constexpr DTypeInfo kDTypes[] = {
+    {DType::Float32, "FloatStorage", 4}, {DType::Float64, "DoubleStorage", 8},
+    {DType::Float16, "HalfStorage", 2},  {DType::BFloat16, "BFloat16Storage", 2},
+    {DType::Int64, "LongStorage", 8},    {DType::Int32, "IntStorage", 4},
+    {DType::Int16, "ShortStorage", 2},   {DType::Int8, "CharStorage", 1},
+    {DType::UInt8, "ByteStorage", 1},    {DType::Bool, "BoolStorage", 1}};
+const DTypeInfo* info(DType d) {
+  for (const DTypeInfo& i : kDTypes)
+    if (i.dtype == d) return &i;
+  return nullptr;
+}
+/// IEEE half / bfloat16 bits to float.
+float half_to_float(uint16_t h) {
+  const uint32_t sign = uint32_t(h & 0x8000) << 16, exp = (h >> 10) & 0x1F, man = h & 0x3FF;
+  float f;
+  if (exp == 0) {
+    f = std::ldexp(float(man), -24);
+  } else if (exp == 31) {
+    f = man ? std::numeric_limits<float>::quiet_NaN() : std::numeric_limits<float>::infinity();
+  } else {
+    const uint32_t bits = ((exp + 112) << 23) | (man << 13);
+    std::memcpy(&f, &bits, 4);
+  }
+  return sign ? -f : f;
+}
+}  // namespace
+
+size_t element_size(DType d) {
+  const DTypeInfo* i = info(d);
+  return i ? i->size : 0;
+}
+const char* storage_type(DType d) {
+  const DTypeInfo* i = info(d);
+  return i ? i->storage : nullptr;
+}
+DType storage_dtype(const std::string& name) {
+  for (const DTypeInfo& i : kDTypes)
+    if (name == std::string("torch.") + i.storage) return i.dtype;
+  return DType::Unsupported;
+}
+
+int64_t Array::numel() const {
+  int64_t n = 1;
+  for (int64_t s : shape) n *= s;
+  return n;
+}
+
+double Array::element(int64_t i) const {
+  const uint8_t* p = bytes.data() + size_t(i) * element_size(dtype);
+  const auto get = [p](auto v) {
+    std::memcpy(&v, p, sizeof v);
+    return double(v);
+  };
+  switch (dtype) {
+    case DType::Float32: return get(float{});
+    case DType::Float64: return get(double{});
+    case DType::Float16: return half_to_float(uint16_t(get(uint16_t{})));
+    case DType::BFloat16: {
+      const uint32_t bits = uint32_t(uint16_t(get(uint16_t{}))) << 16;
+      float f;
+      std::memcpy(&f, &bits, 4);
+      return f;
+    }
+    case DType::Int64: return get(int64_t{});
+    case DType::Int32: return get(int32_t{});
+    case DType::Int16: return get(int16_t{});
+    case DType::Int8: return get(int8_t{});
+    case DType::UInt8: return get(uint8_t{});
+    case DType::Bool: return get(uint8_t{}) != 0;
+    case DType::Unsupported: break;
+  }
+  throw std::invalid_argument("element of a tensor of unsupported dtype " + dtype_name);
+}
+
+std::vector<float> Array::to_float() const {
+  const int64_t n = numel();
+  std::vector<float> out(static_cast<size_t>(n));
+  if (dtype == DType::Float32) {
+    if (n) std::memcpy(out.data(), bytes.data(), size_t(n) * 4);
+  } else {
+    for (int64_t i = 0; i < n; ++i) out[size_t(i)] = float(element(i));
+  }
+  return out;
+}
+
 namespace {
 
 ValuePtr make(Value::Kind k) {
   auto v = std::make_shared<Value>();
   v->kind = k;
   return v;
-}
-
-torch::ScalarType storage_dtype(const std::string& name) {
-  static const std::unordered_map<std::string, torch::ScalarType> m = {
-      {"torch.FloatStorage", torch::kFloat32}, {"torch.DoubleStorage", torch::kFloat64},
-      {"torch.HalfStorage", torch::kFloat16},  {"torch.BFloat16Storage", torch::kBFloat16},
-      {"torch.LongStorage", torch::kInt64},    {"torch.IntStorage", torch::kInt32},
-      {"torch.ShortStorage", torch::kInt16},   {"torch.CharStorage", torch::kInt8},
-      {"torch.ByteStorage", torch::kUInt8},    {"torch.BoolStorage", torch::kBool}};
-  auto it = m.find(name);
-  return it == m.end() ? torch::ScalarType::Undefined : it->second;
 }
 
 // UTF-8 to Latin-1 bytes (what `_codecs.encode(s, "latin1")` undoes for bytes objects).
@@ -37,6 +121,28 @@ std::string utf8_to_latin1(const std::string& s) {
       out.push_back(char(((c & 0x1F) << 6) | (static_cast<unsigned char>(s[++i]) & 0x3F)));
     } else {
       out.push_back('?');  // not representable in Latin-1: never produced by torch.save
+    }
+  }
+  return out;
+}
+
+/// The view (size, stride, offset) of a 1-d storage as a contiguous array.
+Array strided_copy(const Array& storage, const std::vector<int64_t>& size,
+                   const std::vector<int64_t>& stride, int64_t offset) {
+  Array out;
+  out.dtype = storage.dtype;
+  out.shape = size;
+  const size_t es = element_size(storage.dtype);
+  const int64_t n = out.numel();
+  out.bytes.resize(size_t(n) * es);
+  std::vector<int64_t> index(size.size(), 0);
+  for (int64_t k = 0; k < n; ++k) {
+    int64_t src = offset;
+    for (size_t d = 0; d < size.size(); ++d) src += index[d] * stride[d];
+    std::memcpy(out.bytes.data() + size_t(k) * es, storage.bytes.data() + size_t(src) * es, es);
+    for (size_t d = size.size(); d-- > 0;) {  // next index, last dimension fastest
+      if (++index[d] < size[d]) break;
+      index[d] = 0;
     }
   }
   return out;
@@ -265,13 +371,13 @@ class Machine {
         pid->items[1]->kind != Value::Kind::Global)
       fail(at, "persistent id is not a torch storage reference");
     const std::string& type = pid->items[1]->s;
-    const torch::ScalarType dt = storage_dtype(type);
-    if (dt == torch::ScalarType::Undefined) fail(at, "unsupported storage type " + type);
+    const DType dt = storage_dtype(type);
+    if (dt == DType::Unsupported) fail(at, "unsupported storage type " + type);
     const std::string key = pid->items[2]->s;
     auto it = storages_.find(key);
     if (it != storages_.end()) return it->second;
     auto v = make(Value::Kind::Storage);
-    v->tensor = load_(key, dt, pid->items[4]->i);
+    v->array = load_(key, dt, pid->items[4]->i);
     storages_[key] = v;
     return v;
   }
@@ -302,10 +408,10 @@ class Machine {
           if (size[k] < 0 || stride[k] < 0) fail(at, "negative tensor size or stride");
           last += (size[k] - 1) * stride[k];
         }
-        if (offset < 0 || last >= a[0]->tensor.numel()) fail(at, "tensor view outside its storage");
+        if (offset < 0 || last >= a[0]->array->numel()) fail(at, "tensor view outside its storage");
       }
       auto v = make(Value::Kind::Tensor);
-      v->tensor = a[0]->tensor.as_strided(size, stride, offset).clone();
+      v->array = std::make_shared<const Array>(strided_copy(*a[0]->array, size, stride, offset));
       return v;
     }
     if (f == "torch._utils._rebuild_parameter") {
@@ -417,7 +523,7 @@ int64_t Value::as_int() const {
 double Value::as_float() const {
   if (kind == Kind::Float) return f;
   if (kind == Kind::Int || kind == Kind::Bool) return double(i);
-  if (kind == Kind::Tensor && tensor.numel() == 1) return tensor.item<double>();
+  if (kind == Kind::Tensor && array && array->numel() == 1) return array->element(0);
   wrong_kind(*this, "a float");
 }
 bool Value::as_bool() const {
@@ -428,9 +534,9 @@ const std::string& Value::as_str() const {
   if (kind != Kind::String && kind != Kind::Bytes) wrong_kind(*this, "a str");
   return s;
 }
-const torch::Tensor& Value::as_tensor() const {
-  if (kind != Kind::Tensor) wrong_kind(*this, "a tensor");
-  return tensor;
+const Array& Value::as_array() const {
+  if (kind != Kind::Tensor || !array) wrong_kind(*this, "a tensor");
+  return *array;
 }
 
 ValuePtr none() {
@@ -461,10 +567,9 @@ ValuePtr bytes(std::string b) {
   v->s = std::move(b);
   return v;
 }
-ValuePtr tensor(torch::Tensor t) {
-  if (!t.defined()) throw std::invalid_argument("pickle::tensor() of an undefined tensor");
+ValuePtr tensor(Array a) {
   auto v = make(Value::Kind::Tensor);
-  v->tensor = std::move(t);
+  v->array = std::make_shared<const Array>(std::move(a));
   return v;
 }
 ValuePtr tuple(std::vector<ValuePtr> items) {
@@ -501,8 +606,8 @@ std::string Value::describe() const {
     case Kind::Storage: return "storage";
     case Kind::Tensor: {
       std::string d = "tensor [";
-      for (int64_t k = 0; k < tensor.dim(); ++k)
-        d += (k ? ", " : "") + std::to_string(tensor.size(k));
+      for (size_t k = 0; array && k < array->shape.size(); ++k)
+        d += (k ? ", " : "") + std::to_string(array->shape[k]);
       return d + "]";
     }
     case Kind::Object: return "object " + s;

@@ -1,29 +1,16 @@
 // Pickle protocol 2 writer: the opcodes and object layout torch.save (PyTorch 1.13) emits, so
 // that both our reader and torch.load / pickle.load read the result.
+#include <algorithm>
 #include <cstring>
 #include <map>
+#include <stdexcept>
+#include <string>
 #include <unordered_set>
 
-#include "model/pickle.hpp"
+#include "runtime/pickle.hpp"
 
 namespace premamba::pickle {
 namespace {
-
-const char* storage_type(torch::ScalarType dt) {
-  switch (dt) {
-    case torch::kFloat32: return "FloatStorage";
-    case torch::kFloat64: return "DoubleStorage";
-    case torch::kFloat16: return "HalfStorage";
-    case torch::kBFloat16: return "BFloat16Storage";
-    case torch::kInt64: return "LongStorage";
-    case torch::kInt32: return "IntStorage";
-    case torch::kInt16: return "ShortStorage";
-    case torch::kInt8: return "CharStorage";
-    case torch::kUInt8: return "ByteStorage";
-    case torch::kBool: return "BoolStorage";
-    default: return nullptr;
-  }
-}
 
 // Python decodes BINUNICODE strictly (surrogates aside): reject what it would refuse.
 bool valid_utf8(const std::string& s) {
@@ -200,7 +187,7 @@ class Writer {
       case K::Dict: dict_op(v, path, depth); break;
       case K::Global: global(v.s, path, true); break;
       case K::Storage: fail(path, "a bare storage (wrap it in a tensor)");
-      case K::Tensor: tensor_op(v.tensor, path); break;
+      case K::Tensor: tensor_op(v.array, path); break;
       case K::Object:
         global(v.s, path, true);
         if (v.args && v.args->kind == K::Tuple)
@@ -258,16 +245,15 @@ class Writer {
 
   // _rebuild_tensor_v2(storage, offset, size, stride, requires_grad, OrderedDict()) over a
   // contiguous CPU copy; the persistent id is ('storage', torch.<T>Storage, key, 'cpu', numel).
-  void tensor_op(const torch::Tensor& t0, const std::string& path) {
-    if (!t0.defined()) fail(path, "undefined tensor");
-    const char* st = storage_type(t0.scalar_type());
-    if (!st)
-      fail(path, std::string("tensor dtype ") + c10::toString(t0.scalar_type()) +
-                     " has no torch storage type here");
-    if (t0.is_sparse() || t0.is_quantized()) fail(path, "sparse / quantized tensors");
-    const torch::Tensor t = t0.detach().to(torch::kCPU).contiguous();
+  void tensor_op(const ArrayPtr& t, const std::string& path) {
+    if (!t) fail(path, "undefined tensor");
+    const char* st = storage_type(t->dtype);
+    if (!st) fail(path, "tensor dtype " + t->dtype_name + " has no torch storage type here");
+    if (t->bytes.size() != size_t(t->numel()) * element_size(t->dtype))
+      fail(path, "tensor of " + std::to_string(t->numel()) + " elements holds " +
+                     std::to_string(t->bytes.size()) + " bytes");
     const std::string key = std::to_string(storages_.size());
-    storages_.emplace_back(key, t.reshape({-1}));
+    storages_.emplace_back(key, t);
     global("torch._utils", "_rebuild_tensor_v2");
     op(0x28);  // MARK (arguments)
     op(0x28);  // MARK (persistent id)
@@ -275,20 +261,21 @@ class Writer {
     global("torch", st);
     str_op(key, path);
     str_op("cpu", path);
-    int_op(t.numel());
+    int_op(t->numel());
     op(0x74);  // TUPLE
     op(0x51);  // BINPERSID
     int_op(0);
     std::vector<ValuePtr> size, stride;
     int64_t s = 1;
-    std::vector<int64_t> strides(size_t(t.dim()));
-    for (int64_t d = t.dim(); d-- > 0;) {
-      strides[size_t(d)] = s;
-      s *= std::max<int64_t>(t.size(d), 1);
+    const std::vector<int64_t>& shape = t->shape;
+    std::vector<int64_t> strides(shape.size());
+    for (size_t d = shape.size(); d-- > 0;) {
+      strides[d] = s;
+      s *= std::max<int64_t>(shape[d], 1);
     }
-    for (int64_t d = 0; d < t.dim(); ++d) {
-      size.push_back(integer(t.size(d)));
-      stride.push_back(integer(strides[size_t(d)]));
+    for (size_t d = 0; d < shape.size(); ++d) {
+      size.push_back(integer(shape[d]));
+      stride.push_back(integer(strides[d]));
     }
     tuple_of(size, path, 0);
     tuple_of(stride, path, 0);
@@ -302,7 +289,7 @@ class Writer {
 
   std::vector<uint8_t> out_;
   std::map<std::string, uint32_t> memo_;
-  std::vector<std::pair<std::string, torch::Tensor>> storages_;
+  std::vector<std::pair<std::string, ArrayPtr>> storages_;
 };
 
 }  // namespace
