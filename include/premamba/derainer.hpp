@@ -11,6 +11,7 @@
 #include <cstdint>
 #include <optional>
 #include <random>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -61,6 +62,27 @@ enum class ContextMode {
 ContextMode parse_context_mode(const std::string& name);  // "sliding" | "chunked"
 std::string to_string(ContextMode m);
 
+/// The largest sample a Derainer runs by default, in events: the runtime's peak memory grows
+/// about 0.6 KB per event of the largest sample (docs/benchmarks.md, 1280x720 and 346x260), so
+/// 16 M events stay near 10 GiB, within a 24 GiB machine with room for the rest.
+constexpr int64_t kDefaultMaxPoints = 16'000'000;
+
+/// A sample larger than DerainerOptions::max_points: the error names its window and times.
+class SampleTooLarge : public std::runtime_error {
+ public:
+  SampleTooLarge(const std::string& what, int64_t window, int64_t events)
+      : std::runtime_error(what), window(window), events(events) {}
+  int64_t window;  // the sample's current window (index k)
+  int64_t events;  // its events (the network's points before voxelization)
+};
+
+/// The largest sample a Derainer has run (memory is bounded by it).
+struct SampleSize {
+  int64_t window = -1;         // its current window (index k); -1: none yet
+  int64_t events = 0;          // events (points of the pseudo point cloud)
+  int64_t network_points = 0;  // points of all its network passes (test-protocol fragments)
+};
+
 /// Sliding mode's default stride: one pass every 2 windows costs half of the official one pass
 /// per window and stayed within 0.01 DA of it on 32-window recordings (docs/results.md).
 constexpr int kDefaultStride = 2;
@@ -79,6 +101,9 @@ struct DerainerOptions {
   /// at that threshold.
   std::optional<ThresholdRule> threshold_rule;
   uint64_t seed = 0;  // the test protocol's voxel picks and order permutations
+  /// A sample of more events than this is an error (SampleTooLarge) instead of a machine that
+  /// runs out of memory: a long --window on a busy sensor, or a burst.
+  int64_t max_points = kDefaultMaxPoints;
   /// Sensor size; unknown: each chunk's geometry, else the first chunk's events' extent.
   Geometry geometry;
   /// Throws OptionError (a std::invalid_argument) naming the option and its value: window_us <= 0,
@@ -129,8 +154,11 @@ class Derainer {
   DerainedEvents finish();
 
   /// The official test protocol on one ready-made sample (eval on dataset samples): the rain
-  /// probability of each of its events. Uses and advances the Derainer's random state.
+  /// probability of each of its events. Uses and advances the Derainer's random state. Throws
+  /// SampleTooLarge for a sample over options().max_points.
   runtime::SampleProbabilities predict(const Sample& s);
+  /// The largest sample run so far (by events).
+  const SampleSize& largest_sample() const { return largest_; }
 
   const DerainerOptions& options() const { return opt_; }
   /// The threshold in use: the options', else the model's calibrated one, else 0.5.
@@ -167,6 +195,7 @@ class Derainer {
   std::optional<Sample> newest_;      // sliding: the sample of the newest window
   std::vector<Window> group_;         // chunked: the group being filled, oldest first
   uint64_t events_in_ = 0, events_out_ = 0;
+  SampleSize largest_;
 };
 
 }  // namespace premamba

@@ -69,7 +69,8 @@ int serialization_depth(const int64_t* grid, int64_t n);
 /// Codes of one curve: batch << 3 depth | key, for grid [n, 3] and batch [n] (null: all 0).
 void curve_codes(CurveOrder o, const int64_t* grid, const int64_t* batch, int64_t n, int depth,
                  int64_t* code);
-/// order = the stable argsort of code [n] and inverse its inverse (inverse[order[j]] = j).
+/// order = the stable argsort of code [n] and inverse its inverse (inverse[order[j]] = j;
+/// null: not wanted).
 void sort_codes(const int64_t* code, int64_t n, int64_t* order, int64_t* inverse);
 
 /// The 27 neighbours of every site of a 3x3x3 submanifold convolution (kernel_map.hpp): nbr
@@ -84,13 +85,14 @@ std::array<int64_t, 27> kernel_neighbours(const int64_t* batch, const int64_t* g
 /// the multi sequence is the whole order, the single sequences its positions grouped by window.
 struct WindowLayout {
   int64_t n = 0, L = 0, BT = 0, BT_L = 0;
-  std::vector<int64_t> order;         // [n] position -> point
+  const int64_t* order = nullptr;     // [n] position -> point (the caller's array, not copied)
   std::vector<int64_t> batch_begin;   // [2] 0, n
   std::vector<int64_t> sptn;          // [n] positions by window, ascending within one
   std::vector<int64_t> window_begin;  // [BT + 1]
   int64_t B() const;                  // batch elements (1)
 };
-/// order [n] (a permutation), tn [n] window of each point in [0, windows).
+/// order [n] (a permutation, which must outlive the layout), tn [n] window of each point in
+/// [0, windows).
 WindowLayout window_layout(const int64_t* order, const int64_t* tn, int64_t n, int64_t windows);
 
 }  // namespace geometry

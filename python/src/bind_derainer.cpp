@@ -123,6 +123,7 @@ class PyDerainer {
         d_->model_threshold() ? py::object(py::float_(*d_->model_threshold())) : py::none();
     d["threshold_rule"] = to_string(d_->threshold_rule());  // the options', else the model's
     d["seed"] = o.seed;
+    d["max_points"] = o.max_points;
     d["sensor_size"] = geometry_to_python(o.geometry);
     d["origin_us"] = o.origin_us ? py::object(py::int_(*o.origin_us)) : py::none();
     return d;

@@ -26,6 +26,7 @@ struct DerainFlags {
   double threshold = kDefaultThreshold;  // used when --threshold is given
   std::string threshold_rule;            // empty: the model's
   uint64_t seed = 0;
+  int64_t max_points = kDefaultMaxPoints;
   bool quiet = false, profile = false, stats = false;
 };
 
@@ -60,7 +61,7 @@ struct LiveStats {
                wall > 0 ? double(events_in) / wall : 0.0);
     std::fflush(stderr);
   }
-  void summary(uint64_t events_in, uint64_t events_out) const {
+  void summary(uint64_t events_in, uint64_t events_out, const SampleSize& largest) const {
     if (!enabled) return;
     const double wall = seconds();
     fmt::print(stderr,
@@ -68,6 +69,11 @@ struct LiveStats {
                "{:.1f} ms, max {:.1f} ms (event time)\n",
                events_in, events_out, wall, wall > 0 ? double(events_in) / wall : 0.0, batches,
                batches ? lag_sum_ms / double(batches) : 0.0, lag_max_ms);
+    if (largest.window >= 0)
+      fmt::print(stderr,
+                 "stats: largest sample: window {}, {} events, {} network points (memory grows "
+                 "with it)\n",
+                 largest.window, largest.events, largest.network_points);
   }
   double seconds() const {
     return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
@@ -148,6 +154,10 @@ void register_derain(CLI::App& app, Command& run) {
   cmd->add_option("--to", f->to, "output format")->capture_default_str();
   cmd->add_option("--seed", f->seed, "seed of the voxel picks and order permutations")
       ->capture_default_str();
+  cmd->add_option("--max-points", f->max_points,
+                  "refuse (with an error naming the window) a sample of more events than this, "
+                  "rather than run out of memory: about 0.6 KB per event")
+      ->capture_default_str();
   cmd->add_flag("-q,--quiet", f->quiet, "no progress line");
   cmd->add_flag("--profile", f->profile, "print the time spent per stage");
   cmd->add_flag("--stats", f->stats,
@@ -175,6 +185,7 @@ void register_derain(CLI::App& app, Command& run) {
       if (threshold_given) dopt.threshold = f->threshold;
       dopt.threshold_rule = threshold_rule_flag(f->threshold_rule);
       dopt.seed = f->seed;
+      dopt.max_points = f->max_points;
       dopt.validate();  // the ranges, before the input is opened
       stage_profile() = StageProfile{};
       stage_profile().enabled = f->profile;
@@ -226,7 +237,7 @@ void register_derain(CLI::App& app, Command& run) {
       sink.out->close();
       if (sink.probs) sink.probs->close();
       prog.done(sink.seen);
-      stats.summary(derainer.events_in(), sink.written);
+      stats.summary(derainer.events_in(), sink.written, derainer.largest_sample());
       const double wall =
           std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
       if (f->profile) {

@@ -1,6 +1,7 @@
 // Derainer (derainer.hpp): windows from chunks, the context modes, the test protocol per sample.
 #include "premamba/derainer.hpp"
 
+#include <algorithm>
 #include <cassert>
 #include <cmath>
 #include <cstdlib>
@@ -94,6 +95,9 @@ void DerainerOptions::validate() const {
   if (threshold && !is_rain_threshold(*threshold))
     throw OptionError("threshold",
                       fmt::format("must be a probability in [0, 1), got {}", *threshold));
+  if (max_points < 1)
+    throw OptionError("max_points",
+                      "must be >= 1 (events per sample), got " + std::to_string(max_points));
   if (geometry.width < 0 || geometry.height < 0)
     throw OptionError("sensor_size", std::to_string(geometry.width) + "x" +
                                          std::to_string(geometry.height) +
@@ -163,7 +167,23 @@ void Derainer::reset() {
 }
 
 runtime::SampleProbabilities Derainer::predict(const Sample& s) {
-  return predictor_->predict(s, rng_, perm_);
+  const int64_t n = int64_t(s.size());
+  if (n > opt_.max_points) {
+    const auto [t0, t1] = std::minmax_element(s.t.begin(), s.t.end());
+    const int64_t first = s.source_window.empty()
+                              ? s.window_index
+                              : *std::min_element(s.source_window.begin(), s.source_window.end());
+    throw SampleTooLarge(
+        fmt::format("the sample of window {} (windows {}..{}, t = {} .. {} us) holds {} events, "
+                    "more than max_points = {} (about {:.1f} GB for the network); a shorter "
+                    "--window or fewer --windows makes smaller samples, or raise --max-points",
+                    s.window_index, first, s.window_index, s.t.empty() ? 0 : *t0,
+                    s.t.empty() ? 0 : *t1, n, opt_.max_points, double(n) * 0.6e-6),
+        s.window_index, n);
+  }
+  runtime::SampleProbabilities pr = predictor_->predict(s, rng_, perm_);
+  if (n > largest_.events) largest_ = SampleSize{s.window_index, n, pr.network_points};
+  return pr;
 }
 
 void Derainer::emit(const EventBuffer& events, const std::vector<float>& prob, int64_t begin,

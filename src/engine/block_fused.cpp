@@ -88,13 +88,16 @@ void block_forward(const KernelTable& kt, const PreparedBlock& pb, const float* 
   const int64_t n = kmap.n, C = pb.C;
   assert(l.n == n);
   const double nd = double(n), Cd = double(C), Hd = double(pb.H), f4 = 4;
-  // Work rows, reused across calls on this thread (fresh pages are expensive here).
-  thread_local std::vector<float> conv_rows, x_rows, y_rows;
-  for (auto* v : {&conv_rows, &x_rows, &y_rows})
-    if (v->size() < size_t(n * C)) v->resize(size_t(n * C));
-  float* conv = conv_rows.data();  // [n, C]
-  float* x = x_rows.data();        // [n, C]
-  float* y = y_rows.data();        // [n, C]
+  // One work array, reused across calls on this thread (fresh pages are expensive here): the
+  // cpe's tail runs in place on the conv's rows (each tile is read before it is written), the
+  // MS3M writes `out`, and the MLP runs in place there (a row's LayerNorm is taken before the
+  // row is written).
+  thread_local std::vector<float> work_rows;
+  if (work_rows.size() < size_t(n * C)) work_rows.resize(size_t(n * C));
+  float* conv = work_rows.data();  // [n, C]
+  float* x = conv;                 // [n, C]
+  float* y = out;                  // [n, C]
+  assert(out != feat && out != sparse);
   {
     const double pairs = double(kmap.pairs);
     OpTimer t("engine.cpe.sparse_conv (SubMConv3d)", f4 * (pairs * Cd + nd * Cd) + 4 * pairs);

@@ -210,14 +210,22 @@ struct KernelTable {
   /// Positions [j0, j1): P[j] = LN(norm1(feat[order[j]])) W_in.
   void (*mssm_project)(const MssmParams&, const MssmLayout&, const float* feat, MssmBuffers&,
                        int64_t j0, int64_t j1);
-  /// Window w, ranks [r0, r1) of its single sequence: SF and LF of those positions.
-  void (*mssm_single)(const MssmParams&, const MssmLayout&, MssmBuffers&, int64_t w, int64_t r0,
-                      int64_t r1);
+  /// Ranks [r0, r1) of one window's single sequence: rows[i] ([r1 - r0 + 8]) is the x | z | lx
+  /// row ([3Dp]) of rank r0 - 4 + i, as the driver resolves it (a real row, the padded row, or
+  /// zeros for ranks outside [0, BT_L)); writes SF and LF ([*, Dp]) of rank r at row
+  /// out_row[r - r0].
+  void (*mssm_single)(const MssmParams&, const float* const* rows, int64_t r0, int64_t r1,
+                      int64_t BT_L, const int64_t* out_row, float* SF, float* LF);
   /// Batch element b, positions [j0, j1) inside it: U, DT, BC.
   void (*mssm_gate)(const MssmParams&, const MssmLayout&, MssmBuffers&, int64_t b, int64_t j0,
                     int64_t j1);
   /// Batch element b, channels [c0, c0 + W): the selective scan over the whole sequence.
   void (*mssm_scan)(const MssmParams&, const MssmLayout&, MssmBuffers&, int64_t b, int64_t c0);
+  /// Rows [j0, j1) of the buffers, channels [c0, c0 + W): the selective scan from the states
+  /// in `state` ([N, Dp], read at c0), which it leaves holding the states after row j1 - 1 (the
+  /// fused forward runs a sequence chunk by chunk).
+  void (*mssm_scan_rows)(const MssmParams&, MssmBuffers&, int64_t j0, int64_t j1, int64_t c0,
+                         float* state);
   /// Positions [j0, j1): out[order[j]] = resid[order[j]] + out_proj(U[j]) (resid may be null).
   void (*mssm_output)(const MssmParams&, const MssmLayout&, const MssmBuffers&, const float* resid,
                       float* out, int64_t j0, int64_t j1);

@@ -227,52 +227,39 @@ static void mssm_project(const MssmParams& p, const MssmLayout& l, const float* 
   }
 }
 
-static void mssm_single(const MssmParams& p, const MssmLayout& l, MssmBuffers& buf, int64_t w,
-                        int64_t r0, int64_t r1) {
+static void mssm_single(const MssmParams& p, const float* const* rows, int64_t r0, int64_t r1,
+                        int64_t BT_L, const int64_t* out_row, float* SF, float* LF) {
   constexpr int K = MssmParams::K, H = K / 2;  // taps, half width (2)
-  const int64_t Dp = p.Dp, ld = 3 * Dp;
-  const int64_t* pos = l.sptn + l.win_begin[w];
-  const int64_t cnt = l.win_begin[w + 1] - l.win_begin[w];
+  const int64_t Dp = p.Dp;
   const int64_t T = r1 - r0;
-  // Row of rank q of the single sequence: a real row, the padded row (LN(0) projected), or the
-  // convolution's zero padding beyond BT_L (and before 0).
-  float* zero = scratch(0, size_t(Dp));
-  zero_fill(zero, Dp);
-  auto row = [&](int64_t q, int64_t col, const float* pad) -> const float* {
-    if (q < 0 || q >= l.BT_L) return zero;
-    if (q >= cnt) return pad;
-    return buf.P + pos[q] * ld + col;
-  };
+  // rk[q - r0]: the x | z | lx row of rank q, q in [r0 - 2H, r1 + 2H).
+  const float* const* rk = rows + 2 * H;
   // a = SiLU(adapt_up(lx)) at ranks [r0 - H, r1 + H): even / odd outputs of each group.
   const int64_t TA = T + 2 * H;
   float* a = scratch(1, size_t(2 * TA * Dp));  // [2, TA, Dp]
-  // The window's rows sit far apart in P (one every few serialized positions): fetch the rows a
-  // few ranks ahead, or the loads of each new rank stall on memory (most of this kernel's time
-  // without it, by perf).
-  constexpr int64_t kAhead = 8;
+  // The driver's rows are a chunk's, mostly in cache, but a window's ranks sit a few rows apart:
+  // fetch a few ranks ahead.
+  constexpr int64_t kAhead = 4;
   const auto prefetch_rank = [&](int64_t q) {
-    if (q < 0 || q >= cnt) return;
-    const float* base = buf.P + pos[q] * ld;
+    if (q >= r1 + 2 * H) return;
+    const float* base = rk[q - r0];
     for (int64_t c = 0; c < Dp; c += 16) {
       __builtin_prefetch(base + c);
       __builtin_prefetch(base + 2 * Dp + c);
-      __builtin_prefetch(buf.SF + pos[q] * Dp + c, 1);
-      __builtin_prefetch(buf.LF + pos[q] * Dp + c, 1);
     }
   };
-  for (int64_t q = r0 - H; q < r0 - H + kAhead; ++q) prefetch_rank(q + H);
   for (int64_t i = 0; i < TA; ++i) {
     const int64_t q = r0 - H + i;
     prefetch_rank(q + H + kAhead);
     float* ae = a + i * Dp;
     float* ao = a + (TA + i) * Dp;
-    if (q < 0 || q >= l.BT_L) {  // the down convolution's own zero padding
+    if (q < 0 || q >= BT_L) {  // the down convolution's own zero padding
       zero_fill(ae, Dp);
       zero_fill(ao, Dp);
       continue;
     }
     const float* in[K];
-    for (int k = 0; k < K; ++k) in[k] = row(q + k - H, 2 * Dp, p.pad_lx);
+    for (int k = 0; k < K; ++k) in[k] = rk[q + k - H - r0] + 2 * Dp;
     for (int64_t c = 0; c < Dp; c += W) {
       V e = vload(p.up_b + c), o = vload(p.up_b + Dp + c);
       for (int k = 0; k < K; ++k) {
@@ -286,10 +273,10 @@ static void mssm_single(const MssmParams& p, const MssmLayout& l, MssmBuffers& b
   }
   for (int64_t r = r0; r < r1; ++r) {
     const int64_t i = r - r0 + H;  // row of rank r in a
-    float* sf = buf.SF + pos[r] * Dp;
-    float* lf = buf.LF + pos[r] * Dp;
+    float* sf = SF + out_row[r - r0] * Dp;
+    float* lf = LF + out_row[r - r0] * Dp;
     const float* in[K];
-    for (int k = 0; k < K; ++k) in[k] = row(r + k - H, 0, p.pad_x);
+    for (int k = 0; k < K; ++k) in[k] = rk[r + k - H - r0];
     const float* ae = a + (i - H) * Dp;
     const float* ao = a + (TA + i - H) * Dp;
     for (int64_t c = 0; c < Dp; c += W) {
@@ -348,14 +335,14 @@ static void mssm_gate(const MssmParams& p, const MssmLayout& l, MssmBuffers& buf
 
 template <int NS>
 static void scan_states(const MssmParams& p, MssmBuffers& buf, int64_t lo, int64_t hi, int64_t c0,
-                        int64_t N, float* ckpt) {
+                        int64_t N, float* ckpt, float* state) {
   constexpr int kMax = NS > 0 ? NS : 64;
   const int64_t n_states = NS > 0 ? NS : N;
   const int64_t Dp = p.Dp, ld = 3 * Dp;
   V A[kMax], h[kMax];
   for (int64_t s = 0; s < n_states; ++s) {
     A[s] = vload(p.A + s * Dp + c0);
-    h[s] = V{};
+    h[s] = state ? vload(state + s * Dp + c0) : V{};
   }
   const V Dsk = vload(p.Dskip + c0);
   for (int64_t j = lo; j < hi; ++j) {
@@ -378,6 +365,8 @@ static void scan_states(const MssmParams& p, MssmBuffers& buf, int64_t lo, int64
     const V ys = (y[0] + y[1]) + (y[2] + y[3]);
     vstore(u_row, ys * vsilu(z) + vload(buf.LF + j * Dp + c0));
   }
+  if (state)
+    for (int64_t s = 0; s < n_states; ++s) vstore(state + s * Dp + c0, h[s]);
 }
 
 static void mssm_scan(const MssmParams& p, const MssmLayout& l, MssmBuffers& buf, int64_t b,
@@ -385,9 +374,17 @@ static void mssm_scan(const MssmParams& p, const MssmLayout& l, MssmBuffers& buf
   const int64_t lo = l.batch_begin[b], hi = l.batch_begin[b + 1];
   float* ckpt = buf.ckpt ? buf.ckpt + buf.ckpt_begin[b] * p.N * p.Dp : nullptr;
   if (p.N == 16)
-    scan_states<16>(p, buf, lo, hi, c0, 16, ckpt);
+    scan_states<16>(p, buf, lo, hi, c0, 16, ckpt, nullptr);
   else
-    scan_states<0>(p, buf, lo, hi, c0, p.N, ckpt);
+    scan_states<0>(p, buf, lo, hi, c0, p.N, ckpt, nullptr);
+}
+
+static void mssm_scan_rows(const MssmParams& p, MssmBuffers& buf, int64_t j0, int64_t j1,
+                           int64_t c0, float* state) {
+  if (p.N == 16)
+    scan_states<16>(p, buf, j0, j1, c0, 16, nullptr, state);
+  else
+    scan_states<0>(p, buf, j0, j1, c0, p.N, nullptr, state);
 }
 
 static void mssm_output(const MssmParams& p, const MssmLayout& l, const MssmBuffers& buf,
@@ -1118,6 +1115,7 @@ static constexpr KernelTable table = {PM_NAME,
                                       mssm_single,
                                       mssm_gate,
                                       mssm_scan,
+                                      mssm_scan_rows,
                                       mssm_output,
                                       cpe_tail,
                                       mlp,

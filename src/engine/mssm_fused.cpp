@@ -173,110 +173,215 @@ std::shared_ptr<PreparedMssm> prepare_mssm(const WeightSource& w, const WeightSo
   return pm;
 }
 
+namespace {
+
+/// Work space of one MS3M forward, reused across calls on this thread and grown to the largest
+/// chunk seen (a chunk's, not a sample's: its size does not depend on the points). Plain
+/// new[], never initialised: every element is written before it is read.
+struct MssmWork {
+  std::unique_ptr<float[]> p;
+  size_t n = 0;
+  float* get(size_t need) {
+    if (n < need) {
+      p.reset();
+      p.reset(new float[need]);
+      n = need;
+    }
+    return p.get();
+  }
+};
+
+/// One chunk's single-phase task: ranks [r0, r1) of a window, their rows from rows[off] (2H
+/// ranks before r0 first), their output rows from out_row[out].
+struct SingleTask {
+  int64_t r0, r1, off, out;
+};
+
+}  // namespace
+
 void mssm_forward(const KernelTable& kt, const PreparedMssm& pm, const MssmLayout& l,
                   const float* xp, bool residual, float* op) {
   const MssmParams& p = pm.params;
-  const int64_t n = l.n, C = p.C, Dp = p.Dp, N = p.N, W = kt.width;
+  const int64_t n = l.n, C = p.C, Dp = p.Dp, N = p.N, W = kt.width, ld = 3 * Dp;
   assert(l.batch_begin && l.win_begin);
+  // Chunks read rows of xp that earlier chunks have already written to op.
+  assert(xp != op);
   if (n == 0) return;
-
-  // Work buffers, reused across calls on this thread (fresh pages are expensive here). Grown
-  // by half again when too small and never initialised (every element is written before it is
-  // read): a std::vector's resize would copy the old contents and zero the new, touching every
-  // fresh page of a buffer of hundreds of MiB each time a sample is a little larger.
-  struct WorkBuffer {
-    std::unique_ptr<float[]> p;
-    size_t n = 0;
-  };
-  thread_local WorkBuffer ws;
-  const size_t need = size_t(n) * size_t(5 * Dp + 2 * N);
-  if (ws.n < need) {
-    ws.p.reset();
-    ws.n = std::max(need, ws.n + ws.n / 2);
-    ws.p.reset(new float[ws.n]);
-  }
+  constexpr int K = MssmParams::K, H = K / 2;
+  // The sequences run chunk by chunk (positions [a, e) of one batch element): every phase but
+  // the scan is local to a few rows around its own (the multi conv reads H positions either
+  // side, the single path 2H ranks of the same window), and the scan carries its N states from
+  // one chunk to the next. So the work space is a chunk's rows, not the sample's (which was
+  // most of derain's memory), and the chunk's rows stay in cache between the phases. Results do
+  // not depend on the chunk size: every row is computed by the same operations in the same
+  // order as over the whole sequence.
+  constexpr int64_t kChunk = 2048;
+  const int64_t rows_max = kChunk + 2 * H;  // positions [a - H, e + H)
+  // Single-path rows outside the chunk's positions: at most 2H ranks either side per window.
+  const int64_t halo_max = 4 * H * l.BT;
+  const size_t need =
+      size_t(rows_max) * size_t(5 * Dp + 2 * N) + size_t(halo_max + 2) * ld + size_t(N * Dp);
+  thread_local MssmWork work;
+  float* wp = work.get(need);
   MssmBuffers buf;
-  buf.P = ws.p.get();           // [n, 3Dp]
-  buf.SF = buf.P + n * 3 * Dp;  // [n, Dp]
-  buf.LF = buf.SF + n * Dp;     // [n, Dp]
-  buf.BC = buf.LF + n * Dp;     // [n, 2N]
-  // Storage shared with buffers dead by then (a 7Dp + 2N workspace becomes 5Dp + 2N: fewer
-  // fresh pages, which cost more than the arithmetic on this kind of VM): U over SF (the gate
-  // reads sf of its own row, then writes u there), DT over P's lx columns (lx is read by the
-  // single phase only, which has finished).
-  buf.U = buf.SF;           // [n, Dp]
-  buf.DT = buf.P + 2 * Dp;  // [n, 3Dp], Dp columns used
-  buf.ld_dt = 3 * Dp;
-  const double Di = double(p.Di), Cd = double(C), nd = double(n), f4 = 4.0;
+  buf.P = wp;                               // [rows_max, 3Dp], row j - base
+  buf.SF = buf.P + rows_max * ld;           // [rows_max, Dp]
+  buf.LF = buf.SF + rows_max * Dp;          // [rows_max, Dp]
+  buf.BC = buf.LF + rows_max * Dp;          // [rows_max, 2N]
+  float* halo = buf.BC + rows_max * 2 * N;  // [halo_max, 3Dp] projected rows of other positions
+  float* pad_row = halo + halo_max * ld;    // [3Dp] x | - | lx of a padded rank
+  float* zero_row = pad_row + ld;           // [3Dp] the convolutions' zero padding
+  float* state = zero_row + ld;             // [N, Dp] the scan's states between chunks
+  // Storage shared with buffers dead by then: U over SF (the gate reads sf of its own row, then
+  // writes u there), DT over P's lx columns (lx is read by the single phase only, which has
+  // finished for this chunk; the halo rows are separate).
+  buf.U = buf.SF;           // [rows_max, Dp]
+  buf.DT = buf.P + 2 * Dp;  // [rows_max, 3Dp], Dp columns used
+  buf.ld_dt = ld;
+  std::fill(pad_row, pad_row + ld, 0.f);
+  std::copy(p.pad_x, p.pad_x + Dp, pad_row);
+  std::copy(p.pad_lx, p.pad_lx + Dp, pad_row + 2 * Dp);
+  std::fill(zero_row, zero_row + ld, 0.f);
 
-  // FLOPs as the reference counts them (flops.hpp), over the rows computed here.
-  {
-    OpTimer t("engine.mssm.project (norm1, LN, in_proj | in_proj_single)", nd * f4 * (Cd + 3 * Di));
-    if (p.norm1_w) flops::layer_norm(nd * Cd);
-    flops::layer_norm(nd * Cd);
-    flops::linear(nd, Cd, 3 * Di, false);
-    parallel_for(0, n, 256, [&](int64_t b, int64_t e) { kt.mssm_project(p, l, xp, buf, b, e); });
-  }
-  {
-    // Tasks: (window, tile of ranks); adapt_up is recomputed on the 2-row halo of each tile.
-    constexpr int64_t kRanks = 128;
-    std::vector<std::array<int64_t, 3>> tasks;
-    double up_rows = 0;
-    for (int64_t w = 0; w < l.BT; ++w) {
-      const int64_t cnt = l.win_begin[w + 1] - l.win_begin[w];
-      for (int64_t r0 = 0; r0 < cnt; r0 += kRanks) {
-        const int64_t r1 = std::min(cnt, r0 + kRanks);
-        tasks.push_back({w, r0, r1});
-        up_rows += double(std::min(r1 + 2, l.BT_L) - std::max<int64_t>(r0 - 2, 0));
+  std::vector<int64_t> cursor(size_t(l.BT), 0);  // per window: first rank not yet computed
+  std::vector<const float*> rows;                // single-path row of each rank, per window
+  std::vector<int64_t> out_row;                  // local row of each computed rank
+  std::vector<int64_t> halo_points;              // point rows of the halo rows
+  std::vector<SingleTask> tasks;
+  const double Di = double(p.Di), Cd = double(C), f4 = 4.0;
+  const double XP = double(p.R + 2 * N), R = double(p.R);
+  const int64_t vecs = Dp / W;
+
+  for (int64_t b = 0; b < l.B; ++b) {
+    const int64_t lo = l.batch_begin[b], hi = l.batch_begin[b + 1];
+    std::fill(state, state + N * Dp, 0.f);
+    for (int64_t a = lo; a < hi; a += kChunk) {
+      const int64_t e = std::min(hi, a + kChunk);
+      const int64_t base = a - H;                                          // local row 0
+      const int64_t jp0 = std::max(lo, a - H), jp1 = std::min(hi, e + H);  // projected rows
+      const double nd = double(e - a);
+
+      // The single path's ranks of this chunk and the rows they read.
+      rows.clear();
+      out_row.clear();
+      halo_points.clear();
+      tasks.clear();
+      double up_rows = 0;
+      for (int64_t w = 0; w < l.BT; ++w) {
+        const int64_t* pos = l.sptn + l.win_begin[w];
+        const int64_t cnt = l.win_begin[w + 1] - l.win_begin[w];
+        const int64_t ra = cursor[size_t(w)];
+        int64_t rb = ra;
+        while (rb < cnt && pos[rb] < e) ++rb;
+        if (rb == ra) continue;
+        cursor[size_t(w)] = rb;
+        assert(pos[ra] >= a);
+        const int64_t off = int64_t(rows.size());
+        for (int64_t q = ra - 2 * H; q < rb + 2 * H; ++q) {
+          if (q < 0 || q >= l.BT_L) {
+            rows.push_back(zero_row);
+          } else if (q >= cnt) {
+            rows.push_back(pad_row);
+          } else if (pos[q] >= jp0 && pos[q] < jp1) {
+            rows.push_back(buf.P + (pos[q] - base) * ld);
+          } else {
+            rows.push_back(halo + int64_t(halo_points.size()) * ld);
+            halo_points.push_back(l.order[pos[q]]);
+          }
+        }
+        const int64_t out = int64_t(out_row.size());
+        for (int64_t q = ra; q < rb; ++q) out_row.push_back(pos[q] - base);
+        constexpr int64_t kRanks = 128;
+        for (int64_t r0 = ra; r0 < rb; r0 += kRanks) {
+          const int64_t r1 = std::min(rb, r0 + kRanks);
+          tasks.push_back({r0, r1, off + (r0 - ra), out + (r0 - ra)});
+        }
+        // adapt_up rows as the definition has them: the window's ranks and the H padded ones
+        // after its end (within BT_L); the H-row halo a task recomputes is not counted, so the
+        // count does not depend on the tiling.
+        up_rows += double(rb - ra);
+        if (rb == cnt) up_rows += double(std::min(cnt + H, l.BT_L) - cnt);
+      }
+      assert(int64_t(halo_points.size()) <= halo_max);
+      {
+        // FLOPs as the reference counts them (flops.hpp), over the chunk's rows.
+        OpTimer t("engine.mssm.project (norm1, LN, in_proj | in_proj_single)",
+                  nd * f4 * (Cd + 3 * Di));
+        if (p.norm1_w) flops::layer_norm(nd * Cd);
+        flops::layer_norm(nd * Cd);
+        flops::linear(nd, Cd, 3 * Di, false);
+        MssmLayout sub = l;
+        sub.order = l.order + jp0;
+        MssmBuffers main_rows = buf;
+        main_rows.P = buf.P + (jp0 - base) * ld;
+        parallel_for(0, jp1 - jp0, 256, [&](int64_t j0, int64_t j1) {
+          kt.mssm_project(p, sub, xp, main_rows, j0, j1);
+        });
+        if (!halo_points.empty()) {
+          MssmLayout hl = l;
+          hl.order = halo_points.data();
+          MssmBuffers hb = buf;
+          hb.P = halo;
+          kt.mssm_project(p, hl, xp, hb, 0, int64_t(halo_points.size()));
+        }
+      }
+      {
+        OpTimer t("engine.mssm.single (conv1d_single, adapt_up, adapt_down)",
+                  nd * f4 * (2 * Di + 2 * Di));
+        flops::conv1d(1, nd, Di, Di, 5, Di, true);
+        flops::elementwise(nd * Di);
+        flops::conv1d(1, up_rows, Di, 2 * Di, 5, Di, true);
+        flops::elementwise(up_rows * 2 * Di);
+        flops::conv1d(1, nd, 2 * Di, Di, 5, Di, true);
+        parallel_for(0, int64_t(tasks.size()), 1, [&](int64_t t0, int64_t t1) {
+          for (int64_t i = t0; i < t1; ++i) {
+            const SingleTask& k = tasks[size_t(i)];
+            kt.mssm_single(p, rows.data() + k.off, k.r0, k.r1, l.BT_L, out_row.data() + k.out,
+                           buf.SF, buf.LF);
+          }
+        });
+      }
+      {
+        constexpr int64_t kRows = 256;
+        OpTimer t("engine.mssm.gate (conv1d, sigmoid gate, SiLU, x_proj, dt_proj, softplus)",
+                  nd * f4 * (Di + Di + Di + Di + 2 * N));
+        flops::conv1d(1, nd, Di, Di, 5, Di, true);
+        flops::elementwise(nd * Di, 4);  // sigmoid, gate * sf + mc, SiLU
+        flops::linear(nd, Di, XP, false);
+        flops::linear(nd, R, Di, false);
+        // The chunk as a batch element of its own, in local rows: the multi conv's padding
+        // rule (pad_x after hi, zeros beyond L) reads positions relative to lo.
+        const int64_t bounds[2] = {lo - base, hi - base};
+        MssmLayout sub = l;
+        sub.B = 1;
+        sub.batch_begin = bounds;
+        parallel_for(a - base, e - base, kRows,
+                     [&](int64_t j0, int64_t j1) { kt.mssm_gate(p, sub, buf, 0, j0, j1); });
+      }
+      {
+        OpTimer t("engine.mssm.scan (selective scan, D skip, SiLU(z) gate, + lf)",
+                  nd * f4 * (5 * Di + 2 * N));
+        flops::selective_scan(1, Di, nd, double(N), true, true);
+        flops::elementwise(nd * Di);  // + lf
+        parallel_for(0, vecs, 1, [&](int64_t v0, int64_t v1) {
+          for (int64_t v = v0; v < v1; ++v)
+            kt.mssm_scan_rows(p, buf, a - base, e - base, v * W, state);
+        });
+      }
+      {
+        OpTimer t("engine.mssm.output (out_proj, residual)", nd * f4 * (Di + 2 * Cd));
+        flops::linear(nd, Di, Cd, false);
+        if (residual) flops::elementwise(nd * Cd);
+        const float* resid = residual ? xp : nullptr;
+        MssmLayout sub = l;
+        sub.order = l.order + a;
+        MssmBuffers out_rows = buf;
+        out_rows.U = buf.U + (a - base) * Dp;
+        parallel_for(0, e - a, 256, [&](int64_t j0, int64_t j1) {
+          kt.mssm_output(p, sub, out_rows, resid, op, j0, j1);
+        });
       }
     }
-    OpTimer t("engine.mssm.single (conv1d_single, adapt_up, adapt_down)",
-              nd * f4 * (2 * Di + 2 * Di));
-    flops::conv1d(1, nd, Di, Di, 5, Di, true);
-    flops::elementwise(nd * Di);
-    flops::conv1d(1, up_rows, Di, 2 * Di, 5, Di, true);
-    flops::elementwise(up_rows * 2 * Di);
-    flops::conv1d(1, nd, 2 * Di, Di, 5, Di, true);
-    parallel_for(0, int64_t(tasks.size()), 1, [&](int64_t b, int64_t e) {
-      for (int64_t i = b; i < e; ++i)
-        kt.mssm_single(p, l, buf, tasks[i][0], tasks[i][1], tasks[i][2]);
-    });
-  }
-  {
-    constexpr int64_t kRows = 256;
-    std::vector<std::array<int64_t, 3>> tasks;
-    for (int64_t b = 0; b < l.B; ++b)
-      for (int64_t j = l.batch_begin[b]; j < l.batch_begin[b + 1]; j += kRows)
-        tasks.push_back({b, j, std::min(l.batch_begin[b + 1], j + kRows)});
-    const double XP = double(p.R + 2 * N), R = double(p.R);
-    OpTimer t("engine.mssm.gate (conv1d, sigmoid gate, SiLU, x_proj, dt_proj, softplus)",
-              nd * f4 * (Di + Di + Di + Di + 2 * N));
-    flops::conv1d(1, nd, Di, Di, 5, Di, true);
-    flops::elementwise(nd * Di, 4);  // sigmoid, gate * sf + mc, SiLU
-    flops::linear(nd, Di, XP, false);
-    flops::linear(nd, R, Di, false);
-    parallel_for(0, int64_t(tasks.size()), 1, [&](int64_t b, int64_t e) {
-      for (int64_t i = b; i < e; ++i)
-        kt.mssm_gate(p, l, buf, tasks[i][0], tasks[i][1], tasks[i][2]);
-    });
-  }
-  {
-    const int64_t vecs = Dp / W;
-    OpTimer t("engine.mssm.scan (selective scan, D skip, SiLU(z) gate, + lf)",
-              nd * f4 * (5 * Di + 2 * N));
-    flops::selective_scan(1, Di, nd, double(N), true, true);
-    flops::elementwise(nd * Di);  // + lf
-    parallel_for(0, l.B * vecs, 1, [&](int64_t b, int64_t e) {
-      for (int64_t i = b; i < e; ++i) kt.mssm_scan(p, l, buf, i / vecs, (i % vecs) * W);
-    });
-  }
-  {
-    OpTimer t("engine.mssm.output (out_proj, residual)", nd * f4 * (Di + 2 * Cd));
-    flops::linear(nd, Di, Cd, false);
-    if (residual) flops::elementwise(nd * Cd);
-    const float* resid = residual ? xp : nullptr;
-    parallel_for(0, n, 256,
-                 [&](int64_t b, int64_t e) { kt.mssm_output(p, l, buf, resid, op, b, e); });
   }
 }
 

@@ -211,7 +211,7 @@ void sort_codes(const int64_t* pc, int64_t n, int64_t* po, int64_t* pi) {
   std::sort(keyed.begin(), keyed.end());
   for (int64_t j = 0; j < n; ++j) {
     po[j] = keyed[size_t(j)].second;
-    pi[keyed[size_t(j)].second] = j;
+    if (pi) pi[keyed[size_t(j)].second] = j;
   }
 }
 
@@ -349,7 +349,7 @@ WindowLayout window_layout(const int64_t* order, const int64_t* tn, int64_t n, i
   l.n = n;
   l.L = n;
   l.BT = windows;
-  l.order.assign(order, order + n);
+  l.order = order;
   l.batch_begin = {0, n};
   // PRE_Mamba.py:135-142: sptn_inds = the positions whose point is in window w, ascending, for
   // w = 0 .. BT-1 (a stable counting sort of tn[order]).

@@ -80,19 +80,18 @@ struct BatchNorm {
 /// The points of one stage: geometry, serialization, kernel map and MS3M layouts.
 struct Stage {
   int64_t n = 0;
-  std::vector<int64_t> grid, tn;              // [n, 3], [n]
-  std::vector<int64_t> code, order, inverse;  // [4, n] each
-  std::vector<int32_t> nbr;                   // [n, 27]
+  std::vector<int64_t> grid, tn;     // [n, 3], [n]
+  std::vector<int64_t> code, order;  // [4, n] each
+  std::vector<int32_t> nbr;          // [n, 27]
   int64_t pairs = 0;
   std::array<geometry::WindowLayout, 4> layouts;
   std::array<bool, 4> have_layout{};
 
   void sort_rows() {
     order.resize(code.size());
-    inverse.resize(code.size());
     engine::parallel_for(0, 4, 1, [&](int64_t r0, int64_t r1) {
       for (int64_t r = r0; r < r1; ++r)
-        geometry::sort_codes(code.data() + r * n, n, order.data() + r * n, inverse.data() + r * n);
+        geometry::sort_codes(code.data() + r * n, n, order.data() + r * n, nullptr);
     });
   }
   void build_kernel_map() {
@@ -113,7 +112,7 @@ struct Stage {
                               l.L,
                               l.BT,
                               l.BT_L,
-                              l.order.data(),
+                              l.order,
                               l.batch_begin.data(),
                               l.sptn.data(),
                               l.window_begin.data()};
@@ -265,6 +264,10 @@ std::vector<float> Network::forward(const NetworkInput& in, OrderPermutation& pe
     }
     m.pool_norm.apply_gelu(kt, feat1.data(), mc);
     s1.build_kernel_map();
+    // Stage 0's codes and grid served serialization, the kernel map and pooling: the decoder
+    // reads its orders and kernel map only.
+    std::vector<int64_t>().swap(s0.code);
+    std::vector<int64_t>().swap(s0.grid);
   }
   {
     std::vector<float> spare1;

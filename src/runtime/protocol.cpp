@@ -16,6 +16,10 @@ namespace {
 constexpr float strength(uint8_t p) {
   return p ? 1.0f : -1.0f;
 }
+template <class T>
+void release(std::vector<T>& v) {
+  std::vector<T>().swap(v);
+}
 }  // namespace
 
 SampleProbabilities predict_sample(const Network& net, const Sample& s,
@@ -35,7 +39,7 @@ SampleProbabilities predict_sample(const Network& net, const Sample& s,
   std::optional<StageTimer> voxelize(std::in_place, &StageProfile::voxelize);
   std::vector<int64_t> grid(size_t(3 * n));  // [n, 3]
   geometry::grid_coordinates(coord.data(), n, opt.presample_grid, grid.data());
-  const geometry::Cells pre = geometry::voxel_cells(grid.data(), n);
+  geometry::Cells pre = geometry::voxel_cells(grid.data(), n);
   const int64_t m = int64_t(pre.start.size());
   std::vector<int64_t> kept(static_cast<size_t>(m));  // [m] event rows, cell order
   {
@@ -49,6 +53,13 @@ SampleProbabilities predict_sample(const Network& net, const Sample& s,
   for (int64_t j = 0; j < m; ++j)
     for (int d = 0; d < 3; ++d)
       kept_coord[size_t(3 * j + d)] = coord[size_t(3 * kept[size_t(j)] + d)];
+  // What the fragments do not read goes now: the per-event arrays are a good part of a large
+  // sample's memory (the events' cells stay, for the answer at the end).
+  release(coord);
+  release(grid);
+  release(pre.sorted);
+  release(pre.start);
+  release(pre.count);
   std::vector<int64_t> kept_grid(size_t(3 * m));  // [m, 3]
   geometry::grid_coordinates(kept_coord.data(), m, opt.grid_size, kept_grid.data());
   const geometry::Cells cells = geometry::voxel_cells(kept_grid.data(), m);

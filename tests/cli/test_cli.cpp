@@ -485,6 +485,32 @@ TEST(Cli, DerainRunsFromAPipeToAPipe) {
   EXPECT_EQ(r.out.find("error"), std::string::npos) << r.out;
 }
 
+// --max-points: a sample over it is an error naming the window, with no output left behind;
+// --stats reports the largest sample, which a limit of its size lets through.
+TEST(Cli, DerainRefusesASampleOverMaxPointsNamingItsWindow) {
+  TempDir dir;
+  const std::string common = "--threads 2 derain --mode chunked -q " + kSample + " ";
+  CmdResult r = run(common + dir.file("ok.raw") + " --stats");
+  ASSERT_EQ(r.code, 0) << r.out;
+  const size_t at = r.out.find("stats: largest sample: window ");
+  ASSERT_NE(at, std::string::npos) << r.out;
+  const std::string rest = r.out.substr(at);
+  const int64_t events = std::stoll(rest.substr(rest.find(", ") + 2));
+  ASSERT_GT(events, 1);
+  r = run(common + dir.file("limit.raw") + " --max-points " + std::to_string(events));
+  EXPECT_EQ(r.code, 0) << r.out;
+  EXPECT_EQ(file_bytes(dir.file("limit.raw")), file_bytes(dir.file("ok.raw")));
+  r = run(common + dir.file("over.raw") + " --max-points " + std::to_string(events - 1));
+  EXPECT_EQ(r.code, 1) << r.out;
+  EXPECT_NE(r.out.find("the sample of window "), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("more than max_points = " + std::to_string(events - 1)), std::string::npos)
+      << r.out;
+  EXPECT_FALSE(std::filesystem::exists(dir.file("over.raw")));
+  r = run(common + dir.file("zero.raw") + " --max-points 0");
+  EXPECT_EQ(r.code, 1);
+  EXPECT_NE(r.out.find("--max-points must be >= 1"), std::string::npos) << r.out;
+}
+
 // A stream that cannot be (npz in, npz out, no format named for stdout) and a stream cut in
 // the middle of a word: errors naming the stream, and no output file left.
 TEST(Cli, PipesRefuseWhatCannotStreamAndNameWhereAStreamBreaks) {

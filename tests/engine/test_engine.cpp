@@ -232,6 +232,15 @@ void randomise(torch::nn::Module& m, uint64_t seed) {
   }
 }
 
+/// Window picks where windows 2 and 4 get one point in about 40.
+std::vector<int> sparse_windows() {
+  std::vector<int> w(78, 0);
+  for (size_t i = 0; i < w.size(); ++i) w[i] = i % 2 ? 1 : 3;
+  w.push_back(2);
+  w.push_back(4);
+  return w;
+}
+
 TEST(Engine, FusedMssmMatchesTheModuleOnRandomShapes) {
   EngineGuard guard;
   struct Case {
@@ -249,6 +258,11 @@ TEST(Engine, FusedMssmMatchesTheModuleOnRandomShapes) {
       {16, {120, 37}, {0, 2, 4}},
       {1, {50, 3, 90}, {1, 2}},
       {32, {1000}, {0, 1, 2, 3, 4}},
+      // Longer than the forward's chunk of 2048 positions: the scan's states cross chunks,
+      // and a sparse window (1 point in ~40) reads single-path rows far outside the chunk.
+      {16, {2049}, {0, 1, 2, 3, 4}},
+      {16, {4099, 2500}, sparse_windows()},
+      {32, {6000}, sparse_windows()},
   };
   uint64_t seed = 10;
   for (const Case& c : cases) {

@@ -235,6 +235,38 @@ TEST(Derainer, BadOptionsAndModelsAreClearErrors) {
   EXPECT_THROW(d.push(ev.slice(0, 10)), std::invalid_argument);
 }
 
+TEST(Derainer, ASampleOverMaxPointsIsAnErrorNamingItsWindow) {
+  // Chunked, 5 windows: the first sample is windows 0..4, the first 500 ms of events.
+  const EventBuffer& ev = recording();
+  const int64_t first = int64_t(std::count_if(
+      ev.t.begin(), ev.t.end(), [&](int64_t t) { return t < ev.t.front() + 500000; }));
+  ASSERT_GT(first, int64_t(ev.size()) - first);  // the second, partial sample is the smaller
+  DerainerOptions o = options(ContextMode::Chunked);
+  o.max_points = first;
+  {
+    Derainer d(model(), o);
+    run(d, 4096);
+    EXPECT_EQ(d.largest_sample().window, 4);
+    EXPECT_EQ(d.largest_sample().events, first);
+    EXPECT_GE(d.largest_sample().network_points, 1);
+  }
+  o.max_points = first - 1;
+  Derainer d(model(), o);
+  try {
+    run(d, 4096);
+    FAIL() << "a sample of " << first << " events ran under max_points " << first - 1;
+  } catch (const SampleTooLarge& e) {
+    EXPECT_EQ(e.window, 4);
+    EXPECT_EQ(e.events, first);
+    const std::string m = e.what();
+    EXPECT_NE(m.find("window 4 (windows 0..4"), std::string::npos) << m;
+    EXPECT_NE(m.find(std::to_string(first) + " events"), std::string::npos) << m;
+    EXPECT_NE(m.find("--max-points"), std::string::npos) << m;
+  }
+  o.max_points = 0;
+  EXPECT_THROW(Derainer(model(), o), OptionError);
+}
+
 TEST(Derainer, DefaultModelIsTheShippedOne) {
   const std::string path = default_model_path();
   EXPECT_TRUE(std::filesystem::exists(path)) << path;

@@ -109,11 +109,10 @@ SingleRows single_rows(const torch::Tensor& tn, const torch::Tensor& batch, bool
   const int64_t BT_L = counts.max().item<int64_t>();
   if (padded) return {5.0 * double(B * BT_L), 5.0 * double(B * BT_L), true};
   double up = 0, n = 0;
-  for (int64_t w = 0; w < 5 * B; ++w) {  // tiles of 128 ranks, each with a 2-row halo per side
+  for (int64_t w = 0; w < 5 * B; ++w) {  // adapt_up on the ranks and the 2 padded ones after
     const int64_t cnt = counts[w].item<int64_t>();
     n += double(cnt);
-    for (int64_t r0 = 0; r0 < cnt; r0 += 128)
-      up += double(std::min(std::min(r0 + 128, cnt) + 2, BT_L) - std::max<int64_t>(r0 - 2, 0));
+    if (cnt > 0) up += double(std::min(cnt + 2, BT_L));
   }
   return {n, up, false};
 }
