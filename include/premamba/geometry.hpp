@@ -69,8 +69,8 @@ int serialization_depth(const int64_t* grid, int64_t n);
 /// Codes of one curve: batch << 3 depth | key, for grid [n, 3] and batch [n] (null: all 0).
 void curve_codes(CurveOrder o, const int64_t* grid, const int64_t* batch, int64_t n, int depth,
                  int64_t* code);
-/// order = the stable argsort of code [n] and inverse its inverse (inverse[order[j]] = j;
-/// null: not wanted).
+/// order = the stable argsort of code [n] (non-negative, n < 2^32: the caller checks) and
+/// inverse its inverse (inverse[order[j]] = j; null: not wanted).
 void sort_codes(const int64_t* code, int64_t n, int64_t* order, int64_t* inverse);
 
 /// The 27 neighbours of every site of a 3x3x3 submanifold convolution (kernel_map.hpp): nbr

@@ -15,6 +15,9 @@ void sort_code_rows(const torch::Tensor& code_in, torch::Tensor& order, torch::T
               "sort_code_rows: code must be [k, n] int64, got ", code_in.sizes());
   const torch::Tensor code = code_in.contiguous();
   const int64_t k = code.size(0), n = code.size(1);
+  TORCH_CHECK(n < (int64_t(1) << 32), "sort_code_rows: ", n, " points (at most 2^32 - 1)");
+  TORCH_CHECK(code.numel() == 0 || code.min().item<int64_t>() >= 0,
+              "sort_code_rows: codes must be non-negative (batch << 3 depth | key)");
   order = torch::empty({k, n}, torch::kInt64);
   inverse = torch::empty({k, n}, torch::kInt64);
   const int64_t* code_base = code.data_ptr<int64_t>();  // [k, n]

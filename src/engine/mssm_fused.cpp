@@ -212,11 +212,13 @@ void mssm_forward(const KernelTable& kt, const PreparedMssm& pm, const MssmLayou
   // the scan is local to a few rows around its own (the multi conv reads H positions either
   // side, the single path 2H ranks of the same window), and the scan carries its N states from
   // one chunk to the next. So the work space is a chunk's rows, not the sample's (which was
-  // most of derain's memory), and the chunk's rows stay in cache between the phases. Results do
+  // most of derain's memory), and the chunk's rows stay in the cache between the phases. Results do
   // not depend on the chunk size: every row is computed by the same operations in the same
   // order as over the whole sequence.
-  constexpr int64_t kChunk = 2048;
-  const int64_t rows_max = kChunk + 2 * H;  // positions [a - H, e + H)
+  // 8192 positions: as fast as 1024-4096 on the 3.26 M-event drive (one run, 2 threads), and
+  // fewer of the phases' barriers, which cost the most when other work shares the cores.
+  constexpr int64_t kChunk = 8192;
+  const int64_t rows_max = std::min(kChunk, n) + 2 * H;  // positions [a - H, e + H)
   // Single-path rows outside the chunk's positions: at most 2H ranks either side per window.
   const int64_t halo_max = 4 * H * l.BT;
   const size_t need =

@@ -4,6 +4,7 @@
 #include "premamba/geometry.hpp"
 
 #include <algorithm>
+#include <cassert>
 #include <cmath>
 #include <limits>
 #include <numeric>
@@ -132,22 +133,21 @@ int64_t Cells::max_count() const {
   return count.empty() ? 0 : *std::max_element(count.begin(), count.end());
 }
 
-Cells voxel_cells(const int64_t* pg, int64_t n) {
-  if (n >= (int64_t(1) << 32))
-    throw std::invalid_argument("voxel_cells: " + std::to_string(n) + " points (at most 2^32 - 1)");
-  std::vector<uint64_t> key(static_cast<size_t>(n)), key_tmp(static_cast<size_t>(n));
-  for (int64_t i = 0; i < n; ++i)
-    key[size_t(i)] = fnv_hash(pg[3 * i], pg[3 * i + 1], pg[3 * i + 2]);
-  // Unsigned hash order (numpy sorts the uint64 keys), ties by input row: a stable LSD radix
-  // sort of the rows by key (6 passes of 11 bits; a pass whose digit is the same for every key
-  // is skipped), the order of a stable comparison sort in O(n) (4x faster on 500 K rows).
-  // The six digit histograms in one read of the keys; rows as uint32 (a sample has < 2^32).
+namespace {
+
+/// Sorts `key` ascending (unsigned) and returns the input rows in that order, ties by row: a
+/// stable LSD radix sort (6 passes of 11 bits; a pass whose digit is the same for every key is
+/// skipped), the order of a stable comparison sort in O(n) (4x faster on 500 K rows). The six
+/// digit histograms come from one read of the keys; rows as uint32 (callers check n < 2^32).
+std::vector<uint32_t> stable_radix_order(std::vector<uint64_t>& key) {
+  const int64_t n = int64_t(key.size());
   constexpr int kBits = 11, kPasses = (64 + kBits - 1) / kBits;
   constexpr size_t kBuckets = size_t(1) << kBits;
   std::vector<int64_t> hist(kPasses * (kBuckets + 1), 0);  // [pass, bucket + 1]
   for (int64_t i = 0; i < n; ++i)
     for (int p = 0; p < kPasses; ++p)
       ++hist[size_t(p) * (kBuckets + 1) + ((key[size_t(i)] >> (p * kBits)) & (kBuckets - 1)) + 1];
+  std::vector<uint64_t> key_tmp(static_cast<size_t>(n));
   std::vector<uint32_t> idx(static_cast<size_t>(n)), idx_tmp(static_cast<size_t>(n));
   std::iota(idx.begin(), idx.end(), 0u);
   for (int p = 0; p < kPasses; ++p) {
@@ -163,6 +163,19 @@ Cells voxel_cells(const int64_t* pg, int64_t n) {
     key.swap(key_tmp);
     idx.swap(idx_tmp);
   }
+  return idx;
+}
+
+}  // namespace
+
+Cells voxel_cells(const int64_t* pg, int64_t n) {
+  if (n >= (int64_t(1) << 32))
+    throw std::invalid_argument("voxel_cells: " + std::to_string(n) + " points (at most 2^32 - 1)");
+  std::vector<uint64_t> key(static_cast<size_t>(n));
+  for (int64_t i = 0; i < n; ++i)
+    key[size_t(i)] = fnv_hash(pg[3 * i], pg[3 * i + 1], pg[3 * i + 2]);
+  // Unsigned hash order (numpy sorts the uint64 keys), ties by input row.
+  const std::vector<uint32_t> idx = stable_radix_order(key);
   Cells c;
   c.sorted.assign(idx.begin(), idx.end());
   c.inverse.resize(static_cast<size_t>(n));
@@ -205,13 +218,18 @@ void curve_codes(CurveOrder o, const int64_t* pg, const int64_t* pb, int64_t n, 
 }
 
 void sort_codes(const int64_t* pc, int64_t n, int64_t* po, int64_t* pi) {
-  // Sorting (code, index) pairs is the stable argsort without an indirect comparison.
-  std::vector<std::pair<int64_t, int64_t>> keyed(static_cast<size_t>(n));
-  for (int64_t i = 0; i < n; ++i) keyed[size_t(i)] = {pc[i], i};
-  std::sort(keyed.begin(), keyed.end());
+  // The stable argsort: codes are non-negative (batch << 3 depth | key), so their unsigned
+  // order is theirs. Callers check n < 2^32 (this runs inside their parallel loops).
+  assert(n < (int64_t(1) << 32));
+  std::vector<uint64_t> key(static_cast<size_t>(n));
+  for (int64_t i = 0; i < n; ++i) {
+    assert(pc[i] >= 0);
+    key[size_t(i)] = uint64_t(pc[i]);
+  }
+  const std::vector<uint32_t> idx = stable_radix_order(key);
   for (int64_t j = 0; j < n; ++j) {
-    po[j] = keyed[size_t(j)].second;
-    if (pi) pi[keyed[size_t(j)].second] = j;
+    po[j] = int64_t(idx[size_t(j)]);
+    if (pi) pi[idx[size_t(j)]] = j;
   }
 }
 

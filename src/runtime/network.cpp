@@ -187,6 +187,8 @@ std::vector<float> Network::forward(const NetworkInput& in, OrderPermutation& pe
   const int64_t n = in.n;
   std::vector<float> logits(size_t(n) * 2);
   if (n == 0) return logits;
+  if (n > std::numeric_limits<int32_t>::max())  // the kernel map's rows are int32
+    throw std::invalid_argument("Network: " + std::to_string(n) + " points (at most 2^31 - 1)");
   // Stage 0: serialization (structure.py:61-117; batch bits 0).
   Stage s0;
   s0.n = n;
@@ -227,16 +229,26 @@ std::vector<float> Network::forward(const NetworkInput& in, OrderPermutation& pe
   {
     StageTimer st(&StageProfile::pool);
     OpTimer t("runtime.pool", 4.0 * 80 * double(n));
-    std::vector<int64_t> head;
+    // Cluster c is the z-order positions [bound[c], bound[c + 1]); the boundaries are found
+    // serially (one compare per position), the rest runs per cluster in parallel.
+    std::vector<int64_t> bound;  // [mc + 1]
     const int64_t* c0 = s0.code.data();
     const int64_t* po = s0.order.data();
-    for (int64_t j = 0; j < n; ++j) {
-      const int64_t i = po[j];
-      if (j == 0 || (c0[i] >> 3) != (c0[po[j - 1]] >> 3)) head.push_back(i);
-      cluster[size_t(i)] = int64_t(head.size()) - 1;
-      head.back() = std::min(head.back(), i);
-    }
-    const int64_t mc = int64_t(head.size());
+    for (int64_t j = 0; j < n; ++j)
+      if (j == 0 || (c0[po[j]] >> 3) != (c0[po[j - 1]] >> 3)) bound.push_back(j);
+    bound.push_back(n);
+    const int64_t mc = int64_t(bound.size()) - 1;
+    std::vector<int64_t> head(static_cast<size_t>(mc));  // [mc] smallest point of each cluster
+    engine::parallel_for(0, mc, 1024, [&](int64_t b, int64_t e) {
+      for (int64_t c = b; c < e; ++c) {
+        int64_t h = po[bound[size_t(c)]];
+        for (int64_t j = bound[size_t(c)]; j < bound[size_t(c) + 1]; ++j) {
+          cluster[size_t(po[j])] = c;
+          h = std::min(h, po[j]);
+        }
+        head[size_t(c)] = h;
+      }
+    });
     s1.n = mc;
     const std::vector<int64_t> pr = perm.draw();
     s1.code.resize(size_t(4 * mc));
@@ -256,12 +268,17 @@ std::vector<float> Network::forward(const NetworkInput& in, OrderPermutation& pe
     std::vector<float> projected(size_t(n * C1));  // [n, C1]
     m.pool_proj.apply(kt, feat.data(), C0, n, projected.data(), C1);
     flops::elementwise(double(n * C1));  // the max
-    feat1.assign(size_t(mc * C1), -std::numeric_limits<float>::infinity());
-    for (int64_t i = 0; i < n; ++i) {
-      float* dst = feat1.data() + cluster[size_t(i)] * C1;
-      const float* src = projected.data() + i * C1;
-      for (int64_t c = 0; c < C1; ++c) dst[c] = std::max(dst[c], src[c]);
-    }
+    feat1.resize(size_t(mc * C1));
+    engine::parallel_for(0, mc, 1024, [&](int64_t b, int64_t e) {
+      for (int64_t c = b; c < e; ++c) {
+        float* dst = feat1.data() + c * C1;
+        std::fill(dst, dst + C1, -std::numeric_limits<float>::infinity());
+        for (int64_t j = bound[size_t(c)]; j < bound[size_t(c) + 1]; ++j) {
+          const float* src = projected.data() + po[j] * C1;
+          for (int64_t k = 0; k < C1; ++k) dst[k] = std::max(dst[k], src[k]);
+        }
+      }
+    });
     m.pool_norm.apply_gelu(kt, feat1.data(), mc);
     s1.build_kernel_map();
     // Stage 0's codes and grid served serialization, the kernel map and pooling: the decoder
@@ -287,10 +304,12 @@ std::vector<float> Network::forward(const NetworkInput& in, OrderPermutation& pe
     m.skip_norm.apply_gelu(kt, skip.data(), n);
     flops::elementwise(double(n * Cu));  // the sum
     feat.resize(size_t(n * Cu));
-    for (int64_t i = 0; i < n; ++i)
-      for (int64_t c = 0; c < Cu; ++c)
-        feat[size_t(i * Cu + c)] =
-            skip[size_t(i * Cu + c)] + up[size_t(cluster[size_t(i)] * Cu + c)];
+    engine::parallel_for(0, n, 4096, [&](int64_t b, int64_t e) {
+      for (int64_t i = b; i < e; ++i)
+        for (int64_t c = 0; c < Cu; ++c)
+          feat[size_t(i * Cu + c)] =
+              skip[size_t(i * Cu + c)] + up[size_t(cluster[size_t(i)] * Cu + c)];
+    });
   }
   m.run_blocks(m.dec0, s0, feat, &skip, spare);
   {

@@ -258,11 +258,11 @@ TEST(Engine, FusedMssmMatchesTheModuleOnRandomShapes) {
       {16, {120, 37}, {0, 2, 4}},
       {1, {50, 3, 90}, {1, 2}},
       {32, {1000}, {0, 1, 2, 3, 4}},
-      // Longer than the forward's chunk of 2048 positions: the scan's states cross chunks,
+      // Longer than the forward's chunk of 8192 positions: the scan's states cross chunks,
       // and a sparse window (1 point in ~40) reads single-path rows far outside the chunk.
-      {16, {2049}, {0, 1, 2, 3, 4}},
-      {16, {4099, 2500}, sparse_windows()},
-      {32, {6000}, sparse_windows()},
+      {16, {8193}, {0, 1, 2, 3, 4}},
+      {16, {8300, 2500}, sparse_windows()},
+      {32, {17000}, sparse_windows()},
   };
   uint64_t seed = 10;
   for (const Case& c : cases) {
